@@ -1,0 +1,33 @@
+graph: sim_lockstep
+description: >
+  The simulated flight graph in lockstep sim time: plant simulator (clock owner), mocap emulator,
+  adaptive tracking controller, drive mapper, flight recorder and ILC server, each its own process.
+nodes:
+  - name: plant_simulator
+    package: bee_sim
+    executable: plant_simulator_node
+    params: [config/robot.yaml, config/sim.yaml]
+  - name: mocap_emulator
+    package: bee_sim
+    executable: mocap_emulator_node
+    params: [config/mocap.yaml]
+    set: {use_sim_time: true}
+  - name: controller
+    package: bee_control
+    executable: controller_node
+    params: [config/controller.yaml]
+    set: {use_sim_time: true}
+  - name: drive_mapper
+    package: bee_control
+    executable: drive_mapper_node
+    params: [config/mapper.yaml]
+    set: {use_sim_time: true}
+  - name: flight_recorder
+    package: bee_ilc
+    executable: recorder_node
+    params: [config/recorder.yaml]
+  - name: ilc_server
+    package: bee_ilc
+    executable: ilc_server_node
+    params: [config/ilc.yaml]
+    set: {use_sim_time: true}

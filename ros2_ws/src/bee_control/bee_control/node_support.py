@@ -1,0 +1,232 @@
+"""The thin ROS shell shared by every beeflight node: parameters, diagnostics, main().
+
+* :func:`declare_group` declares every field of a core's parameter dataclass
+  (:mod:`bee_control.schema`) as a typed ROS parameter with description and range, and
+  builds the dataclass from the values; a bad value raises :class:`ParameterError`
+  naming the parameter and the allowed range.
+* :func:`reject_unknown_parameters` refuses keys of the parameter file that no
+  declaration claims (a typo must not be silently ignored).
+* :func:`run_node` is the Jazzy ``main()``: init, build, spin, clean shutdown, with
+  ``--help`` printing the node's parameters and a parameter error exiting with code 2.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from typing import Any, Callable, Iterable, Sequence
+
+from bee_control import schema
+
+EXIT_PARAMETER_ERROR = 2
+
+
+class ParameterError(ValueError):
+    """A node parameter is missing, unknown, mistyped or out of range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """A parameter group: every field of ``cls`` is declared as ``prefix + field``."""
+    prefix: str
+    cls: type
+    title: str = ""
+
+
+def _descriptor(name: str, f: dataclasses.Field):
+    from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                    ParameterType)
+    md = schema.field_info(f)
+    d = f.default
+    if isinstance(d, bool):
+        ptype = ParameterType.PARAMETER_BOOL
+    elif isinstance(d, int):
+        ptype = ParameterType.PARAMETER_INTEGER
+    elif isinstance(d, float):
+        ptype = ParameterType.PARAMETER_DOUBLE
+    elif isinstance(d, str):
+        ptype = ParameterType.PARAMETER_STRING
+    elif isinstance(d, tuple):
+        ptype = ParameterType.PARAMETER_DOUBLE_ARRAY
+    else:  # pragma: no cover - schema.param only allows the types above
+        raise TypeError(f"{name}: unsupported parameter type {type(d).__name__}")
+    unit = f" [{md['unit']}]" if md["unit"] else ""
+    desc = ParameterDescriptor(
+        name=name, type=ptype, read_only=bool(md["read_only"]),
+        description=f"{md['doc']}{unit}", additional_constraints=f"range {schema.describe_range(f)}")
+    lo, hi = md["lo"], md["hi"]
+    if ptype == ParameterType.PARAMETER_DOUBLE and (lo is not None or hi is not None):
+        desc.floating_point_range = [FloatingPointRange(
+            from_value=float(-math.inf if lo is None else lo),
+            to_value=float(math.inf if hi is None else hi), step=0.0)]
+    elif ptype == ParameterType.PARAMETER_INTEGER and (lo is not None or hi is not None):
+        desc.integer_range = [IntegerRange(
+            from_value=int(-(2 ** 63) if lo is None else lo),
+            to_value=int(2 ** 63 - 1 if hi is None else hi), step=1)]
+    return ptype, desc
+
+
+def declare_group(node, prefix: str, cls: type) -> Any:
+    """Declare all fields of ``cls`` as ROS parameters ``prefix + name``; return the instance."""
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.parameter import Parameter
+    values = {}
+    for f in dataclasses.fields(cls):
+        name = prefix + f.name
+        _ptype, desc = _descriptor(name, f)
+        default = list(f.default) if isinstance(f.default, tuple) else f.default
+        try:
+            p = node.declare_parameter(name, default, desc)
+        except (InvalidParameterValueException, InvalidParameterTypeException, TypeError) as exc:
+            override = node._parameter_overrides.get(name)  # noqa: SLF001 - rclpy has no public getter
+            given = override.value if override is not None else "?"
+            raise ParameterError(
+                f"{node.get_name()}: parameter '{name}' = {given!r} refused: expected "
+                f"{type(f.default).__name__} in {schema.describe_range(f)}"
+                f"{(' ' + schema.field_info(f)['unit']) if schema.field_info(f)['unit'] else ''} "
+                f"({exc})") from None
+        v = p.value
+        if p.type_ == Parameter.Type.INTEGER and isinstance(f.default, float):
+            v = float(v)
+        values[f.name] = v
+    try:
+        return schema.from_mapping(cls, values, prefix=prefix)
+    except ValueError as exc:
+        raise ParameterError(f"{node.get_name()}: {exc}") from None
+
+
+def declare_groups(node, groups: Iterable[Group]) -> dict[str, Any]:
+    """Declare several groups; returns {prefix-without-dot: instance}."""
+    return {g.prefix.rstrip("."): declare_group(node, g.prefix, g.cls) for g in groups}
+
+
+def reject_unknown_parameters(node) -> None:
+    """Raise ParameterError if the parameter files/overrides hold keys nobody declared."""
+    declared = set(node._parameters)  # noqa: SLF001
+    unknown = sorted(k for k in node._parameter_overrides  # noqa: SLF001
+                     if k not in declared and not k.startswith("qos_overrides."))
+    if unknown:
+        raise ParameterError(
+            f"{node.get_name()}: unknown parameter(s) {', '.join(repr(u) for u in unknown)} "
+            f"(check the spelling in the parameter file; `--help` lists the known ones)")
+
+
+def format_help(description: str, groups: Sequence[Group]) -> str:
+    lines = [description.strip(), "", "Parameters (name, type, default, range, unit: description):"]
+    for g in groups:
+        if g.title:
+            lines.append(f"  # {g.title}")
+        for f in dataclasses.fields(g.cls):
+            md = schema.field_info(f)
+            unit = f" {md['unit']}" if md["unit"] else ""
+            lines.append(f"  {g.prefix}{f.name} ({type(f.default).__name__}, default {f.default!r}, "
+                         f"range {schema.describe_range(f)}{unit}): {md['doc']}")
+    lines += ["", "Usage: <exe> [--ros-args --params-file FILE -p name:=value ...]"]
+    return "\n".join(lines)
+
+
+def make_executor():
+    """The EventsExecutor where available (it keeps up with 10 kHz streams), else single-threaded."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    except ImportError:  # pragma: no cover - Jazzy has it
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+
+
+def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Group],
+             args: list[str] | None = None, executor_factory: Callable[[], Any] = make_executor) -> int:
+    """Jazzy main(): ``--help``, init, build the node, spin, shut down cleanly; returns the exit code."""
+    argv = list(sys.argv if args is None else args)
+    user_args = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if "-h" in user_args or "--help" in user_args:
+        print(format_help(description, groups))
+        return 0
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init(args=argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = executor_factory()
+        executor.add_node(node)
+        executor.spin()
+    except ParameterError as exc:
+        print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
+        code = EXIT_PARAMETER_ERROR
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+class RateStats:
+    """Loop-rate statistics for /diagnostics: achieved rate, deadline misses, period jitter."""
+
+    def __init__(self, nominal_period_s: float, miss_threshold_s: float) -> None:
+        self.nominal_period_s = nominal_period_s
+        self.miss_threshold_s = miss_threshold_s
+        self._last = None
+        self.count = 0
+        self.misses = 0
+        self._periods: list[float] = []
+
+    def tick(self, now_s: float | None = None) -> None:
+        now_s = time.perf_counter() if now_s is None else now_s
+        if self._last is not None:
+            p = now_s - self._last
+            self._periods.append(p)
+            if p > self.miss_threshold_s:
+                self.misses += 1
+        self._last = now_s
+        self.count += 1
+
+    def drain(self) -> dict[str, float]:
+        """Statistics since the last drain (rate, jitter percentiles) plus cumulative counts."""
+        ps = sorted(self._periods)
+        self._periods = []
+        out = {"ticks_total": float(self.count), "deadline_misses_total": float(self.misses)}
+        if ps:
+            mean = sum(ps) / len(ps)
+            out.update(rate_hz=1.0 / mean if mean > 0 else 0.0,
+                       period_p50_us=ps[len(ps) // 2] * 1e6,
+                       period_p99_us=ps[min(len(ps) - 1, int(0.99 * len(ps)))] * 1e6,
+                       period_max_us=ps[-1] * 1e6)
+        return out
+
+
+class Diagnostics:
+    """Publishes one DiagnosticStatus on /diagnostics every ``period_s`` of wall time."""
+
+    def __init__(self, node, name: str, values: Callable[[], dict[str, Any]],
+                 period_s: float = 1.0, level: Callable[[], tuple[int, str]] | None = None) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.clock import Clock, ClockType
+        self._node = node
+        self._name = name
+        self._values = values
+        self._level = level
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._timer = node.create_timer(period_s, self.publish,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def publish(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        level, message = self._level() if self._level else (0, "ok")
+        st = DiagnosticStatus(level=bytes([level]), name=self._name, message=message,
+                              hardware_id=self._node.get_fully_qualified_name())
+        st.values = [KeyValue(key=str(k), value=(f"{v:.6g}" if isinstance(v, float) else str(v)))
+                     for k, v in self._values().items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = self._node.get_clock().now().to_msg()
+        arr.status = [st]
+        self._pub.publish(arr)

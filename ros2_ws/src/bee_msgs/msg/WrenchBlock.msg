@@ -1,0 +1,11 @@
+# Controller output: stroke-averaged thrust and body torques, as a block of consecutive samples.
+# Same block rule as DriveSignal (one lockstep window per message, or n = 1 in real time).
+
+std_msgs/Header header         # stamp = time of sample 0; frame_id = body frame name
+uint64 sequence                # block counter since the controller started
+float64 dt_s                   # sample period [s]
+float64[] thrust_n             # thrust along body k [N]
+float64[] torque_x_nm          # body roll torque (about i) [N m]
+float64[] torque_y_nm          # body pitch torque (about j) [N m]
+float64[] torque_z_nm          # body yaw torque (about k) [N m]
+bool armed                     # false: the drive must be zero (idle or aborted)

@@ -1,0 +1,115 @@
+"""Mocap emulator node: VICON-like 500 Hz poses of the simulated robot on /bee/mocap/pose.
+
+Same topic and type as the VICON bridge (geometry_msgs/PoseStamped, stamp = capture time), with
+seeded noise, latency, dropouts, tracking losses near the wall and rare outliers (the
+:class:`bee_sim.mocap_emulator.MocapEmulator` core).
+
+Lockstep: on every ``/bee/sim/tick`` at a capture instant it captures the true pose carried by the
+tick, then publishes the poses whose delivery time falls inside the window and a
+``/bee/sim/mocap_sync`` naming them and their delivery step, which is what the controller waits for.
+Each flight reseeds the emulator from the flight seed, so a flight is reproducible.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+
+from bee_control import msg_util
+from bee_control.qos import STREAM_QOS
+from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_control.schema import param
+from bee_msgs.msg import MocapSync, SimTick
+
+from bee_sim.mocap_emulator import MocapEmulator, MocapParams
+
+
+@dataclasses.dataclass(frozen=True)
+class EmulatorNodeParams:
+    frame_id: str = param("world", doc="frame id of the published poses")
+    wall_x_m: float = param(0.104, -1.0, 1.0, "m", "wall plane X, for tracking losses near the wall")
+
+
+class MocapEmulatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("mocap_emulator")
+        self.mp = declare_group(self, "mocap.", MocapParams)
+        self.p = declare_group(self, "emulator.", EmulatorNodeParams)
+        reject_unknown_parameters(self)
+        self.core = MocapEmulator(self.mp, np.random.default_rng(0))
+        self.period_ns = msg_util.s_to_ns(self.mp.period_s)
+        self.flight_id = None
+        self.queue = []  # MocapSample waiting for delivery, in capture order
+        self.stats = {"captured": 0, "dropped": 0, "published": 0, "windows": 0}
+        self.pub_pose = self.create_publisher(PoseStamped, "/bee/mocap/pose", STREAM_QOS)
+        self.pub_sync = self.create_publisher(MocapSync, "/bee/sim/mocap_sync", STREAM_QOS)
+        self.create_subscription(SimTick, "/bee/sim/tick", self.on_tick, STREAM_QOS)
+        self.diag = Diagnostics(self, "mocap_emulator", lambda: dict(self.stats))
+
+    def near_wall(self, x_m: float) -> bool:
+        return (self.p.wall_x_m - x_m) < self.mp.near_wall_distance_m
+
+    def on_tick(self, tick: SimTick) -> None:
+        t_ns = msg_util.time_to_ns(tick.header.stamp)
+        window_ns = msg_util.s_to_ns(tick.steps * tick.dt_s)
+        if tick.flight_id != self.flight_id:
+            self.flight_id = tick.flight_id
+            self.core.reseed(int(tick.flight_seed))
+            self.queue.clear()
+        if self.period_ns % window_ns != 0:
+            self.get_logger().error(
+                f"mocap period {self.mp.period_s} s is not a multiple of the lockstep window "
+                f"{tick.steps * tick.dt_s} s; no poses published")
+            return
+        if t_ns % self.period_ns == 0:
+            p = tick.true_pose.position
+            q = tick.true_pose.orientation
+            sample = self.core.capture(t_ns * 1e-9, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w),
+                                       self.near_wall(p.x))
+            if sample is None:
+                self.stats["dropped"] += 1
+            else:
+                self.stats["captured"] += 1
+                self.queue.append(sample)
+        sync = MocapSync()
+        sync.header.stamp = tick.header.stamp
+        sync.header.frame_id = self.p.frame_id
+        sync.window = tick.window
+        sync.steps = tick.steps
+        sync.dt_s = tick.dt_s
+        sync.flight_id = tick.flight_id
+        end_ns = t_ns + window_ns
+        keep = []
+        for s in self.queue:
+            d_ns = msg_util.s_to_ns(s.delivery_time_s)
+            if d_ns >= end_ns:
+                keep.append(s)
+                continue
+            msg = PoseStamped()
+            msg.header.stamp = msg_util.ns_to_time(msg_util.s_to_ns(s.capture_time_s))
+            msg.header.frame_id = self.p.frame_id
+            msg_util.set_point(msg.pose.position, s.position_m)
+            msg_util.set_quat(msg.pose.orientation, s.quat_xyzw)
+            self.pub_pose.publish(msg)
+            self.stats["published"] += 1
+            sync.capture_stamps.append(msg.header.stamp)
+            step = max(0, math.ceil((d_ns - t_ns) / msg_util.s_to_ns(tick.dt_s) - 1e-9))
+            sync.delivery_step.append(min(step, tick.steps - 1))
+        self.queue = keep
+        self.stats["windows"] += 1
+        self.pub_sync.publish(sync)
+
+
+DESCRIPTION = "Mocap emulator: 500 Hz noisy, delayed, occasionally missing poses of the simulated robot."
+GROUPS = [Group("mocap.", MocapParams, "mocap model"), Group("emulator.", EmulatorNodeParams, "node")]
+
+
+def main(args=None) -> int:
+    return run_node(MocapEmulatorNode, DESCRIPTION, GROUPS, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

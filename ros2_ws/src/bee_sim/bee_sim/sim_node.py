@@ -1,0 +1,272 @@
+"""Plant simulator node: the robot's true dynamics, and the clock of the lockstep graph.
+
+Lockstep protocol (one window = ``sim.window_steps`` samples of ``sim.dt_s``):
+
+1. the simulator publishes ``/clock`` and ``/bee/truth/odom`` at the window start ``t_k`` and a
+   ``/bee/sim/tick`` (window index, true pose at ``t_k``);
+2. the mocap emulator answers with the poses delivered in the window and a ``MocapSync``;
+3. the controller computes every 10 kHz sample of the window and publishes one ``WrenchBlock``;
+4. the mapper turns it into one ``DriveSignal`` block;
+5. the simulator integrates the window sample by sample with that drive and goes to 1.
+
+So the simulator never advances past what the controller and mapper have answered, and a flight is
+a function of config + seed only. Flights are started by the ``/bee/sim/start_flight`` service and
+end on a terminal event (perched, crashed, landed) after ``linger_s``, or at ``duration_s``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from bee_control import msg_util
+from bee_control.qos import EVENT_QOS, STREAM_QOS
+from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_control.schema import param
+from bee_msgs.msg import DriveSignal, FlightEvent, SimTick
+from bee_msgs.srv import StartFlight
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from bee_sim.contact import FloorParams, WallParams
+from bee_sim.plant import Plant, RobotParams
+
+
+EVENT_KINDS = {"contact": FlightEvent.CONTACT, "perched": FlightEvent.PERCHED,
+               "bounced": FlightEvent.BOUNCED, "detached": FlightEvent.DETACHED,
+               "crashed": FlightEvent.CRASHED, "landed": FlightEvent.LANDED}
+TERMINAL = {"perched", "crashed", "landed"}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimParams:
+    dt_s: float = param(1e-4, 1e-6, 1e-2, "s", "integration and drive sample period (10 kHz)")
+    window_steps: int = param(20, 1, 1000, "", "samples per lockstep window; window <= mocap latency")
+    seed: int = param(0, 0, 2**31 - 1, "", "seed of the simulator's own randomness (yaw noise, scatter)")
+    stall_timeout_s: float = param(10.0, 0.1, 600.0, "s", "wall time without a drive block before the flight is ended as stalled")
+    body_frame: str = param("bee/base_link", doc="child frame id of /bee/truth/odom")
+    world_frame: str = param("world", doc="frame id of poses")
+
+
+@dataclasses.dataclass
+class _Flight:
+    flight_id: str
+    seed: int
+    t0_ns: int
+    end_ns: int
+    linger_ns: int
+    terminal_ns: int | None = None
+    outcome: str = "timeout"
+    closest_x_m: float = -math.inf
+    events: int = 0
+
+
+class PlantSimulatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("plant_simulator")
+        self.robot = declare_group(self, "robot.", RobotParams)
+        self.wall = declare_group(self, "wall.", WallParams)
+        self.floor = declare_group(self, "floor.", FloorParams)
+        self.p = declare_group(self, "sim.", SimParams)
+        reject_unknown_parameters(self)
+        self.plant = Plant(self.robot, self.wall, self.floor, dt_s=self.p.dt_s,
+                           rng=np.random.default_rng(self.p.seed))
+        self.window_ns = msg_util.s_to_ns(self.p.dt_s * self.p.window_steps)
+        self.t_ns = 0
+        self.window = 0
+        self.flight: _Flight | None = None
+        self._last_progress = time.monotonic()
+        self.stats = {"windows_total": 0, "flights_total": 0, "stale_drive_blocks": 0, "bad_drive_blocks": 0}
+        self._rtf_wall0 = time.perf_counter()
+        self._rtf_sim0 = 0
+        self.rtf = 0.0
+
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10)
+        self.pub_tick = self.create_publisher(SimTick, "/bee/sim/tick", STREAM_QOS)
+        self.pub_odom = self.create_publisher(Odometry, "/bee/truth/odom", STREAM_QOS)
+        self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
+        self.sub_drive = self.create_subscription(DriveSignal, "/bee/drive", self.on_drive, STREAM_QOS)
+        self.srv_start = self.create_service(StartFlight, "/bee/sim/start_flight", self.on_start_flight)
+        self.create_timer(0.5, self._check_stall, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.diag = Diagnostics(self, "plant_simulator", self._diag_values)
+        self._publish_clock()
+        self.get_logger().info(
+            f"plant simulator ready: lockstep window {self.p.window_steps} x {self.p.dt_s * 1e6:.0f} us, "
+            f"wall at X = {self.wall.x_m:.3f} m")
+
+    # ------------------------------------------------------------------ flights
+    def on_start_flight(self, req: StartFlight.Request, resp: StartFlight.Response):
+        if self.flight is not None:
+            resp.accepted, resp.reason = False, f"flight '{self.flight.flight_id}' is still running"
+            return resp
+        if self.pub_tick.get_subscription_count() < 1 or self.sub_drive.get_publisher_count() < 1:
+            resp.accepted = False
+            resp.reason = (f"lockstep graph not connected (tick subscribers "
+                           f"{self.pub_tick.get_subscription_count()}, drive publishers "
+                           f"{self.sub_drive.get_publisher_count()})")
+            return resp
+        if not (req.duration_s > 0.0 and math.isfinite(req.duration_s)):
+            resp.accepted, resp.reason = False, f"duration_s must be > 0, got {req.duration_s}"
+            return resp
+        rng = np.random.default_rng(req.seed)
+        x, y, z = req.start_position_m.x, req.start_position_m.y, req.start_position_m.z
+        if req.scatter_m > 0.0:
+            dx, dy = rng.normal(0.0, req.scatter_m, size=2)
+            x, y = x + float(dx), y + float(dy)
+        self.plant.reset((x, y, z), on_floor=req.on_floor)
+        # Align flights to the window grid; sim time never goes backwards.
+        self.flight = _Flight(flight_id=req.flight_id, seed=int(req.seed), t0_ns=self.t_ns,
+                              end_ns=self.t_ns + msg_util.s_to_ns(req.duration_s),
+                              linger_ns=msg_util.s_to_ns(max(0.0, req.linger_s)))
+        self.stats["flights_total"] += 1
+        self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m")
+        self._last_progress = time.monotonic()
+        self._rtf_wall0, self._rtf_sim0 = time.perf_counter(), self.t_ns
+        self._send_tick()
+        resp.accepted, resp.reason = True, "started"
+        resp.start_position_m.x, resp.start_position_m.y, resp.start_position_m.z = x, y, z
+        return resp
+
+    def on_drive(self, msg: DriveSignal) -> None:
+        f = self.flight
+        if f is None:
+            return
+        stamp_ns = msg_util.time_to_ns(msg.header.stamp)
+        if stamp_ns != self.t_ns:
+            self.stats["stale_drive_blocks"] += 1
+            return
+        n = len(msg.voltage_left_v)
+        if n != self.p.window_steps or len(msg.voltage_right_v) != n:
+            self.stats["bad_drive_blocks"] += 1
+            self.get_logger().error(f"drive block with {n} samples, expected {self.p.window_steps}")
+            self._end_flight("aborted: malformed drive block")
+            return
+        events = self.plant.step_block(msg.voltage_left_v, msg.voltage_right_v)
+        self.t_ns += self.window_ns
+        self.window += 1
+        self.stats["windows_total"] += 1
+        self._last_progress = time.monotonic()
+        st = self.plant.state
+        f.closest_x_m = max(f.closest_x_m, st.position_m[0])
+        for ev in events:
+            kind = EVENT_KINDS.get(ev.kind)
+            if kind is None:
+                continue
+            f.events += 1
+            self._event(kind, ev.detail, position=ev.position_m, velocity=ev.velocity_mps,
+                        tilt=ev.tilt_rad, normal_speed=ev.normal_speed_mps)
+            if ev.kind in TERMINAL and f.terminal_ns is None:
+                f.terminal_ns = self.t_ns
+                f.outcome = ev.kind
+        if f.terminal_ns is not None and self.t_ns >= f.terminal_ns + f.linger_ns:
+            # A perch must still hold after the linger time to count.
+            outcome = f.outcome
+            if outcome == "perched" and st.status != "perched":
+                outcome = f"fell after perching ({st.status})"
+            self._end_flight(outcome)
+        elif self.t_ns >= f.end_ns:
+            self._end_flight("timeout" if st.status != "perched" else "perched")
+        else:
+            self._send_tick()
+
+    def _end_flight(self, outcome: str) -> None:
+        f = self.flight
+        self._publish_clock()
+        self._publish_odom()
+        self._event(FlightEvent.ENDED, outcome)
+        wall = time.perf_counter() - self._rtf_wall0
+        if wall > 0:
+            self.rtf = (self.t_ns - self._rtf_sim0) * 1e-9 / wall
+        self.get_logger().info(f"flight '{f.flight_id}' ended: {outcome} "
+                               f"({(self.t_ns - f.t0_ns) * 1e-9:.3f} s sim, real-time factor {self.rtf:.2f})")
+        self.flight = None
+
+    def _check_stall(self) -> None:
+        if self.flight is not None and time.monotonic() - self._last_progress > self.p.stall_timeout_s:
+            self.get_logger().error(
+                f"lockstep stalled: no drive block for window {self.window} within "
+                f"{self.p.stall_timeout_s} s (is the mapper/controller/mocap emulator running?)")
+            self._end_flight("aborted: lockstep stalled")
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_clock(self) -> None:
+        self.pub_clock.publish(ClockMsg(clock=msg_util.ns_to_time(self.t_ns)))
+
+    def _publish_odom(self) -> None:
+        st = self.plant.state
+        od = Odometry()
+        od.header.stamp = msg_util.ns_to_time(self.t_ns)
+        od.header.frame_id = self.p.world_frame
+        od.child_frame_id = self.p.body_frame
+        msg_util.set_point(od.pose.pose.position, st.position_m)
+        msg_util.set_quat(od.pose.pose.orientation, st.quat_xyzw)
+        # REP-105: twist in the child (body) frame.
+        r = st.rotation
+        v = st.velocity_mps
+        od.twist.twist.linear.x = r[0] * v[0] + r[3] * v[1] + r[6] * v[2]
+        od.twist.twist.linear.y = r[1] * v[0] + r[4] * v[1] + r[7] * v[2]
+        od.twist.twist.linear.z = r[2] * v[0] + r[5] * v[1] + r[8] * v[2]
+        w = st.omega_body_radps
+        od.twist.twist.angular.x, od.twist.twist.angular.y, od.twist.twist.angular.z = w
+        self.pub_odom.publish(od)
+
+    def _send_tick(self) -> None:
+        f = self.flight
+        st = self.plant.state
+        self._publish_clock()
+        self._publish_odom()
+        tick = SimTick()
+        tick.header.stamp = msg_util.ns_to_time(self.t_ns)
+        tick.header.frame_id = self.p.world_frame
+        tick.window = self.window
+        tick.steps = self.p.window_steps
+        tick.dt_s = self.p.dt_s
+        tick.flight_id = f.flight_id
+        tick.flight_seed = f.seed
+        msg_util.set_point(tick.true_pose.position, st.position_m)
+        msg_util.set_quat(tick.true_pose.orientation, st.quat_xyzw)
+        tick.flying = st.status not in ("perched", "crashed", "landed", "on_floor")
+        self.pub_tick.publish(tick)
+
+    def _event(self, kind: int, reason: str, position=None, velocity=None, tilt=None,
+               normal_speed=0.0) -> None:
+        st = self.plant.state
+        ev = FlightEvent()
+        ev.header.stamp = msg_util.ns_to_time(self.t_ns)
+        ev.header.frame_id = self.p.world_frame
+        ev.kind = kind
+        ev.source = self.get_name()
+        ev.flight_id = self.flight.flight_id if self.flight else ""
+        ev.reason = reason
+        msg_util.set_point(ev.position_m, st.position_m if position is None else position)
+        vel = st.velocity_mps if velocity is None else velocity
+        ev.velocity_mps.x, ev.velocity_mps.y, ev.velocity_mps.z = (float(c) for c in vel)
+        ev.tilt_rad = float(msg_util.tilt_from_quat(st.quat_xyzw) if tilt is None else tilt)
+        ev.normal_speed_mps = float(normal_speed or 0.0)
+        ev.closest_x_m = float(self.flight.closest_x_m) if self.flight and math.isfinite(
+            self.flight.closest_x_m) else float(st.position_m[0])
+        self.pub_event.publish(ev)
+
+    def _diag_values(self) -> dict:
+        d = dict(self.stats)
+        d.update(sim_time_s=self.t_ns * 1e-9, real_time_factor_last_flight=self.rtf,
+                 flight=self.flight.flight_id if self.flight else "")
+        return d
+
+
+DESCRIPTION = "Plant simulator: true robot dynamics driven by the piezo drive signal; owns the lockstep clock."
+GROUPS = [Group("robot.", RobotParams, "true robot"), Group("wall.", WallParams, "wall"),
+          Group("floor.", FloorParams, "floor"), Group("sim.", SimParams, "simulation")]
+
+
+def main(args=None) -> int:
+    return run_node(PlantSimulatorNode, DESCRIPTION, GROUPS, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,150 @@
+"""Shared fixtures: node processes over real DDS, isolated per test, never left behind.
+
+Every test gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel or leftover
+nodes never cross-talk; node processes start through the same resolution `./bee run` uses
+and are stopped (SIGINT, then SIGKILL) when the test ends, passes or fails.
+"""
+from __future__ import annotations
+
+import atexit
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+_domain_counter = itertools.count()
+_all_procs: list[subprocess.Popen] = []
+
+
+def wait_for(cond: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.01,
+             spin: Callable[[], None] | None = None):
+    """Poll ``cond`` until truthy or the deadline passes (AssertionError naming ``what``)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if spin is not None:
+            spin()
+        v = cond()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:.1f} s waiting for {what}")
+        if spin is None:
+            time.sleep(poll_s)
+
+
+def _kill(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+
+
+@atexit.register
+def _kill_all() -> None:
+    for p in _all_procs:
+        _kill(p, grace_s=1.0)
+
+
+@pytest.fixture
+def ros_env(monkeypatch) -> dict:
+    """A unique DDS domain with localhost-only discovery for this test (also for this process)."""
+    domain = 1 + (os.getpid() * 7 + next(_domain_counter)) % 100
+    env = {"ROS_DOMAIN_ID": str(domain), "ROS_LOCALHOST_ONLY": "1",
+           "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PYTHONUNBUFFERED": "1"}
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    return env
+
+
+class NodeProcess:
+    """One node started like `./bee run <pkg> <exe> --ros-args ...`, output captured to a log file."""
+
+    def __init__(self, proc: subprocess.Popen, log_path: Path, name: str) -> None:
+        self.proc, self.log_path, self.name = proc, log_path, name
+
+    def output(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def wait_exit(self, timeout_s: float) -> int:
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"{self.name} did not exit within {timeout_s} s; output:\n"
+                                 f"{self.output()[-3000:]}") from None
+
+    def stop(self) -> int | None:
+        _kill(self.proc)
+        return self.proc.returncode
+
+
+@pytest.fixture
+def launch(ros_env, tmp_path, request):
+    """launch(pkg, exe, *args, name=None) -> NodeProcess; every process is stopped at teardown."""
+    from bee_control.launch_graph import resolve_executable
+    started: list[NodeProcess] = []
+
+    def _launch(package: str, executable: str, *args: str, name: str | None = None,
+                env: dict | None = None) -> NodeProcess:
+        exe = resolve_executable(package, executable)
+        label = name or executable
+        log_path = tmp_path / f"{label}-{len(started)}.log"
+        full_env = dict(os.environ)
+        full_env.update(ros_env)
+        full_env.update(env or {})
+        with open(log_path, "w") as log:
+            proc = subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT,
+                                    env=full_env, cwd=ROOT, start_new_session=True)
+        _all_procs.append(proc)
+        np_ = NodeProcess(proc, log_path, label)
+        started.append(np_)
+        return np_
+
+    yield _launch
+    failed = getattr(request.node, "rep_call", None) is not None and request.node.rep_call.failed
+    for np_ in reversed(started):
+        np_.stop()
+        if failed:
+            sys.stderr.write(f"\n----- output of {np_.name} -----\n{np_.output()[-4000:]}\n")
+
+
+@pytest.hookimpl(tryfirst=True, hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    rep = outcome.get_result()
+    setattr(item, "rep_" + rep.when, rep)
+
+
+@pytest.fixture
+def rclpy_node(ros_env):
+    """An rclpy node in this test process, on the test's domain, with an executor to spin."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("test_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    node.spin_once = lambda timeout_sec=0.01: ex.spin_once(timeout_sec=timeout_sec)
+    yield node
+    ex.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)

@@ -1,0 +1,62 @@
+"""./bee: start nodes and graphs without the ros2 CLI, and run the lab's flight experiments."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+FLIGHT_COMMANDS = {
+    "perch": "the perching campaign: trim, then attempt / record / learn until perched (section 5.6)",
+    "hover": "hover flights, single-loop vs cascaded baseline (figure 8)",
+    "track": "trajectory following, 1.5 s three-setpoint trajectory (figures 9-11)",
+    "trim": "closed-loop trimming flights until the adaptive estimates settle (figure 16)",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "run":
+        return cmd_run(argv[1:])
+    if argv and argv[0] in FLIGHT_COMMANDS:
+        from bee_ilc import experiments
+        return experiments.main(argv)
+    parser = argparse.ArgumentParser(prog="./bee", description=__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    p_run = sub.add_parser("run", help="like `ros2 run <pkg> <exe> [--ros-args ...]`")
+    p_run.add_argument("package")
+    p_run.add_argument("executable")
+    p_up = sub.add_parser("up", help="start a node graph (config/graphs/*.yaml); Ctrl-C stops all")
+    p_up.add_argument("graph")
+    p_up.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                      help="override a node parameter (repeatable)")
+    for name, help_text in FLIGHT_COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    args = parser.parse_args(argv)
+    if args.cmd == "up":
+        from bee_control.launch_graph import run_graph
+        graph = Path(args.graph)
+        if not graph.exists() and (ROOT / "config" / "graphs" / args.graph).exists():
+            graph = ROOT / "config" / "graphs" / args.graph
+        return run_graph(graph, ROOT, args.set)
+    return 2
+
+
+def cmd_run(argv: list[str]) -> int:
+    if len(argv) < 2 or argv[0] in ("-h", "--help"):
+        print("usage: ./bee run <package> <executable> [args ...] [--ros-args ...]")
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    from bee_control.launch_graph import GraphError, resolve_executable
+    try:
+        exe = resolve_executable(argv[0], argv[1])
+    except GraphError as exc:
+        print(f"./bee run: {exc}", file=sys.stderr)
+        return 1
+    os.execv(str(exe), [str(exe)] + argv[2:])
+    return 1  # not reached
+
+
+if __name__ == "__main__":
+    sys.exit(main())
