@@ -1,0 +1,269 @@
+"""Lifted iterative learning control of section 4.3 (eq. 51-62) with the discard rule of sec. 4.4.
+
+The plant sees U* = U_c* - U_d*, the command is U_c* = U_ff* + U_d_hat* (eq. 53), and each flight
+gives delta_j = X_dot_j* - X_dot_ref* (eq. 56) on the ILC grid.  The update (eq. 57) is
+U_d_hat_{j+1} = U_d_hat_j - S F^T kappa delta_j, S an optional zero-phase smoothing (S = I when off).
+
+F (eq. 61) is the lifted derivative of X_dot* with respect to U*, derived from the clean
+discretisation of the LTV model (eq. 60) along the reference, x_{k+1} = x_k + dt (A_k x_k + B_k u_k),
+x_0 = 0 (every flight starts at the reference's initial state), y_k = A_k x_k + B_k u_k:
+    F_(m,m) = B_m,    F_(m,n) = A_m Phi(m, n+1) B_n dt  (n < m),    Phi(m, k) = prod_{i=k}^{m-1} (I + dt A_i).
+Eq. (62) as printed writes B(t_n) on the left of a 7x7 product (read: on the right) and uses
+sum_{j=n+1}^m prod_{i=j}^m A_i dt in place of A_m Phi(m, n+1) dt.  Expanding Phi, the exact
+expression is the sum of *all* ordered sub-chains A_m A_{i1} A_{i2} ... dt^k (n < ... < i2 < i1 < m);
+the printed one keeps only the contiguous chains (no skipped samples, hence no binomial
+multiplicities, no "1" of I + dt A).  Both agree for m - n <= 2 and differ beyond: e.g. the thrust lag
+(1 - gamma dt)^k becomes (-gamma dt)^k and the tau -> theta -> X integrator ramps are lost; at the
+5 ms grid ||F_printed - F|| ~ 2.7 ||F||.  Here the exact derivative of the discretisation is used.
+F (7N x 2N, ~4.7 GB dense at N = 6500) is never formed: F u is a forward recursion and F^T v the
+adjoint (backward) recursion, both O(N); :func:`dense_f` exists as a test oracle for small N.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Union
+
+import numpy as np
+import scipy.fft
+from scipy.sparse.linalg import LinearOperator, eigsh
+
+from bee_control.schema import param
+from bee_ilc import model2d
+from bee_ilc.model2d import Model2dParams
+from bee_ilc.trajectory import ReferenceTrajectory, load_reference
+
+
+@dataclasses.dataclass(frozen=True)
+class IlcParams:
+    """ILC gains, grid and discard thresholds (config/ilc.yaml, group ``ilc``)."""
+
+    grid_dt_s: float = param(0.002, 1e-5, 0.05, "s",
+                             "ILC grid; 2 ms = the 500 Hz motion-capture rate (sec. 5.1), where measurements exist")
+    delta_scale: tuple = param((0.05, 0.5, 0.05, 0.5, 1.0, 10.0, 150.0), 1e-9, None,
+                               "m/s, m/s^2, m/s, m/s^2, rad/s, rad/s^2, m/s^3",
+                               "size of a significant error in each X_dot component; kappa_i ~ 1/scale_i^2")
+    kappa_gain: float = param(1.0, 1e-6, 1.9, "",
+                              "step as a fraction of 1/lambda_max(kappa^1/2 F S F^T kappa^1/2); < 2 for eq. 59")
+    smoothing_s: float = param(0.004, 0.0, 0.1, "s", "sigma of the zero-phase Gaussian smoothing S (0 = off)")
+    start_x_min_m: float = param(-0.01, -1.0, 1.0, "m", "discard if X at start (from hover setpoint) below (sec. 5.6)")
+    start_x_max_m: float = param(0.01, -1.0, 1.0, "m", "discard if X at start above (sec. 5.6)")
+    start_s_tau_max: float = param(2.0, 0.0, None, "rad/s", "discard if weighted |S_tau_hat| (eq. 27) at start above")
+    start_speed_max_mps: float = param(0.1, 0.0, None, "m/s", "discard if the start speed is above")
+    start_tilt_max_rad: float = param(0.2, 0.0, 3.2, "rad", "discard if |tilt| at start is above")
+    min_duration_s: float = param(0.1, 0.0, None, "s", "discard flights with less usable data than this")
+
+    def validate(self) -> None:
+        if self.start_x_min_m > self.start_x_max_m:
+            raise ValueError("parameter 'start_x_min_m' must not exceed 'start_x_max_m'")
+
+
+@dataclasses.dataclass(frozen=True)
+class StartConditions:
+    """State at the start of a perching attempt, measured by the caller (sec. 4.4)."""
+
+    x_m: float              # X relative to the hover setpoint, world frame
+    s_tau_norm: float       # weighted l2 norm of S_tau_hat (eq. 27), rad/s
+    speed_mps: float        # |velocity|
+    tilt_rad: float         # |angle of k from vertical|
+
+
+@dataclasses.dataclass(frozen=True)
+class IlcUpdate:
+    """Result of :meth:`IlcProblem.update`."""
+
+    u_d_new: np.ndarray     # (N, 2) next U_d_hat [T m/s^2, tau_bar rad/s^2]; = input when refused
+    delta_norm: float       # RMS over used samples of |delta_i / scale_i| (dimensionless); nan if refused early
+    delta_rms: np.ndarray   # (7,) RMS of each delta component over used samples (SI)
+    n_used: int             # grid samples with data
+    truncated: bool         # data ended before the reference did (partial update)
+    accepted: bool
+    reason: str
+
+
+def check_start(start: StartConditions, p: IlcParams) -> tuple[bool, str]:
+    """Discard rule of sec. 4.4 / 5.6: update only from attempts that began in a stable hover."""
+    if not all(np.isfinite([start.x_m, start.s_tau_norm, start.speed_mps, start.tilt_rad])):
+        return False, "start conditions not finite"
+    if not p.start_x_min_m <= start.x_m <= p.start_x_max_m:
+        return False, f"start X {start.x_m:+.4f} m outside [{p.start_x_min_m}, {p.start_x_max_m}] m"
+    if start.s_tau_norm > p.start_s_tau_max:
+        return False, f"start |S_tau| {start.s_tau_norm:.3g} rad/s > {p.start_s_tau_max} (attitude not settled)"
+    if start.speed_mps > p.start_speed_max_mps:
+        return False, f"start speed {start.speed_mps:.3g} m/s > {p.start_speed_max_mps} m/s"
+    if abs(start.tilt_rad) > p.start_tilt_max_rad:
+        return False, f"start tilt {abs(start.tilt_rad):.3g} rad > {p.start_tilt_max_rad} rad"
+    return True, "ok"
+
+
+class IlcProblem:
+    """The lifted LTV model along one reference on the ILC grid, and the eq. (57) update."""
+
+    def __init__(self, t_s: np.ndarray, state_ref: np.ndarray, u_ff: np.ndarray,
+                 params: IlcParams, model: Model2dParams):
+        t_s = np.asarray(t_s, dtype=float)
+        n = t_s.size
+        if t_s.ndim != 1 or n < 2:
+            raise ValueError(f"t_s must be 1-D with >= 2 samples, got shape {t_s.shape}")
+        if np.asarray(state_ref).shape != (n, 7) or np.asarray(u_ff).shape != (n, 2):
+            raise ValueError("state_ref must be (N, 7) and u_ff (N, 2) on t_s")
+        self.params, self.model = params, model
+        self.t_s, self.n = t_s, n
+        self.dt_s = float(t_s[1] - t_s[0])
+        if not np.allclose(np.diff(t_s), self.dt_s, rtol=1e-6, atol=1e-12):
+            raise ValueError("t_s must be uniformly spaced")
+        if model.gamma_per_s * self.dt_s >= 1.0:
+            raise ValueError(f"grid_dt_s = {self.dt_s} s is too coarse for gamma = {model.gamma_per_s} 1/s: "
+                             "the Euler discretisation of the thrust lag needs gamma * dt < 1")
+        self.state_ref = np.array(state_ref, dtype=float)
+        self.u_ff = np.array(u_ff, dtype=float)
+        # eq. (52): X_dot_ref* = f*(U_ff*)
+        self.xdot_ref = model2d.derivative(self.state_ref, self.u_ff, model)
+        # eq. (60): A_k, B_k along the reference
+        self.a, self.b = model2d.jacobians(self.state_ref, self.u_ff, model)
+        self._m = np.eye(7) + self.dt_s * self.a            # I + dt A_k
+        self._mt = np.ascontiguousarray(np.swapaxes(self._m, 1, 2))
+        self.weights = 1.0 / np.asarray(params.delta_scale) ** 2
+        freq = np.pi * np.arange(n) / (n * self.dt_s)      # DCT-II frequencies, rad/s
+        self._smooth = np.exp(-0.5 * (freq * params.smoothing_s) ** 2)
+        self.lambda_max = self._lambda_max()
+        # eq. (57): kappa = positive diagonal, per state component
+        self.kappa = params.kappa_gain / self.lambda_max * self.weights
+
+    @classmethod
+    def from_reference(cls, reference: Union[str, ReferenceTrajectory], params: IlcParams,
+                       model: Model2dParams | None = None) -> "IlcProblem":
+        """Resample a reference (path or object) onto the ILC grid; the model defaults to the reference's."""
+        ref = load_reference(reference) if isinstance(reference, str) else reference
+        model = model or ref.model_params()
+        t_f = float(ref.t_s[-1] - ref.t_s[0])
+        t = ref.t_s[0] + np.arange(int(np.floor(t_f / params.grid_dt_s + 1e-9)) + 1) * params.grid_dt_s
+        def interp(y: np.ndarray) -> np.ndarray:
+            return np.stack([np.interp(t, ref.t_s, c) for c in y.T], axis=1)
+        return cls(t - ref.t_s[0], interp(ref.state2d), interp(ref.u_ff), params, model)
+
+    # -- lifted operators ------------------------------------------------------------------------
+    def f_times(self, u: np.ndarray) -> np.ndarray:
+        """F u (eq. 56, 61) by forward recursion: u (N, 2) -> (N, 7)."""
+        u = self._check(u, 2, "u")
+        bu = np.einsum("kij,kj->ki", self.b, u)
+        x = np.zeros((self.n, 7))
+        xk = np.zeros(7)
+        m, dt = self._m, self.dt_s
+        for k in range(self.n - 1):
+            xk = m[k] @ xk + dt * bu[k]
+            x[k + 1] = xk
+        return np.einsum("kij,kj->ki", self.a, x) + bu
+
+    def ft_times(self, v: np.ndarray) -> np.ndarray:
+        """F^T v by the adjoint (backward) recursion, O(N): v (N, 7) -> (N, 2).
+
+        lam_k = A_k^T v_k + (I + dt A_k)^T lam_{k+1}, lam_N = 0;  (F^T v)_n = B_n^T (v_n + dt lam_{n+1}).
+        """
+        v = self._check(v, 7, "v")
+        w = np.einsum("kji,kj->ki", self.a, v)
+        nxt = np.zeros((self.n, 7))                        # nxt[n] = lam_{n+1}
+        lam = np.zeros(7)
+        mt = self._mt
+        for k in range(self.n - 1, 0, -1):
+            lam = w[k] + mt[k] @ lam
+            nxt[k - 1] = lam
+        return np.einsum("kji,kj->ki", self.b, v + self.dt_s * nxt)
+
+    def smooth(self, u: np.ndarray, power: float = 1.0) -> np.ndarray:
+        """S^power u: zero-phase Gaussian smoothing along time (DCT-II diagonal, symmetric, 0 < eig <= 1)."""
+        if self.params.smoothing_s == 0.0:
+            return np.array(u, dtype=float)
+        c = scipy.fft.dct(np.asarray(u, dtype=float), type=2, norm="ortho", axis=0)
+        return scipy.fft.idct(c * (self._smooth ** power)[:, None], type=2, norm="ortho", axis=0)
+
+    def _lambda_max(self) -> float:
+        """Largest eigenvalue of W^1/2 F S F^T W^1/2 (= of S^1/2 F^T W F S^1/2), by Lanczos."""
+        n2 = 2 * self.n
+
+        def mv(x: np.ndarray) -> np.ndarray:
+            u = self.smooth(x.reshape(self.n, 2), 0.5)
+            return self.smooth(self.ft_times(self.weights * self.f_times(u)), 0.5).ravel()
+        op = LinearOperator((n2, n2), matvec=mv, dtype=float)
+        v0 = np.cos(np.linspace(0.0, 3.0, n2)) + 1.0       # deterministic start vector
+        return float(eigsh(op, k=1, which="LA", v0=v0, tol=1e-4, return_eigenvectors=False)[0])
+
+    def resample(self, u_d: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+        """U_d_hat (N, 2) on the ILC grid, linearly interpolated to reference times ``t_s`` (n,) -> (n, 2)."""
+        u_d = self._check(u_d, 2, "u_d")
+        t_s = np.asarray(t_s, dtype=float)
+        return np.stack([np.interp(t_s, self.t_s, u_d[:, i]) for i in (0, 1)], axis=-1)
+
+    def _check(self, x: np.ndarray, cols: int, name: str) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n, cols):
+            raise ValueError(f"{name} must have shape ({self.n}, {cols}), got {x.shape}")
+        return x
+
+    # -- eq. (56)-(57) ---------------------------------------------------------------------------
+    def delta(self, measured_t_s: np.ndarray, measured_xdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """delta_j (eq. 56) on the grid, zero where there is no data; returns (delta (N, 7), used (N,) bool).
+
+        Data end at the first non-finite sample or at the last measured time; grid samples after
+        that are unavailable, which truncates the rows of F (sec. 4.3, last paragraph).
+        """
+        t = np.asarray(measured_t_s, dtype=float)
+        xd = np.asarray(measured_xdot, dtype=float)
+        if t.ndim != 1 or xd.shape != (t.size, 7):
+            raise ValueError(f"measured_t_s must be (n,) and measured_Xdot (n, 7), got {t.shape}, {xd.shape}")
+        bad = ~np.all(np.isfinite(xd), axis=1) | ~np.isfinite(t)
+        end = int(np.argmax(bad)) if bad.any() else t.size
+        t, xd = t[:end], xd[:end]
+        if t.size >= 2 and np.any(np.diff(t) <= 0.0):
+            raise ValueError("measured_t_s must be strictly increasing")
+        out = np.zeros((self.n, 7))
+        if t.size < 2:
+            return out, np.zeros(self.n, dtype=bool)
+        tol = 1e-6 * self.dt_s
+        avail = (self.t_s >= t[0] - tol) & (self.t_s <= t[-1] + tol)
+        for i in range(7):
+            out[avail, i] = np.interp(self.t_s[avail], t, xd[:, i]) - self.xdot_ref[avail, i]
+        return out, avail
+
+    def update(self, u_d_hat: np.ndarray, measured_t_s: np.ndarray, measured_x: np.ndarray,
+               measured_xdot: np.ndarray, start: StartConditions) -> IlcUpdate:
+        """One ILC iteration (eq. 57) from a flight record resampled by the caller.
+
+        ``u_d_hat`` (N, 2) is the estimate flown; ``measured_t_s`` (n,) is reference time (s);
+        ``measured_x``/``measured_xdot`` (n, 7) are the eq. 43 state and its time derivative.
+        """
+        u_d_hat = self._check(u_d_hat, 2, "u_d_hat")
+        mx = np.asarray(measured_x, dtype=float)
+        if mx.shape != (np.asarray(measured_t_s).size, 7):
+            raise ValueError(f"measured_X must have shape (n, 7), got {mx.shape}")
+        xdot = np.where(np.all(np.isfinite(mx), axis=1)[:, None], measured_xdot, np.nan)
+        nan7 = np.full(7, np.nan)
+        ok, reason = check_start(start, self.params)
+        if not ok:
+            return IlcUpdate(u_d_hat.copy(), float("nan"), nan7, 0, False, False, "discarded: " + reason)
+        d, used = self.delta(measured_t_s, xdot)
+        n_used = int(used.sum())
+        truncated = not bool(used[-1])
+        if n_used * self.dt_s < self.params.min_duration_s:
+            return IlcUpdate(u_d_hat.copy(), float("nan"), nan7, n_used, truncated, False,
+                             f"discarded: {n_used * self.dt_s:.3f} s of data < min_duration_s "
+                             f"{self.params.min_duration_s} s")
+        rms = np.sqrt(np.mean(d[used] ** 2, axis=0))
+        norm = float(np.sqrt(np.mean(np.sum(d[used] ** 2 * self.weights, axis=1))))
+        # eq. (57): U_d_hat_{j+1} = U_d_hat_j - S F^T kappa delta_j  (rows without data are zero:
+        # F truncated to the available samples)
+        u_new = u_d_hat - self.smooth(self.ft_times(self.kappa * d))
+        return IlcUpdate(u_new, norm, rms, n_used, truncated, True,
+                         "partial update (truncated F)" if truncated else "full update")
+
+
+def dense_f(problem: IlcProblem) -> np.ndarray:
+    """Dense F (7N x 2N) of eq. (61) from the block formula; a test oracle, O(N^2) memory."""
+    n, dt = problem.n, problem.dt_s
+    f = np.zeros((7 * n, 2 * n))
+    for col in range(n):
+        f[7 * col:7 * col + 7, 2 * col:2 * col + 2] = problem.b[col]       # F_(n,n) = B_n
+        phi = dt * problem.b[col]                                          # Phi(n+1, n+1) B_n dt
+        for row in range(col + 1, n):
+            f[7 * row:7 * row + 7, 2 * col:2 * col + 2] = problem.a[row] @ phi
+            phi = problem._m[row] @ phi
+    return f

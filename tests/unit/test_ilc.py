@@ -1,0 +1,175 @@
+"""Tests of the lifted ILC (eq. 56-62) and the discard rule (sec. 4.4)."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bee_control.schema import from_mapping
+from bee_ilc import ilc, model2d, trajectory as tr
+from bee_ilc.ilc import IlcParams, IlcProblem, StartConditions
+
+ROOT = Path(__file__).resolve().parents[2]
+REF = tr.load_reference(str(ROOT / "config" / "perch_reference.npz"))
+GOOD_START = StartConditions(x_m=0.002, s_tau_norm=0.3, speed_mps=0.02, tilt_rad=0.03)
+
+
+@pytest.fixture(scope="module")
+def small():
+    """N = 131 (5 ms grid) problem and its dense F."""
+    prob = IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, smoothing_s=0.0))
+    return prob, ilc.dense_f(prob)
+
+
+def test_structured_products_equal_dense_oracle(small):
+    prob, f = small
+    rng = np.random.default_rng(7)
+    v = rng.standard_normal((prob.n, 7))
+    u = rng.standard_normal((prob.n, 2))
+    dense_t = (f.T @ v.ravel()).reshape(prob.n, 2)
+    assert np.abs(prob.ft_times(v) - dense_t).max() <= 1e-9 * np.abs(dense_t).max()
+    dense = (f @ u.ravel()).reshape(prob.n, 7)
+    assert np.abs(prob.f_times(u) - dense).max() <= 1e-9 * np.abs(dense).max()
+
+
+def test_dense_f_is_lower_block_triangular_with_b_on_the_diagonal(small):
+    prob, f = small
+    for m, n in [(3, 4), (10, 60), (0, prob.n - 1)]:
+        assert np.all(f[7 * m:7 * m + 7, 2 * n:2 * n + 2] == 0.0)
+    for k in (0, 50, prob.n - 1):
+        np.testing.assert_array_equal(f[7 * k:7 * k + 7, 2 * k:2 * k + 2], prob.b[k])
+
+
+def test_dense_f_is_the_derivative_of_the_discretised_model(small):
+    """Finite differences of x_{k+1} = x_k + dt dx_k, dx_k = f(X_ref + x, U_ff + u) - f(X_ref, U_ff)."""
+    prob, f = small
+    rng = np.random.default_rng(11)
+    du = rng.standard_normal((prob.n, 2)) * [1.0, 10.0]
+
+    def lifted(eps: float) -> np.ndarray:
+        x, out = np.zeros(7), np.empty((prob.n, 7))
+        for k in range(prob.n):
+            out[k] = (model2d.derivative(prob.state_ref[k] + x, prob.u_ff[k] + eps * du[k], prob.model)
+                      - prob.xdot_ref[k])
+            x = x + prob.dt_s * out[k]
+        return out
+    fd = (lifted(1e-6) - lifted(-1e-6)) / 2e-6
+    lin = (f @ du.ravel()).reshape(prob.n, 7)
+    assert np.abs(fd - lin).max() <= 1e-6 * np.abs(lin).max()
+
+
+def test_truncated_flight_gives_partial_update_from_truncated_f(small):
+    prob, f = small
+    rng = np.random.default_rng(5)
+    n_cut = 70
+    xdot = prob.xdot_ref + rng.standard_normal((prob.n, 7)) * prob.params.delta_scale
+    u0 = rng.standard_normal((prob.n, 2))
+    upd = prob.update(u0, prob.t_s[:n_cut], prob.state_ref[:n_cut], xdot[:n_cut], GOOD_START)
+    assert upd.accepted and upd.truncated and upd.n_used == n_cut
+    delta = (xdot - prob.xdot_ref)[:n_cut]
+    f_trunc = f[:7 * n_cut]                                   # rows of the available samples
+    expected = u0.ravel() - f_trunc.T @ (np.tile(prob.kappa, n_cut) * delta.ravel())
+    np.testing.assert_allclose(upd.u_d_new.ravel(), expected, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(upd.u_d_new[n_cut:], u0[n_cut:])   # no information -> no change
+
+
+def test_tracking_loss_truncates_at_first_non_finite_sample(small):
+    prob, _ = small
+    x = prob.state_ref.copy()
+    x[90:] = np.nan
+    upd = prob.update(np.zeros((prob.n, 2)), prob.t_s, x, prob.xdot_ref + 0.01, GOOD_START)
+    assert upd.accepted and upd.truncated and upd.n_used == 90
+
+
+@pytest.mark.parametrize("start, word", [
+    (StartConditions(0.015, 0.3, 0.0, 0.0), "start X"),
+    (StartConditions(-0.011, 0.3, 0.0, 0.0), "start X"),
+    (StartConditions(0.0, 5.0, 0.0, 0.0), "S_tau"),
+    (StartConditions(0.0, 0.3, 0.5, 0.0), "speed"),
+    (StartConditions(0.0, 0.3, 0.0, -0.5), "tilt"),
+    (StartConditions(0.0, float("nan"), 0.0, 0.0), "finite"),
+])
+def test_discard_rule_refuses_unstable_starts(small, start, word):
+    prob, _ = small
+    u0 = np.ones((prob.n, 2))
+    upd = prob.update(u0, prob.t_s, prob.state_ref, prob.xdot_ref + 1.0, start)
+    assert not upd.accepted and word in upd.reason and upd.reason.startswith("discarded")
+    np.testing.assert_array_equal(upd.u_d_new, u0)
+
+
+def test_too_short_flight_is_refused(small):
+    prob, _ = small
+    upd = prob.update(np.zeros((prob.n, 2)), prob.t_s[:10], prob.state_ref[:10], prob.xdot_ref[:10] + 1.0,
+                      GOOD_START)
+    assert not upd.accepted and "min_duration_s" in upd.reason
+
+
+def test_smoothing_is_symmetric_and_contractive():
+    prob = IlcProblem.from_reference(REF, IlcParams(smoothing_s=0.004))
+    rng = np.random.default_rng(2)
+    x, y = rng.standard_normal((2, prob.n, 2))
+    assert np.sum(prob.smooth(x) * y) == pytest.approx(np.sum(x * prob.smooth(y)), rel=1e-12)
+    assert np.linalg.norm(prob.smooth(x)) < np.linalg.norm(x)
+    np.testing.assert_allclose(prob.smooth(prob.smooth(x, 0.5), 0.5), prob.smooth(x), atol=1e-12)
+
+
+def test_eq58_on_the_linear_lifted_model_decreases_weighted_error_every_iteration():
+    prob = IlcProblem.from_reference(REF, IlcParams())
+    rng = np.random.default_rng(4)
+    u_true = np.cumsum(rng.standard_normal((prob.n, 2)), axis=0) * [0.05, 1.0]   # unknown U_d
+    u_hat = np.zeros((prob.n, 2))
+    norms = []
+    for _ in range(6):
+        xdot = prob.xdot_ref + prob.f_times(u_hat - u_true)                    # eq. 56, exactly linear
+        upd = prob.update(u_hat, prob.t_s, prob.state_ref, xdot, GOOD_START)
+        norms.append(upd.delta_norm)
+        u_hat = upd.u_d_new
+    assert np.all(np.diff(norms) < 0.0)
+
+
+def _fly_mismatched(prob: IlcProblem, u_d: np.ndarray):
+    """Open-loop flight of U_ff + U_d_hat on a plant unlike the model (gain, delay, xi, gamma, bias)."""
+    true = model2d.Model2dParams(xi_per_s=2.6, gamma_per_s=120.0)
+    delay_s, gain_t, gain_tau, bias = 0.003, 0.95, 0.9, 3.0
+
+    def u_plant(t: float) -> np.ndarray:
+        tc = max(t - delay_s, 0.0)
+        cmd = [np.interp(tc, REF.t_s, REF.u_ff[:, i]) + np.interp(tc, prob.t_s, u_d[:, i]) for i in (0, 1)]
+        return np.array([gain_t * cmd[0], gain_tau * cmd[1] + bias])
+    t = np.arange(0.0, REF.t_s[-1] + 1e-9, 0.0005)
+    xs = model2d.simulate_rk4(REF.state2d[0], t, u_plant, true)[::4]
+    ts = t[::4]                                              # the 500 Hz record
+    xdot = model2d.derivative(xs, np.array([u_plant(tk) for tk in ts]), true)
+    return ts, xs, xdot
+
+
+def test_ilc_converges_on_a_mismatched_plant():
+    prob = IlcProblem.from_reference(REF, IlcParams())
+    u_d = np.zeros((prob.n, 2))
+    norms, x_err = [], []
+    for _ in range(9):
+        ts, xs, xdot = _fly_mismatched(prob, u_d)
+        upd = prob.update(u_d, ts, xs, xdot, GOOD_START)
+        assert upd.accepted and not upd.truncated
+        norms.append(upd.delta_norm)
+        x_err.append(abs(xs[-1, 0] - REF.state2d[-1, 0]))
+        u_d = upd.u_d_new
+    norms = np.array(norms)
+    assert np.all(np.diff(norms) < 0.0)                      # eq. 59, every iteration
+    assert norms[-1] < 0.35 * norms[0]
+    assert np.all(norms[1:] / norms[:-1] < 0.95)
+    assert x_err[-1] < 0.3 * x_err[0]                        # terminal X approaches the reference
+
+
+def test_grid_too_coarse_for_thrust_lag_is_rejected():
+    with pytest.raises(ValueError, match="grid_dt_s"):
+        IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.01))
+    with pytest.raises(ValueError, match="start_x_min_m"):
+        from_mapping(IlcParams, {"start_x_min_m": 0.02, "start_x_max_m": 0.01})
+
+
+def test_shapes_are_checked(small):
+    prob, _ = small
+    with pytest.raises(ValueError, match="u_d_hat"):
+        prob.update(np.zeros((3, 2)), prob.t_s, prob.state_ref, prob.xdot_ref, GOOD_START)
+    with pytest.raises(ValueError, match="v"):
+        prob.ft_times(np.zeros((prob.n, 6)))
