@@ -1,0 +1,253 @@
+"""A flight record (bag directory) -> the arrays the ILC and the reports need.
+
+* :func:`read_flight` reads mocap poses, controller states, truth and flight events of one bag
+  (deserialised with rclpy's serialiser; no node needed).
+* :func:`measured_2d` turns the *motion-capture* poses (what the lab has; truth is never used for
+  learning) into the 2D state of eq. 43 and its time derivative on the ILC grid, in reference
+  time: uniform resampling, then Savitzky-Golay smoothing/differentiation (section 4.3: "states and
+  their derivatives, smoothed from the record").
+* :func:`start_conditions` gives the section 4.4 start state for the discard rule.
+
+Tilt convention: theta about -J (docs/conventions.md), theta = atan2(-k_x, k_z) with k the body
+thrust axis in the world frame.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from bee_ilc.bag_read import BagError, open_bag
+
+G_MPS2 = 9.81
+TERMINAL_KINDS = ("contact", "bounced", "crashed", "landed", "perched")
+
+
+@dataclasses.dataclass(frozen=True)
+class Event:
+    kind: str
+    t_s: float
+    reason: str
+    position_m: tuple
+    tilt_rad: float
+    normal_speed_mps: float
+    closest_x_m: float
+    source: str
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightRecord:
+    path: str
+    flight_id: str
+    events: tuple                # Event, in time order
+    mocap_t_s: np.ndarray        # (n,) capture stamps
+    mocap_pos: np.ndarray        # (n, 3)
+    mocap_quat: np.ndarray       # (n, 4) xyzw
+    state_t_s: np.ndarray        # (m,) controller state stamps
+    state_mode: np.ndarray       # (m,) int
+    state_traj_time_s: np.ndarray  # (m,) NaN when no reference
+    state_s_tau: np.ndarray      # (m, 3)
+    state_ref_pos: np.ndarray    # (m, 3)
+    state_est: dict              # name -> (m,) arrays: tau_o_x/y/z, eps_i, eps_j, t_o, pos x/y/z
+    truth_t_s: np.ndarray        # (k,)
+    truth_pos: np.ndarray        # (k, 3)
+    truth_quat: np.ndarray       # (k, 4)
+
+    def first(self, *kinds: str) -> Event | None:
+        for ev in self.events:
+            if ev.kind in kinds:
+                return ev
+        return None
+
+    @property
+    def outcome(self) -> str:
+        ended = self.first("ended")
+        return ended.reason if ended else "unknown (no ENDED event: crashed recorder?)"
+
+
+_KIND_NAMES = {1: "armed", 2: "hover_ready", 3: "perch_start", 4: "contact", 5: "perched",
+               6: "crashed", 7: "aborted", 8: "ended", 9: "bounced", 10: "landed", 11: "detached",
+               12: "trajectory_done"}
+
+
+def _stamp(h) -> float:
+    return h.stamp.sec + h.stamp.nanosec * 1e-9
+
+
+def read_flight(bag_dir: str | Path) -> FlightRecord:
+    """Read one flight record; BagError (a ValueError) when the bag is missing/truncated/wrong."""
+    from rclpy.serialization import deserialize_message
+    from bee_msgs.msg import ControllerState, FlightEvent
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    bag = open_bag(bag_dir)
+    topics = bag.topics()
+    for needed in ("/bee/mocap/pose", "/bee/control/state", "/bee/flight/event"):
+        if needed not in topics:
+            raise BagError(f"{bag_dir}: record has no topic {needed} (topics: {sorted(topics)})")
+    mt, mp, mq, st, smode, stt, sst, sref, truth_t, truth_p, truth_q, events = ([] for _ in range(12))
+    est = {k: [] for k in ("tau_o_x", "tau_o_y", "tau_o_z", "eps_i", "eps_j", "t_o", "x", "y", "z")}
+    flight_id = ""
+    for m in bag.messages(["/bee/mocap/pose", "/bee/control/state", "/bee/flight/event", "/bee/truth/odom"]):
+        if m.topic == "/bee/mocap/pose":
+            p = deserialize_message(m.data, PoseStamped)
+            mt.append(_stamp(p.header))
+            mp.append((p.pose.position.x, p.pose.position.y, p.pose.position.z))
+            o = p.pose.orientation
+            mq.append((o.x, o.y, o.z, o.w))
+        elif m.topic == "/bee/control/state":
+            s = deserialize_message(m.data, ControllerState)
+            st.append(_stamp(s.header))
+            smode.append(s.mode)
+            stt.append(s.traj_time_s)
+            sst.append((s.s_tau.x, s.s_tau.y, s.s_tau.z))
+            sref.append((s.ref_position_m.x, s.ref_position_m.y, s.ref_position_m.z))
+            for k, v in (("tau_o_x", s.tau_o_nm.x), ("tau_o_y", s.tau_o_nm.y), ("tau_o_z", s.tau_o_nm.z),
+                         ("eps_i", s.eps_i), ("eps_j", s.eps_j), ("t_o", s.t_o_mps2),
+                         ("x", s.position_m.x), ("y", s.position_m.y), ("z", s.position_m.z)):
+                est[k].append(v)
+        elif m.topic == "/bee/flight/event":
+            e = deserialize_message(m.data, FlightEvent)
+            flight_id = flight_id or e.flight_id
+            events.append(Event(_KIND_NAMES.get(e.kind, str(e.kind)), _stamp(e.header), e.reason,
+                                (e.position_m.x, e.position_m.y, e.position_m.z), e.tilt_rad,
+                                e.normal_speed_mps, e.closest_x_m, e.source))
+        else:
+            o = deserialize_message(m.data, Odometry)
+            truth_t.append(_stamp(o.header))
+            pp = o.pose.pose
+            truth_p.append((pp.position.x, pp.position.y, pp.position.z))
+            truth_q.append((pp.orientation.x, pp.orientation.y, pp.orientation.z, pp.orientation.w))
+    events.sort(key=lambda e: e.t_s)
+    arr = lambda x, w=None: np.asarray(x, dtype=float).reshape((-1,) if w is None else (-1, w))  # noqa: E731
+    order = np.argsort(arr(mt), kind="stable")
+    return FlightRecord(
+        path=str(bag_dir), flight_id=flight_id, events=tuple(events),
+        mocap_t_s=arr(mt)[order], mocap_pos=arr(mp, 3)[order], mocap_quat=arr(mq, 4)[order],
+        state_t_s=arr(st), state_mode=np.asarray(smode, dtype=int), state_traj_time_s=arr(stt),
+        state_s_tau=arr(sst, 3), state_ref_pos=arr(sref, 3),
+        state_est={k: arr(v) for k, v in est.items()},
+        truth_t_s=arr(truth_t), truth_pos=arr(truth_p, 3), truth_quat=arr(truth_q, 4))
+
+
+def tilt_theta(quat_xyzw: np.ndarray) -> np.ndarray:
+    """theta about -J (eq. 43 convention) of each quaternion; (n,4) -> (n,)."""
+    q = np.asarray(quat_xyzw, dtype=float)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    kx = 2.0 * (x * z + w * y)
+    kz = 1.0 - 2.0 * (x * x + y * y)
+    return np.arctan2(-kx, kz)
+
+
+PERCH_MODE = 4
+
+
+def perch_time_map(rec: FlightRecord) -> tuple[float, float] | None:
+    """(sim time of the perch start, reference time there) from the controller states, or None."""
+    sel = (rec.state_mode == PERCH_MODE) & np.isfinite(rec.state_traj_time_s)
+    if not sel.any():
+        return None
+    offset = float(np.median(rec.state_t_s[sel] - rec.state_traj_time_s[sel]))
+    t_start = float(rec.state_t_s[sel][0])
+    return t_start, t_start - offset
+
+
+def usable_end_s(rec: FlightRecord) -> float:
+    """Sim time where the flight stops being free flight along the reference (sec. 4.3 truncation)."""
+    ends = [e.t_s for e in rec.events if e.kind in TERMINAL_KINDS + ("aborted", "trajectory_done", "ended")]
+    sel = rec.state_mode == PERCH_MODE
+    if sel.any():
+        ends.append(float(rec.state_t_s[sel][-1]))
+    if rec.mocap_t_s.size:
+        ends.append(float(rec.mocap_t_s[-1]))
+    return min(ends) if ends else math.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class Measured2D:
+    t_ref_s: np.ndarray   # (n,) reference time
+    x: np.ndarray         # (n, 7) [X, X_dot, Z, Z_dot, theta, theta_dot, Gamma], reference-relative X, Z
+    xdot: np.ndarray      # (n, 7)
+    origin_m: tuple       # world position of the reference's X = Z = 0
+
+
+def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
+                window_s: float = 0.03, polyorder: int = 3) -> Measured2D | None:
+    """The eq. 43 state and its derivative from the mocap record, on a ``grid_dt_s`` grid.
+
+    ``reference_state2d_at(t_ref)`` gives the reference's (X, Z) relative position, used with the
+    controller's recorded reference position to recover where the reference was placed.
+    Returns None when the record has no perching segment.
+    """
+    tm = perch_time_map(rec)
+    if tm is None or rec.mocap_t_s.size < 8:
+        return None
+    t_start, tau_start = tm
+    t_end = usable_end_s(rec)
+    # where the reference was placed: world ref position minus the reference's relative position
+    sel = np.flatnonzero((rec.state_mode == PERCH_MODE) & np.isfinite(rec.state_traj_time_s))
+    k = sel[0]
+    rel_x, rel_z = reference_state2d_at(float(rec.state_traj_time_s[k]))
+    origin = (float(rec.state_ref_pos[k, 0] - rel_x), float(rec.state_ref_pos[k, 1]),
+              float(rec.state_ref_pos[k, 2] - rel_z))
+    # uniform grid over [t_start, t_end] (+ a margin before the start for the filter)
+    margin = window_s
+    t0 = t_start - margin
+    n = int(math.floor((t_end - t0) / grid_dt_s)) + 1
+    if n < 8:
+        return None
+    t = t0 + np.arange(n) * grid_dt_s
+    inside = (rec.mocap_t_s >= t0 - 0.05) & (rec.mocap_t_s <= t_end + 1e-9)
+    mt = rec.mocap_t_s[inside]
+    if mt.size < 8:
+        return None
+    pos = rec.mocap_pos[inside]
+    theta = np.unwrap(tilt_theta(rec.mocap_quat[inside]))
+    x = np.interp(t, mt, pos[:, 0]) - origin[0]
+    z = np.interp(t, mt, pos[:, 2]) - origin[2]
+    y = np.interp(t, mt, pos[:, 1])
+    th = np.interp(t, mt, theta)
+    win = max(polyorder + 2, int(round(window_s / grid_dt_s)) | 1)
+    if win > n:
+        win = n if n % 2 == 1 else n - 1
+    if win <= polyorder:
+        return None
+    d = lambda s, k: savgol_filter(s, win, polyorder, deriv=k, delta=grid_dt_s, mode="interp")  # noqa: E731
+    xs, xd, xdd = d(x, 0), d(x, 1), d(x, 2)
+    zs, zd, zdd = d(z, 0), d(z, 1), d(z, 2)
+    ydd = d(y, 2)
+    ths, thd, thdd = d(th, 0), d(th, 1), d(th, 2)
+    gamma = np.sqrt(xdd ** 2 + ydd ** 2 + (zdd + G_MPS2) ** 2)   # Gamma = |r_ddot - g| (eq. 11 text)
+    gamma_s = savgol_filter(gamma, win, polyorder, deriv=0, mode="interp")
+    gamma_d = savgol_filter(gamma, win, polyorder, deriv=1, delta=grid_dt_s, mode="interp")
+    keep = t >= t_start - 1e-9
+    state = np.stack([xs, xd, zs, zd, ths, thd, gamma_s], axis=1)[keep]
+    deriv = np.stack([xd, xdd, zd, zdd, thd, thdd, gamma_d], axis=1)[keep]
+    t_ref = tau_start + (t[keep] - t_start)
+    return Measured2D(t_ref, state, deriv, origin)
+
+
+def start_conditions(rec: FlightRecord, setpoint_x_m: float, inertia_weight=(1.0, 1.0, 0.3)):
+    """Section 4.4 start state: X relative to the hover setpoint, weighted |S_tau_hat|, speed, tilt."""
+    from bee_ilc.ilc import StartConditions
+    tm = perch_time_map(rec)
+    if tm is None:
+        return StartConditions(math.nan, math.nan, math.nan, math.nan)
+    t_start = tm[0]
+    i = int(np.searchsorted(rec.state_t_s, t_start))
+    i = min(i, rec.state_t_s.size - 1)
+    s = rec.state_s_tau[i]
+    w = np.asarray(inertia_weight)
+    s_norm = float(np.sqrt(np.sum(w * s * s)))
+    j = int(np.searchsorted(rec.mocap_t_s, t_start))
+    j0, j1 = max(0, j - 5), min(rec.mocap_t_s.size, j + 1)
+    if j1 - j0 < 2:
+        return StartConditions(math.nan, s_norm, math.nan, math.nan)
+    p = rec.mocap_pos[j0:j1]
+    tt = rec.mocap_t_s[j0:j1]
+    v = (p[-1] - p[0]) / max(1e-9, tt[-1] - tt[0])
+    tilt = float(abs(tilt_theta(rec.mocap_quat[j1 - 1:j1])[0]))
+    return StartConditions(float(p[-1, 0] - setpoint_x_m), s_norm, float(np.linalg.norm(v)), tilt)

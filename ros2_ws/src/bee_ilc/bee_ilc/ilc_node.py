@@ -1,0 +1,168 @@
+"""ILC server node: ``/bee/ilc/compute_feedforward`` turns a flight record into the next U_d estimate.
+
+For each call: the record path must lie under ``server.flights_root`` (no ``..``, no symlink out);
+the bag is read (a missing, truncated or wrong-topic record is refused, state unchanged); the mocap
+trajectory is turned into the eq. 43 state and its derivative (``bee_ilc.flight_data``); the
+section 4.4 discard rule and the eq. 57 update run in the ``bee_ilc.ilc`` core; the result is
+committed atomically with its provenance to the campaign's ILC state (``bee_ilc.ilc_state``) and
+the estimate in force is published latched on ``/bee/ilc/feedforward``. A restarted server resumes
+from the stored state; it never resets silently.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from rclpy.node import Node
+
+from bee_control.node_support import (Diagnostics, Group, ParameterError, declare_group,
+                                      reject_unknown_parameters, run_node)
+from bee_control.qos import LATCHED_QOS
+from bee_control.schema import param
+from bee_msgs.msg import Feedforward
+from bee_msgs.srv import ComputeFeedforward
+
+from bee_ilc import flight_data
+from bee_ilc.bag_read import BagError
+from bee_ilc.ilc import IlcParams, IlcProblem
+from bee_ilc.ilc_state import IlcStateError, IlcStore, sha256_file
+from bee_ilc.trajectory import load_reference
+
+
+@dataclasses.dataclass(frozen=True)
+class ServerParams:
+    flights_root: str = param("runs/flights", doc="records are only read from below this directory")
+    state_dir: str = param("runs/ilc_state", doc="campaign ILC state directory (U_d estimates + provenance)")
+    reference_path: str = param("config/perch_reference.npz", doc="the perching reference the estimates belong to")
+    campaign: str = param("default", doc="campaign name, carried in the Feedforward message")
+    hover_setpoint_x_m: float = param(0.0, -1.0, 1.0, "m", "hover setpoint X, for the start-condition rule (sec. 5.6)")
+    smoothing_window_s: float = param(0.03, 0.004, 0.5, "s", "Savitzky-Golay window for derivatives of the record")
+
+
+def resolve_record(root: Path, record_path: str) -> Path:
+    """The record directory if it is inside ``root`` (after resolving symlinks), else ValueError."""
+    if not record_path:
+        raise ValueError("empty record path")
+    raw = Path(record_path)
+    if ".." in raw.parts:
+        raise ValueError(f"record path {record_path!r} contains '..'")
+    candidate = raw if raw.is_absolute() else root / raw
+    real_root = root.resolve()
+    real = candidate.resolve()
+    if real != real_root and real_root not in real.parents:
+        raise ValueError(f"record path {record_path!r} is outside the flights root {root}")
+    if not real.is_dir():
+        raise ValueError(f"record {record_path!r} does not exist or is not a bag directory")
+    return real
+
+
+class IlcServerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("ilc_server")
+        self.p = declare_group(self, "server.", ServerParams)
+        self.ilc_params = declare_group(self, "ilc.", IlcParams)
+        reject_unknown_parameters(self)
+        ref_path = self.p.reference_path
+        if not os.path.isfile(ref_path):
+            raise ParameterError(f"{self.get_name()}: parameter 'server.reference_path' = {ref_path!r}: no such file")
+        self.reference = load_reference(ref_path)
+        self.ref_sha = sha256_file(ref_path)
+        self.problem = IlcProblem.from_reference(self.reference, self.ilc_params)
+        try:
+            self.store = IlcStore(self.p.state_dir, self.ref_sha, ref_path)
+        except IlcStateError as exc:
+            raise ParameterError(f"{self.get_name()}: ILC state in 'server.state_dir' = "
+                                 f"{self.p.state_dir!r} refused: {exc}") from None
+        snap = self.store.latest()
+        self.iteration = snap.iteration
+        self.u_d = snap.u_d if snap.u_d is not None else np.zeros((self.problem.n, 2))
+        self.last_norm = snap.provenance.delta_norm if snap.provenance else math.nan
+        self.stats = {"calls": 0, "accepted": 0, "refused": 0}
+        self.pub = self.create_publisher(Feedforward, "/bee/ilc/feedforward", LATCHED_QOS)
+        self.create_service(ComputeFeedforward, "/bee/ilc/compute_feedforward", self.on_compute)
+        self.diag = Diagnostics(self, "ilc_server", lambda: dict(self.stats, iteration=self.iteration))
+        self.publish_feedforward()
+        self.get_logger().info(f"ILC server: campaign '{self.p.campaign}', iteration {self.iteration}, "
+                               f"grid {self.problem.n} x {self.problem.dt_s * 1e3:.1f} ms")
+
+    def _ref_xz(self, t_ref: float) -> tuple[float, float]:
+        r = self.reference
+        return (float(np.interp(t_ref, r.t_s, r.state2d[:, 0])), float(np.interp(t_ref, r.t_s, r.state2d[:, 2])))
+
+    def publish_feedforward(self) -> None:
+        msg = Feedforward()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.campaign = self.p.campaign
+        msg.iteration = int(self.iteration)
+        msg.reference_sha256 = self.ref_sha
+        msg.t0_s = float(self.problem.t_s[0])
+        msg.dt_s = float(self.problem.dt_s)
+        msg.thrust_mps2 = self.u_d[:, 0].tolist()
+        msg.tau_bar_radps2 = self.u_d[:, 1].tolist()
+        self.pub.publish(msg)
+
+    def on_compute(self, req: ComputeFeedforward.Request, resp: ComputeFeedforward.Response):
+        self.stats["calls"] += 1
+        resp.iteration = int(self.iteration)
+        resp.delta_norm = math.nan
+        resp.delta_norm_previous = float(self.last_norm)
+        try:
+            path = resolve_record(Path(self.p.flights_root), req.record_path)
+            rec = flight_data.read_flight(path)
+        except (ValueError, OSError) as exc:  # BagError is a ValueError
+            return self._refuse(resp, f"record refused: {exc}")
+        meas = flight_data.measured_2d(rec, self._ref_xz, self.problem.dt_s, self.p.smoothing_window_s)
+        if meas is None:
+            return self._refuse(resp, "record has no perching segment (no PERCH mode in the controller states)")
+        start = flight_data.start_conditions(rec, self.p.hover_setpoint_x_m)
+        try:
+            upd = self.problem.update(self.u_d, meas.t_ref_s, meas.x, meas.xdot, start)
+        except ValueError as exc:
+            return self._refuse(resp, f"ILC update failed: {exc}")
+        resp.delta_norm = float(upd.delta_norm)
+        resp.samples_used = int(upd.n_used)
+        resp.truncated = bool(upd.truncated)
+        try:
+            self.store.commit(upd.u_d_new if upd.accepted else None, accepted=upd.accepted,
+                              reason=upd.reason, record_path=str(path), delta_norm=upd.delta_norm,
+                              n_used=upd.n_used, truncated=upd.truncated, time_s=time.time(),
+                              reference_path=self.p.reference_path, flown_iteration=self.iteration)
+        except (IlcStateError, ValueError, OSError) as exc:
+            return self._refuse(resp, f"ILC state not updated: {exc}")
+        if upd.accepted:
+            self.u_d = upd.u_d_new
+            self.iteration = self.store.latest().iteration
+            self.last_norm = upd.delta_norm
+            self.stats["accepted"] += 1
+            self.publish_feedforward()
+        else:
+            self.stats["refused"] += 1
+        resp.accepted = bool(upd.accepted)
+        resp.reason = upd.reason
+        resp.iteration = int(self.iteration)
+        self.get_logger().info(f"{path.name}: {upd.reason}; |delta| {upd.delta_norm:.4g}, "
+                               f"iteration {self.iteration}")
+        return resp
+
+    def _refuse(self, resp, reason: str):
+        self.stats["refused"] += 1
+        resp.accepted = False
+        resp.reason = reason
+        self.get_logger().warning(reason)
+        return resp
+
+
+DESCRIPTION = "ILC server: flight record -> next feedforward (section 4.3), latched on /bee/ilc/feedforward."
+GROUPS = [Group("server.", ServerParams, "server"), Group("ilc.", IlcParams, "ILC core")]
+
+
+def main(args=None) -> int:
+    return run_node(IlcServerNode, DESCRIPTION, GROUPS, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
