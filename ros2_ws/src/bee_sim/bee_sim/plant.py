@@ -1,0 +1,713 @@
+"""True plant of the robotic insect: rigid body on SO(3) driven by the piezo drive voltages.
+
+Plain Python core (no rclpy), deliberately richer than the controller's model (eq. 1-4, 19-20
+with known thrust and torque):
+
+* input = two actuator voltages per 10 kHz sample, through the resonant actuators and
+  instantaneous quasi-steady wing forces of :mod:`bee_sim.actuation` (120 Hz force ripple,
+  actuation lag, rail saturation; torque offsets, thrust offset and thrust misalignment emerge
+  from the true calibration's deviations from the nominal one);
+* wing drag at r_w = h_w above the CoM, F = -b_w (v + w x r_w), tau = r_w x F, extra rotational
+  damping, an optional tether spring, and seeded Ornstein-Uhlenbeck torque noise (mostly yaw);
+* wall and floor contacts of :mod:`bee_sim.contact`.
+
+Integration per sample dt: the wing wrench is the trapezoid average over the sample; position and
+velocity by the constant-acceleration update (exact for that wrench; drag and tether are taken at
+the step start, first order in them); body rates by the explicit midpoint rule on eq. (1); the
+rotation by the exact exponential R <- R exp([w_mid dt]x) (Rodrigues), re-orthonormalised every
+256 steps.  All per-sample work is plain float arithmetic (~4 us per step, bench/bench_plant.py).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from bee_control.schema import field_info, from_mapping, param, to_mapping
+from bee_sim.actuation import (Actuation, ActuatorCalibration, drive_for_wrench, drive_voltages,
+                               stroke_averaged_body_wrench)
+from bee_sim.contact import ContactEvent, ContactModel, FloorParams, WallParams, rotation_about
+
+_CAL = {f.name: f for f in dataclasses.fields(ActuatorCalibration)}
+
+
+def _nominal(name: str):
+    """A RobotParams field mirroring ActuatorCalibration.<name> (the nominal calibration)."""
+    f = _CAL[name]
+    md = field_info(f)
+    return param(f.default, md["lo"], md["hi"], md["unit"], "nominal calibration: " + md["doc"])
+
+
+_PADS = (1.5e-3, 1.5e-3, -7.0e-3, 1.5e-3, -1.5e-3, -7.0e-3, -1.5e-3, 1.5e-3, -7.0e-3, -1.5e-3, -1.5e-3, -7.0e-3)
+_BODY = (0.0, 0.0, 6.0e-3,                     # top of the body
+         2.5e-3, 0.0, 0.0, -2.5e-3, 0.0, 0.0,   # front and back of the body at the CoM
+         0.0, 14.0e-3, 10.0e-3, 0.0, -14.0e-3, 10.0e-3,        # wing tips at mid-stroke
+         11.0e-3, 7.0e-3, 10.0e-3, 11.0e-3, -7.0e-3, 10.0e-3)  # wing tips at full forward stroke
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """The TRUE robot: physical values, nominal actuator calibration, and the true unknowns.
+
+    True calibration = nominal + the ``*_error*`` fields (see :meth:`true_calibration`).
+    Status P/C/E as in shared/robot-parameters.md.
+    """
+
+    mass_kg: float = param(1.0e-4, 1e-6, 1e-2, "kg", "mass with the 4 steel shims (P: 100 mg, sec. 5.5)")
+    inertia_kgm2: tuple = param((2.0e-9, 1.9e-9, 0.5e-9), 1e-13, 1e-6, "kg m^2",
+                                "principal inertia (J_ii, J_jj, J_kk) (E: 80 mg C-values + shims; 0.1 uNm -> 50 rad/s^2, sec. 6.1)")
+    gravity_mps2: float = param(9.81, 0.0, 20.0, "m/s^2", "gravity")
+    drag_coeff_nspm: float = param(2.0e-4, 0.0, 1.0, "N s/m", "stroke-averaged wing drag b_w at r_w = h_w (C: dd292 / Fuller)")
+    rot_damping_nms: tuple = param((0.0, 0.0, 1.6e-8), 0.0, 1e-5, "N m s",
+                                   "extra rotational damping (i, j, k) beyond r_w x F (E: yaw ~ b_w r_cp^2)")
+    tether_stiffness_npm: float = param(0.0, 0.0, 10.0, "N/m", "wire tether spring to tether_anchor_m, 0 = off (E)")
+    tether_anchor_m: tuple = param((0.0, 0.0, 0.08), -10.0, 10.0, "m", "tether rest point (world)")
+    torque_noise_nm: tuple = param((2.0e-8, 2.0e-8, 5.0e-8), 0.0, 1e-5, "N m",
+                                   "std of OU torque noise (i, j, k): unsteady aerodynamics, unreliable yaw (E)")
+    torque_noise_tau_s: float = param(0.02, 1e-4, 10.0, "s", "correlation time of the torque noise (E)")
+    pad_positions_m: tuple = param(_PADS, -0.05, 0.05, "m", "4 landing-gear pads (x, y, z) body frame (E: sec. 5.5, 13 mm body)")
+    body_points_m: tuple = param(_BODY, -0.05, 0.05, "m", "body and wing contact points (x, y, z) body frame (E)")
+    # nominal calibration (the same names as ActuatorCalibration; the mapper's values)
+    v_mid_v: float = _nominal("v_mid_v")
+    v_rail_v: float = _nominal("v_rail_v")
+    carrier_hz: float = _nominal("carrier_hz")
+    gain_rad_per_v: tuple = _nominal("gain_rad_per_v")
+    resonance_hz: tuple = _nominal("resonance_hz")
+    damping_ratio: tuple = _nominal("damping_ratio")
+    lag_s: tuple = _nominal("lag_s")
+    stroke_offset_rad: tuple = _nominal("stroke_offset_rad")
+    drag_asymmetry: tuple = _nominal("drag_asymmetry")
+    lift_coeff_ns2: float = _nominal("lift_coeff_ns2")
+    drag_coeff_ns2: float = _nominal("drag_coeff_ns2")
+    r_cp_m: float = _nominal("r_cp_m")
+    h_w_m: float = _nominal("h_w_m")
+    thrust_misalignment_rad: tuple = _nominal("thrust_misalignment_rad")
+    # true deviations from the nominal calibration (the unknowns the controller must adapt to)
+    gain_error_frac: tuple = param((0.07, -0.02), -0.5, 0.5, "", "true gain = nominal (1 + e) per wing (E: -> roll offset)")
+    resonance_error_hz: tuple = param((-1.0, 1.5), -50.0, 50.0, "Hz", "true resonance = nominal + e per wing (E)")
+    lag_error_s: tuple = param((1.5e-4, 1.5e-4), 0.0, 0.01, "s", "true piezo lag = nominal + e per wing (E)")
+    stroke_offset_error_rad: tuple = param((0.0, -0.01), -0.5, 0.5, "rad", "true mean-stroke offset = nominal + e (E: -> pitch offset)")
+    drag_asymmetry_error: tuple = param((0.02, -0.01), -0.5, 0.5, "", "true drag asymmetry = nominal + e (E: -> yaw offset)")
+    lift_coeff_error_frac: float = param(-0.05, -0.5, 0.5, "", "true k_L = nominal (1 + e) (E: -> thrust offset)")
+    thrust_misalignment_error_rad: tuple = param((0.04, -0.03), -0.5, 0.5, "rad",
+                                                 "true (eps_i, eps_j) of eq. 19 = nominal + e (P: ~0.1-0.2 rad, sec. 3.3, 6.1)")
+    # between-flight changes (used by Plant.drift / Plant.apply_repair)
+    drift_gain_sigma_frac: float = param(0.003, 0.0, 0.5, "", "per-flight random walk of gain_error_frac (E: hinge fatigue)")
+    drift_stroke_offset_sigma_rad: float = param(0.002, 0.0, 0.5, "rad", "per-flight random walk of stroke_offset_error_rad (E)")
+    drift_resonance_sigma_hz: float = param(0.2, 0.0, 50.0, "Hz", "per-flight random walk of resonance_error_hz (E)")
+    repair_gain_sigma_frac: float = param(0.03, 0.0, 0.5, "", "spread of gain_error_frac after a repair (E: sec. 5.6, 6.1)")
+    repair_stroke_offset_sigma_rad: float = param(0.03, 0.0, 0.5, "rad", "spread of stroke_offset_error_rad after a repair (E)")
+    repair_resonance_sigma_hz: float = param(2.0, 0.0, 50.0, "Hz", "spread of resonance_error_hz after a repair (E)")
+    repair_misalignment_sigma_rad: float = param(0.03, 0.0, 0.5, "rad", "spread of thrust_misalignment_error_rad after a repair (E)")
+
+    def validate(self) -> None:
+        if len(self.pad_positions_m) != 12:
+            raise ValueError("parameter 'pad_positions_m' must hold 4 (x, y, z) triples")
+        self.nominal_calibration()
+        self.true_calibration()
+
+    def nominal_calibration(self) -> ActuatorCalibration:
+        """The nominal ActuatorCalibration (what the mapper assumes)."""
+        return from_mapping(ActuatorCalibration, {k: getattr(self, k) for k in _CAL}, prefix="robot.")
+
+    def true_calibration(self) -> ActuatorCalibration:
+        """Nominal calibration with the true errors applied (what the plant flies with)."""
+        pair = lambda a, b, f: tuple(f(x, y) for x, y in zip(a, b))  # noqa: E731
+        d = {k: getattr(self, k) for k in _CAL}
+        d.update(gain_rad_per_v=pair(self.gain_rad_per_v, self.gain_error_frac, lambda g, e: g * (1.0 + e)),
+                 resonance_hz=pair(self.resonance_hz, self.resonance_error_hz, lambda f, e: f + e),
+                 lag_s=pair(self.lag_s, self.lag_error_s, lambda f, e: f + e),
+                 stroke_offset_rad=pair(self.stroke_offset_rad, self.stroke_offset_error_rad, lambda f, e: f + e),
+                 drag_asymmetry=pair(self.drag_asymmetry, self.drag_asymmetry_error, lambda f, e: f + e),
+                 lift_coeff_ns2=self.lift_coeff_ns2 * (1.0 + self.lift_coeff_error_frac),
+                 thrust_misalignment_rad=pair(self.thrust_misalignment_rad, self.thrust_misalignment_error_rad,
+                                              lambda f, e: f + e))
+        return from_mapping(ActuatorCalibration, d, prefix="robot.(true) ")
+
+
+@dataclass(frozen=True)
+class TrueState:
+    """Ground truth.  World frame except omega (body); rotation = R row-major (body -> world).
+
+    ``quat_xyzw`` is normalised with w >= 0; ``accel_mps2`` is the kinematic acceleration of the
+    last step (gravity included).
+    """
+
+    t_s: float
+    position_m: tuple
+    velocity_mps: tuple
+    accel_mps2: tuple
+    quat_xyzw: tuple
+    rotation: tuple
+    omega_body_radps: tuple
+    status: str  # 'flying' | 'contact' | 'perched' | 'sliding' | 'on_floor' | 'crashed'
+
+
+@dataclass(frozen=True)
+class HoverTrim:
+    """Drive and attitude that hold the TRUE robot in hover (waveform of bee_sim.actuation)."""
+
+    amp_left_v: float
+    amp_right_v: float
+    bias_v: float
+    split: float
+    quat_xyzw: tuple        # hover attitude (thrust vertical), minimal rotation from upright
+    residual_accel_mps2: float  # |mean acceleration| in the last shooting check
+
+
+@dataclass(frozen=True)
+class TrueOffsets:
+    """The unknowns as the paper's controller sees them (sec. 3.3), at the nominal hover drive."""
+
+    torque_offset_nm: tuple   # tau_o with tau = tau_c - tau_o (eq. 30 text)
+    thrust_offset_mps2: float  # T_o with Gamma -> T_c - T_o (eq. 20), normalised by the given mass
+    thrust_misalignment_rad: tuple  # (eps_i, eps_j), eq. 19
+    nominal_drive: tuple      # (amp_left_v, amp_right_v, bias_v, split)
+
+
+# ----------------------------------------------------------------------------- rotation helpers
+def rotation_from_quat(q: Sequence[float]) -> tuple:
+    """Row-major rotation 9-tuple of the (normalised) xyzw quaternion."""
+    if len(q) != 4:
+        raise ValueError(f"quat_xyzw must have 4 elements, got {len(q)}")
+    x, y, z, w = (float(c) for c in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 1e-12 or not math.isfinite(n):
+        raise ValueError(f"quat_xyzw must be a finite non-zero quaternion, got {tuple(q)}")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
+
+
+def quat_from_rotation(r: Sequence[float]) -> tuple:
+    """xyzw quaternion (w >= 0) of a row-major rotation 9-tuple (Shepperd's method)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = ((r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, 0.25 * s)
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = (0.25 * s, (r01 + r10) / s, (r02 + r20) / s, (r21 - r12) / s)
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = ((r01 + r10) / s, 0.25 * s, (r12 + r21) / s, (r02 - r20) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = ((r02 + r20) / s, (r12 + r21) / s, 0.25 * s, (r10 - r01) / s)
+    n = math.sqrt(sum(c * c for c in q))
+    sign = 1.0 if q[3] >= 0.0 else -1.0
+    return tuple(sign * c / n for c in q)
+
+
+def orthonormalize(r: Sequence[float]) -> tuple:
+    """Nearest rotation by one Newton step of the polar decomposition, R <- R (3 I - R^T R) / 2."""
+    m = np.asarray(r, dtype=float).reshape(3, 3)
+    m = 0.5 * m @ (3.0 * np.eye(3) - m.T @ m)
+    return tuple(m.ravel().tolist())
+
+
+def _period_samples(dt_s: float, carrier_hz: float) -> int:
+    """Fewest samples spanning a whole number of carrier cycles (<= 64 cycles), else ~12 cycles."""
+    spc = 1.0 / (dt_s * carrier_hz)
+    for cycles in range(1, 65):
+        n = spc * cycles
+        if abs(n - round(n)) < 1e-6 * n:
+            return int(round(n))
+    return int(round(12 * spc))
+
+
+STATE_SIZE = 24  # p(3) v(3) R(9, row-major) w(3) actuators (y, e, e_dot) x 2
+
+
+class Plant:
+    """The true robot.  ``step_block`` advances one sample per drive voltage pair."""
+
+    def __init__(self, robot: RobotParams, wall: WallParams, floor: FloorParams, dt_s: float = 1e-4,
+                 rng: np.random.Generator | None = None) -> None:
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise ValueError(f"dt_s must be a positive finite number, got {dt_s}")
+        self.wall, self.floor = wall, floor
+        self._dt = float(dt_s)
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._steps = 0
+        self._t0 = 0.0
+        self._set_robot(robot)
+        self.reset((0.0, 0.0, floor.z_m), on_floor=floor.enabled)  # standing at the origin until reset
+
+    # ------------------------------------------------------------------ parameters
+    @property
+    def robot(self) -> RobotParams:
+        return self._robot
+
+    @property
+    def dt_s(self) -> float:
+        return self._dt
+
+    def _set_robot(self, robot: RobotParams) -> None:
+        self._robot = robot
+        self._true = robot.true_calibration()
+        self._act = Actuation(self._true, self._dt)
+        self._contact = ContactModel(self.wall, self.floor, robot.mass_kg, robot.inertia_kgm2,
+                                     robot.pad_positions_m, robot.body_points_m, robot.gravity_mps2, self._dt)
+        tau = robot.torque_noise_tau_s
+        self._noise_a = math.exp(-self._dt / tau)
+        self._noise_q = tuple(s * math.sqrt(1.0 - self._noise_a ** 2) for s in robot.torque_noise_nm)
+        self._noise_on = any(s > 0.0 for s in robot.torque_noise_nm)
+        self._noise = [0.0, 0.0, 0.0]
+
+    def true_calibration(self) -> ActuatorCalibration:
+        return self._true
+
+    def nominal_calibration(self) -> ActuatorCalibration:
+        return self._robot.nominal_calibration()
+
+    def _changed(self, **changes) -> RobotParams:
+        """Apply changes clipped to each field's range, rebuild; returns the new params."""
+        fields = {f.name: f for f in dataclasses.fields(RobotParams)}
+        values = to_mapping(self._robot)
+        for k, v in changes.items():
+            md = field_info(fields[k])
+            lo = -math.inf if md["lo"] is None else md["lo"]
+            hi = math.inf if md["hi"] is None else md["hi"]
+            values[k] = [min(hi, max(lo, float(c))) for c in v] if isinstance(v, (tuple, list)) else min(hi, max(lo, v))
+        robot = from_mapping(RobotParams, values, prefix="robot.")
+        state = self.state
+        self._set_robot(robot)
+        self.reset(state.position_m, state.quat_xyzw, on_floor=state.status == "on_floor")
+        return robot
+
+    def drift(self, rng: np.random.Generator, scale: float = 1.0) -> RobotParams:
+        """Between flights: random walk of the true gain, stroke-offset and resonance errors.
+
+        Also resets the robot at its current pose, at rest.  Returns the new RobotParams.
+        """
+        r = self._robot
+        n = lambda s: tuple(rng.normal(0.0, s * scale, size=2).tolist())  # noqa: E731
+        return self._changed(
+            gain_error_frac=np.add(r.gain_error_frac, n(r.drift_gain_sigma_frac)).tolist(),
+            stroke_offset_error_rad=np.add(r.stroke_offset_error_rad, n(r.drift_stroke_offset_sigma_rad)).tolist(),
+            resonance_error_hz=np.add(r.resonance_error_hz, n(r.drift_resonance_sigma_hz)).tolist())
+
+    def apply_repair(self, rng: np.random.Generator, scale: float = 1.0) -> RobotParams:
+        """Between flights: new wings and hinges (sec. 5.6) - the true errors are redrawn.
+
+        Step change of the operating point: gain, stroke-offset, resonance and misalignment
+        errors become fresh zero-mean draws with the repair spreads.  Returns the new params.
+        """
+        r = self._robot
+        n = lambda s: rng.normal(0.0, s * scale, size=2).tolist()  # noqa: E731
+        return self._changed(gain_error_frac=n(r.repair_gain_sigma_frac),
+                             stroke_offset_error_rad=n(r.repair_stroke_offset_sigma_rad),
+                             resonance_error_hz=n(r.repair_resonance_sigma_hz),
+                             thrust_misalignment_error_rad=n(r.repair_misalignment_sigma_rad))
+
+    # ------------------------------------------------------------------ state
+    def reset(self, position_m: Sequence[float], quat_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+              velocity_mps: Sequence[float] = (0.0, 0.0, 0.0), on_floor: bool = False,
+              omega_body_radps: Sequence[float] = (0.0, 0.0, 0.0), t_s: float | None = None) -> None:
+        """Place the robot; actuators at rest at mid-rail.  Time continues unless ``t_s`` is given.
+
+        ``on_floor``: the robot stands on the floor at rest (Z is adjusted so that its lowest
+        contact point touches it; X, Y as given).
+        """
+        for name, vec in (("position_m", position_m), ("velocity_mps", velocity_mps),
+                          ("omega_body_radps", omega_body_radps)):
+            if len(vec) != 3 or not all(math.isfinite(float(c)) for c in vec):
+                raise ValueError(f"{name} must be 3 finite numbers, got {tuple(vec)}")
+        if t_s is not None:
+            self._t0, self._steps = float(t_s), 0
+        self._r = list(rotation_from_quat(quat_xyzw))
+        self._p = [float(c) for c in position_m]
+        self._v = [float(c) for c in velocity_mps]
+        self._w = [float(c) for c in omega_body_radps]
+        self._a = [0.0, 0.0, 0.0]
+        self._since_ortho = 0
+        self._act.reset()
+        self._noise = [0.0, 0.0, 0.0]
+        if on_floor:
+            self._p[2] = self.floor.z_m - self._contact.lowest_offset_z(self._r)
+            self._v = [0.0, 0.0, 0.0]
+            self._w = [0.0, 0.0, 0.0]
+            self._contact.reset("on_floor", rest_z_m=self._p[2])
+        else:
+            self._contact.reset("flying")
+
+    @property
+    def t_s(self) -> float:
+        return self._t0 + self._steps * self._dt
+
+    @property
+    def state(self) -> TrueState:
+        r = tuple(self._r)
+        return TrueState(t_s=self.t_s, position_m=tuple(self._p), velocity_mps=tuple(self._v),
+                         accel_mps2=tuple(self._a), quat_xyzw=quat_from_rotation(r), rotation=r,
+                         omega_body_radps=tuple(self._w), status=self._contact.status)
+
+    def state_vector(self) -> np.ndarray:
+        """Flat state (24,): p, v, R row-major, omega_body, actuators (y, e, e_dot) left/right."""
+        return np.array(self._p + self._v + self._r + self._w + list(self._act.get_state()))
+
+    def set_state_vector(self, x: Sequence[float]) -> None:
+        """Inverse of :meth:`state_vector` (free flight; contacts unchanged)."""
+        if len(x) != STATE_SIZE:
+            raise ValueError(f"state must have {STATE_SIZE} elements, got {len(x)}")
+        x = [float(c) for c in x]
+        self._p, self._v, self._r, self._w = x[0:3], x[3:6], x[6:15], x[15:18]
+        self._act.set_state(x[18:24])
+
+    # ------------------------------------------------------------------ continuous model
+    def derivative(self, t_s: float, state: Sequence[float], drive: Sequence[float]) -> np.ndarray:
+        """x_dot = f(t, x, u) of the free-flight plant (no contacts, no noise); x as state_vector.
+
+        ``drive`` = (V_left, V_right) held constant, volts.  Slow; for tests and analysis.
+        """
+        x = np.asarray(state, dtype=float)
+        if x.shape != (STATE_SIZE,):
+            raise ValueError(f"state must have shape ({STATE_SIZE},), got {x.shape}")
+        if len(drive) != 2:
+            raise ValueError(f"drive must be (V_left, V_right), got {drive}")
+        rb, cal = self._robot, self._true
+        p, v, rm, w, act = x[0:3], x[3:6], x[6:15].reshape(3, 3), x[15:18], x[18:24]
+        dx = np.zeros(STATE_SIZE)
+        for s, vin in ((0, drive[0]), (1, drive[1])):
+            u = min(max(float(vin), 0.0), cal.v_rail_v) - cal.v_mid_v
+            y, e, ed = act[3 * s:3 * s + 3]
+            wn = 2.0 * math.pi * cal.resonance_hz[s]
+            lag = cal.lag_s[s]
+            drive_y = y if lag > 0.0 else u
+            dx[18 + 3 * s] = (u - y) / lag if lag > 0.0 else 0.0
+            dx[19 + 3 * s] = ed
+            # sec. 2.1: second-order actuator + transmission + wing
+            dx[20 + 3 * s] = wn * wn * (cal.gain_rad_per_v[s] * drive_y - e) - 2.0 * cal.damping_ratio[s] * wn * ed
+        p0 = cal.stroke_offset_rad
+        fb = np.array(self._act.wing_wrench(act[1] + p0[0], act[2], act[4] + p0[1], act[5]))
+        h = cal.h_w_m
+        r_w = np.array([0.0, 0.0, h])
+        f_drag = -rb.drag_coeff_nspm * (rm.T @ v + np.cross(w, r_w))
+        force = fb[:3] + f_drag
+        torque = fb[3:] + np.cross(r_w, f_drag) - np.asarray(rb.rot_damping_nms) * w
+        jd = np.asarray(rb.inertia_kgm2)
+        # eq. (3) with the true wrench, + tether
+        acc = rm @ force / rb.mass_kg - np.array([0.0, 0.0, rb.gravity_mps2])
+        acc -= rb.tether_stiffness_npm / rb.mass_kg * (p - np.asarray(rb.tether_anchor_m))
+        wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+        dx[0:3] = v
+        dx[3:6] = acc
+        dx[6:15] = (rm @ wx).ravel()  # eq. (2)
+        dx[15:18] = (torque - np.cross(w, jd * w)) / jd  # eq. (1)
+        return dx
+
+    # ------------------------------------------------------------------ stepping
+    def _noise_block(self, n: int) -> tuple | None:
+        if not self._noise_on:
+            return None
+        xi = self._rng.standard_normal((n, 3)).tolist()
+        a = self._noise_a
+        qi, qj, qk = self._noise_q
+        ni, nj, nk = self._noise
+        oi, oj, ok = [], [], []
+        for e0, e1, e2 in xi:
+            ni = a * ni + qi * e0
+            nj = a * nj + qj * e1
+            nk = a * nk + qk * e2
+            oi.append(ni)
+            oj.append(nj)
+            ok.append(nk)
+        self._noise = [ni, nj, nk]
+        return oi, oj, ok
+
+    def step_block(self, v_left_v: Sequence[float], v_right_v: Sequence[float]) -> list[ContactEvent]:
+        """Advance one sample of dt per voltage pair; returns the contact events of the block."""
+        n = len(v_left_v)
+        if len(v_right_v) != n:
+            raise ValueError(f"v_left_v and v_right_v must have the same length ({n} vs {len(v_right_v)})")
+        cols = list(self._act.wrench_block(v_left_v, v_right_v))
+        noise = self._noise_block(n)
+        if noise is not None:
+            for c in range(3):
+                cols[3 + c] = [a + b for a, b in zip(cols[3 + c], noise[c])]
+        events: list[ContactEvent] = []
+        k = 0
+        while k < n:
+            if self._contact.status in ContactModel.FREE:
+                k = self._run_free(k, n, cols, events)
+            else:
+                k = self._run_held(k, n, cols, events)
+        return events
+
+    def _run_held(self, k0: int, n: int, cols, events) -> int:
+        fx, fy, fz = cols[0], cols[1], cols[2]
+        cm = self._contact
+        for i in range(k0, n):
+            self._steps += 1
+            r = self._r
+            fw = (r[0] * fx[i] + r[1] * fy[i] + r[2] * fz[i],
+                  r[3] * fx[i] + r[4] * fy[i] + r[5] * fz[i],
+                  r[6] * fx[i] + r[7] * fy[i] + r[8] * fz[i])
+            vz0 = self._v[2]
+            p, v, rot, w, ev = cm.held_step(self.t_s, self._dt, tuple(self._p), tuple(self._v), tuple(r), fw)
+            self._p, self._v, self._r, self._w = list(p), list(v), list(rot), list(w)
+            self._a = [0.0, 0.0, (v[2] - vz0) / self._dt]
+            events.extend(ev)
+            if cm.status in ContactModel.FREE:
+                return i + 1
+        return n
+
+    def _run_free(self, k0: int, n: int, cols, events) -> int:
+        rb = self._robot
+        dt = self._dt
+        hdt, hdt2 = 0.5 * dt, 0.5 * dt * dt
+        im, g = 1.0 / rb.mass_kg, rb.gravity_mps2
+        jx, jy, jz = rb.inertia_kgm2
+        ijx, ijy, ijz = 1.0 / jx, 1.0 / jy, 1.0 / jz
+        kx, ky, kz = (jz - jy) / jx, (jx - jz) / jy, (jy - jx) / jz
+        bw, hw = rb.drag_coeff_nspm, self._true.h_w_m
+        ci, cj, ck = rb.rot_damping_nms
+        kt = rb.tether_stiffness_npm * im
+        tax, tay, taz = rb.tether_anchor_m
+        reach = self._contact.reach_m + 1e-3
+        x_near = self.wall.x_m - reach if self.wall.enabled else math.inf
+        z_near = self.floor.z_m + reach if self.floor.enabled else -math.inf
+        sqrt, sin, cos = math.sqrt, math.sin, math.cos
+        cm = self._contact
+        sliding = cm.status == "sliding"
+        px, py, pz = self._p
+        vx, vy, vz = self._v
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._r
+        wx, wy, wz = self._w
+        ax, ay, az = self._a
+        steps, since = self._steps, self._since_ortho
+        it = zip(*cols) if k0 == 0 else zip(*(c[k0:] for c in cols))
+        i = k0
+        for fx, fy, fz, tx, ty, tz in it:
+            # drag at r_w = (0, 0, h_w): F = -b_w (v_body + w x r_w), tau = r_w x F
+            dfx = -bw * (r00 * vx + r10 * vy + r20 * vz + wy * hw)
+            dfy = -bw * (r01 * vx + r11 * vy + r21 * vz - wx * hw)
+            dfz = -bw * (r02 * vx + r12 * vy + r22 * vz)
+            fx += dfx
+            fy += dfy
+            fz += dfz
+            tx += -hw * dfy - ci * wx
+            ty += hw * dfx - cj * wy
+            tz -= ck * wz
+            # eq. (3) (thrust direction and offsets are inside the wing wrench)
+            ax = (r00 * fx + r01 * fy + r02 * fz) * im
+            ay = (r10 * fx + r11 * fy + r12 * fz) * im
+            az = (r20 * fx + r21 * fy + r22 * fz) * im - g
+            if kt:
+                ax -= kt * (px - tax)
+                ay -= kt * (py - tay)
+                az -= kt * (pz - taz)
+            px += vx * dt + ax * hdt2
+            py += vy * dt + ay * hdt2
+            pz += vz * dt + az * hdt2
+            vx += ax * dt
+            vy += ay * dt
+            vz += az * dt
+            # eq. (1) by the explicit midpoint rule: J w_dot = tau - w x J w
+            mx = wx + hdt * (tx * ijx - kx * wy * wz)
+            my = wy + hdt * (ty * ijy - ky * wz * wx)
+            mz = wz + hdt * (tz * ijz - kz * wx * wy)
+            wx += dt * (tx * ijx - kx * my * mz)
+            wy += dt * (ty * ijy - ky * mz * mx)
+            wz += dt * (tz * ijz - kz * mx * my)
+            # eq. (2) exactly over the step: R <- R exp([a x]), a = w_mid dt (Rodrigues)
+            qx, qy, qz = mx * dt, my * dt, mz * dt
+            th2 = qx * qx + qy * qy + qz * qz
+            if th2 < 1e-4:
+                s1 = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
+                s2 = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
+            else:
+                th = sqrt(th2)
+                s1 = sin(th) / th
+                s2 = (1.0 - cos(th)) / th2
+            e00 = 1.0 - s2 * (qy * qy + qz * qz)
+            e11 = 1.0 - s2 * (qx * qx + qz * qz)
+            e22 = 1.0 - s2 * (qx * qx + qy * qy)
+            sxy, sxz, syz = s2 * qx * qy, s2 * qx * qz, s2 * qy * qz
+            e01, e10 = sxy - s1 * qz, sxy + s1 * qz
+            e02, e20 = sxz + s1 * qy, sxz - s1 * qy
+            e12, e21 = syz - s1 * qx, syz + s1 * qx
+            r00, r01, r02 = (r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21,
+                             r00 * e02 + r01 * e12 + r02 * e22)
+            r10, r11, r12 = (r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21,
+                             r10 * e02 + r11 * e12 + r12 * e22)
+            r20, r21, r22 = (r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21,
+                             r20 * e02 + r21 * e12 + r22 * e22)
+            steps += 1
+            since += 1
+            i += 1
+            if since >= 256:
+                r00, r01, r02, r10, r11, r12, r20, r21, r22 = orthonormalize(
+                    (r00, r01, r02, r10, r11, r12, r20, r21, r22))
+                since = 0
+            if px > x_near or pz < z_near or sliding:
+                self._steps = steps
+                p, v, rot, w, ev = cm.resolve(self.t_s, (px, py, pz), (vx, vy, vz),
+                                              (r00, r01, r02, r10, r11, r12, r20, r21, r22), (wx, wy, wz))
+                if ev:
+                    events.extend(ev)
+                (px, py, pz), (vx, vy, vz), (wx, wy, wz) = p, v, w
+                r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+                if cm.status not in ContactModel.FREE:
+                    break
+                sliding = cm.status == "sliding"
+        self._p, self._v, self._w, self._a = [px, py, pz], [vx, vy, vz], [wx, wy, wz], [ax, ay, az]
+        self._r = [r00, r01, r02, r10, r11, r12, r20, r21, r22]
+        self._steps, self._since_ortho = steps, since
+        return i
+
+    # ------------------------------------------------------------------ start-up and trim
+    def spin_up(self, v_left_v: Sequence[float], v_right_v: Sequence[float], window: int) -> None:
+        """Run the actuators with the body held, then release it on its periodic wingbeat orbit.
+
+        As if the robot sat in an ideal stand before t_s: the actuators take the samples (time
+        does not advance); the stand then lets go so that, over the last ``window`` samples (a
+        whole number of carrier cycles), the body's mean pose is the reset pose and its mean
+        velocity and rates are zero, with the 120 Hz ripple already in phase.  The ripple orbit
+        is the periodic solution of the plant's discrete update linearised about the reset
+        attitude (wing ripple + drag; gravity and gyroscopic terms are second order).  The drive
+        after this call must continue the waveform's phase.
+        """
+        n = len(v_left_v)
+        if not 1 <= window <= n:
+            raise ValueError(f"window must lie in [1, {n}], got {window}")
+        if self._contact.status not in ContactModel.FREE:
+            raise ValueError(f"spin_up needs a free robot, status is {self._contact.status!r}")
+        rb, dt = self._robot, self._dt
+        wr = np.array(self._act.wrench_block(v_left_v, v_right_v)).T[-window:]
+        u = wr - wr.mean(axis=0)
+        jd = np.asarray(rb.inertia_kgm2)
+        h, b = self._true.h_w_m, rb.drag_coeff_nspm
+        # linear body-frame velocity-level map y+ = M y + dt B u, y = (v_body, omega)
+        a_lin = np.zeros((6, 6))
+        drag = -b * np.array([[1, 0, 0, 0, h, 0], [0, 1, 0, -h, 0, 0], [0, 0, 1, 0, 0, 0]], dtype=float)
+        a_lin[0:3] = drag / rb.mass_kg
+        torque = np.vstack([-h * drag[1], h * drag[0], np.zeros(6)])
+        torque -= np.diag(np.concatenate([np.zeros(3), rb.rot_damping_nms]))[3:]
+        a_lin[3:6] = torque / jd[:, None]
+        m_map = np.eye(6) + dt * a_lin
+        bu = u / np.concatenate([[rb.mass_kg] * 3, jd])
+        # y_k = M^k y0 + s_k; periodic (y_N = y0) with zero mean over the window.  The map has
+        # an undamped mode (rotation about the drag point), so solve both conditions together.
+        s_k = np.zeros((window + 1, 6))
+        m_k = np.empty((window + 1, 6, 6))
+        m_k[0] = np.eye(6)
+        for k in range(window):
+            s_k[k + 1] = m_map @ s_k[k] + dt * bu[k]
+            m_k[k + 1] = m_map @ m_k[k]
+        lhs = np.vstack([m_k[window] - np.eye(6), m_k[:window].mean(axis=0)])
+        rhs = -np.concatenate([s_k[window], s_k[:window].mean(axis=0)])
+        y0 = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+        ys = np.empty((window, 6))
+        rates = np.empty((window, 6))
+        y = y0
+        for k in range(window):
+            ys[k] = y
+            rates[k] = a_lin @ y + bu[k]
+            y = m_map @ y + dt * bu[k]
+        # position / attitude increments of the plant's update: dt * y_k + dt^2/2 * y_dot_k
+        inc = dt * ys + 0.5 * dt * dt * rates
+        pos = np.vstack([np.zeros(6), np.cumsum(inc, axis=0)[:-1]])
+        start = -pos.mean(axis=0)
+        rm = np.asarray(self._r).reshape(3, 3)
+        self._p = (np.asarray(self._p) + rm @ start[0:3]).tolist()
+        self._v = (rm @ y0[0:3]).tolist()
+        self._w = y0[3:6].tolist()
+        ang = float(np.linalg.norm(start[3:6]))
+        if ang > 0.0:
+            rm = rm @ rotation_about(start[3:6] / ang, ang)
+        self._r = rm.ravel().tolist()
+        self._a = [0.0, 0.0, 0.0]
+
+    def period_samples(self) -> int:
+        """Samples in the shortest whole number of carrier cycles (250 = 3 cycles at 120 Hz, 10 kHz)."""
+        return _period_samples(self._dt, self._true.carrier_hz)
+
+    def hover_trim(self, refine_iterations: int = 3) -> HoverTrim:
+        """The drive and attitude that hold the TRUE robot in hover (zero mean acceleration).
+
+        First the true stroke-averaged model (4 drive unknowns for |F| = m g and zero torque; the
+        attitude turns the mean force vertical), then shooting refinements on a noise-free copy
+        of this plant (spin-up, then the mean acceleration and angular acceleration over whole
+        wingbeats), which add what the closed form lacks: rectified ripple (body pitching in phase
+        with the wing drag), drag of the ripple, discretisation.
+        """
+        rb, cal = self._robot, self._true
+        mg = rb.mass_kg * rb.gravity_mps2
+        r_f, r_t = np.zeros(3), np.zeros(3)
+        residual = math.nan
+        drive, rot = (0.0, 0.0, 0.0, 0.0), np.eye(3)
+        for it in range(refine_iterations + 1):
+            fz = mg
+            for _ in range(4):
+                drive = drive_for_wrench(cal, fz - r_f[2], -r_t[0], -r_t[1], -r_t[2])
+                f = np.array(stroke_averaged_body_wrench(cal, *drive)[:3]) + r_f
+                fz *= mg / float(np.linalg.norm(f))
+            rot = _rotation_onto_k(f / np.linalg.norm(f))
+            if it == refine_iterations:
+                break
+            f_meas, t_meas, residual = self._measure_hover(drive, rot)
+            model = np.array(stroke_averaged_body_wrench(cal, *drive))
+            r_f, r_t = f_meas - model[:3], t_meas - model[3:]
+        return HoverTrim(amp_left_v=drive[0], amp_right_v=drive[1], bias_v=drive[2], split=drive[3],
+                         quat_xyzw=quat_from_rotation(tuple(rot.ravel().tolist())), residual_accel_mps2=residual)
+
+    def hover_trim_drive(self) -> tuple[float, float, float, float]:
+        """(amp_left_v, amp_right_v, bias_v, split) of :meth:`hover_trim`."""
+        t = self.hover_trim()
+        return (t.amp_left_v, t.amp_right_v, t.bias_v, t.split)
+
+    def _measure_hover(self, drive, rot) -> tuple[np.ndarray, np.ndarray, float]:
+        """Mean body force and J * mean angular acceleration of a noise-free copy under ``drive``."""
+        rb = dataclasses.replace(self._robot, torque_noise_nm=(0.0, 0.0, 0.0), tether_stiffness_npm=0.0)
+        pl = Plant(rb, dataclasses.replace(self.wall, enabled=False),
+                   dataclasses.replace(self.floor, enabled=False), dt_s=self._dt)
+        per = pl.period_samples()
+        n_spin, n_meas = 5 * per, 2 * per
+        phase = 2.0 * math.pi * self._true.carrier_hz * self._dt * np.arange(n_spin + n_meas)
+        vl, vr = drive_voltages(self._true, phase, *drive)
+        pl.reset((0.0, 0.0, 0.0), quat_from_rotation(tuple(rot.ravel().tolist())))
+        pl.spin_up(vl[:n_spin].tolist(), vr[:n_spin].tolist(), window=per)
+        s0 = pl.state
+        pl.step_block(vl[n_spin:].tolist(), vr[n_spin:].tolist())
+        s1 = pl.state
+        span = n_meas * self._dt
+        acc = (np.asarray(s1.velocity_mps) - np.asarray(s0.velocity_mps)) / span
+        f_world = rb.mass_kg * (acc + np.array([0.0, 0.0, rb.gravity_mps2]))
+        alpha = (np.asarray(s1.omega_body_radps) - np.asarray(s0.omega_body_radps)) / span
+        return rot.T @ f_world, np.asarray(rb.inertia_kgm2) * alpha, float(np.linalg.norm(acc))
+
+    def true_offsets(self, nominal_mass_kg: float | None = None) -> TrueOffsets:
+        """The true unknowns at the nominal hover drive, in the paper's conventions (sec. 3.3).
+
+        The nominal drive is the nominal model's inverse for thrust m g, zero torque; tau_o and
+        T_o are what the true stroke-averaged model then does differently (tau = tau_c - tau_o,
+        Gamma -> T_c - T_o, normalised by ``nominal_mass_kg``, default the true mass).
+        """
+        rb = self._robot
+        m = rb.mass_kg if nominal_mass_kg is None else float(nominal_mass_kg)
+        if not m > 0.0:
+            raise ValueError(f"nominal_mass_kg must be > 0, got {nominal_mass_kg}")
+        t_c = rb.mass_kg * rb.gravity_mps2
+        drive = drive_for_wrench(rb.nominal_calibration(), t_c, 0.0, 0.0, 0.0)
+        w = stroke_averaged_body_wrench(self._true, *drive)
+        thrust = float(np.linalg.norm(w[:3]))
+        return TrueOffsets(torque_offset_nm=(-w[3], -w[4], -w[5]), thrust_offset_mps2=(t_c - thrust) / m,
+                           thrust_misalignment_rad=self._true.thrust_misalignment_rad, nominal_drive=drive)
+
+
+def _rotation_onto_k(f_hat: np.ndarray) -> np.ndarray:
+    """Minimal rotation R with R f_hat = K (body direction f_hat made vertical)."""
+    k = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(f_hat, k)
+    s = float(np.linalg.norm(axis))
+    c = float(f_hat @ k)
+    if s < 1e-15:
+        return np.eye(3)
+    return rotation_about(axis / s, math.atan2(s, c))
