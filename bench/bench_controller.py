@@ -1,0 +1,130 @@
+"""Per-step cost of the control cores (prints figures; no assertions).
+
+* controller core: AdaptiveTrackingController.update (goal: median <= 15 us at 10 kHz) and
+  the cascaded baseline, on states recorded from a closed-loop figure-9 flight of the
+  controller's own model (tests/unit/nominal_model.py);
+* estimator: estimate() per 100 us step and update_mocap() per 500 Hz sample;
+* flight manager step (estimate + reference + controller);
+* drive mapper: map_block per sample (blocks of 1 and of 100 samples).
+
+Run: python bench/bench_controller.py   (uses time.perf_counter_ns; CPU noise shows in p99)
+"""
+from __future__ import annotations
+
+import gc
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+for sub in ("ros2_ws/src/bee_control", "tests/unit"):
+    sys.path.insert(0, str(ROOT / sub))
+
+from bee_control.adaptive_tracking import (AdaptiveEstimates,  # noqa: E402
+                                           AdaptiveTrackingController, TrackingParams)
+from bee_control.cascaded import CascadedController, CascadedParams  # noqa: E402
+from bee_control.estimator import StateEstimator  # noqa: E402
+from bee_control.flight_manager import FlightManager, FlightManagerParams  # noqa: E402
+from bee_control.mapper import DriveMapper, MapperParams  # noqa: E402
+from bee_control.reference import PolynomialTrajectory  # noqa: E402
+from nominal_model import ModelTruth, NominalModel  # noqa: E402
+
+DT = 1e-4
+TRUTH = AdaptiveEstimates(0.8, 0.08, -0.06, (0.3e-6, -0.2e-6, 0.05e-6))
+
+
+def _stats(samples_ns: list[int], per: int = 1) -> str:
+    us = sorted(s / 1e3 / per for s in samples_ns)
+    p99 = us[min(len(us) - 1, int(0.99 * len(us)))]
+    return f"median {statistics.median(us):6.2f} us   p99 {p99:6.2f} us   (n = {len(us)})"
+
+
+def _time_calls(fn, args_list, repeats: int = 3, setup=None) -> list[int]:
+    """Per-call times [ns] of fn(*args) over args_list; the repeat with the lowest median
+    (``setup()`` runs before each repeat so that every repeat sees the same history)."""
+    clock = time.perf_counter_ns
+    best: list[int] | None = None
+    for _ in range(repeats):
+        if setup is not None:
+            setup()
+        out = []
+        gc.disable()
+        for args in args_list:
+            t0 = clock()
+            fn(*args)
+            out.append(clock() - t0)
+        gc.enable()
+        if best is None or statistics.median(out) < statistics.median(best):
+            best = out
+    return best
+
+
+def main() -> None:
+    traj = PolynomialTrajectory()
+    model = NominalModel(ModelTruth(unknowns=TRUTH))
+    ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
+    states = []
+    for k in range(int(1.6 / DT)):
+        t = k * DT
+        est, ref = model.estimate(), traj.sample(t)
+        states.append((t, est, ref))
+        out = ctrl.update(t, est, ref)
+        model.step(DT, out.thrust_norm_mps2, out.torque_nm)
+
+    print("== controller cores (figure-9 flight, 16000 steps)")
+    ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
+    outs = []
+    ns = _time_calls(lambda t, e, r: outs.append(ctrl.update(t, e, r)), states,
+                     setup=lambda: (ctrl.reset(AdaptiveEstimates()), outs.clear()))
+    assert not any(o.abort_reason for o in outs)  # timed the full law, not an abort path
+    print(f"single-loop adaptive tracking update : {_stats(ns)}   goal: median <= 15 us")
+    casc = CascadedController(CascadedParams(), AdaptiveEstimates())
+    ns = _time_calls(lambda t, e, r: casc.update(t, e, r), states,
+                     setup=lambda: casc.reset(AdaptiveEstimates()))
+    print(f"cascaded baseline update             : {_stats(ns)}")
+
+    print("== estimator")
+    est = StateEstimator()
+    poses = [(t, e.position_m, e.quat_xyzw) for t, e, _ in states[::20]]
+    ns = _time_calls(lambda t, p, q: est.update_mocap(t, p, q), poses, repeats=1)
+    print(f"update_mocap (500 Hz)                : {_stats(ns)}")
+    ns = _time_calls(lambda t: est.estimate(t), [(poses[-1][0] + 1e-4 * k,) for k in range(20)]
+                     * 500)
+    print(f"estimate (every step)                : {_stats(ns)}")
+
+    print("== flight manager step (hover: estimate + setpoint + controller)")
+    est = StateEstimator()
+    for t, p, q in poses[:40]:
+        est.update_mocap(t, p, q)
+    fm = FlightManager(FlightManagerParams(), AdaptiveTrackingController(TrackingParams()), est)
+    t_arm = poses[39][0]
+    fm.set_mode("hover", t_arm, setpoint_m=poses[39][1])
+    steps = []
+    ns = _time_calls(lambda t: steps.append(fm.step(t)),
+                     [(t_arm + 1e-6 * k,) for k in range(10000)], repeats=1)
+    assert all(s.mode == "hover" for s in steps)
+    print(f"FlightManager.step                   : {_stats(ns)}")
+
+    print("== drive mapper")
+    outs = []
+    c = AdaptiveTrackingController(TrackingParams(), TRUTH)
+    for t, e, r in states:
+        outs.append(c.update(t, e, r))
+    cmds = [(o.thrust_n, *o.torque_nm) for o in outs]
+    m = DriveMapper(MapperParams())
+    ns = _time_calls(lambda k, f, x, y, z: m.map_block(k * DT, DT, [f], [x], [y], [z]),
+                     [(k, *cmd) for k, cmd in enumerate(cmds)], setup=m.reset)
+    print(f"map_block, 1-sample blocks           : {_stats(ns)}   per sample")
+    blocks = []
+    for b in range(0, len(cmds) - 100, 100):
+        cols = list(zip(*cmds[b:b + 100]))
+        blocks.append((b * DT, *cols))
+    m = DriveMapper(MapperParams())
+    ns = _time_calls(lambda t0, f, x, y, z: m.map_block(t0, DT, f, x, y, z), blocks,
+                     setup=m.reset)
+    print(f"map_block, 100-sample blocks         : {_stats(ns, per=100)}   per sample")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,175 @@
+"""Drive mapper: round trip through the plant's stroke-averaged model, waveform, limits."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from bee_control.mapper import (LIMIT_AMPLITUDE, LIMIT_BIAS, LIMIT_NONFINITE, LIMIT_RAIL,
+                                LIMIT_SLEW, LIMIT_SPLIT, LIMIT_THRUST, LIMIT_TORQUE,
+                                DriveMapper, MapperParams, carrier_peak)
+from bee_control.schema import override, to_mapping
+from bee_sim import actuation
+
+DT = 1e-4
+
+
+def calibration_of(mp: MapperParams) -> actuation.ActuatorCalibration:
+    """The plant's calibration with every field equal to the mapper's nominal one."""
+    names = {f.name for f in dataclasses.fields(actuation.ActuatorCalibration)}
+    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in to_mapping(mp).items()
+              if k in names}
+    assert set(values) == names  # the mapper mirrors every calibration constant
+    return actuation.ActuatorCalibration(**values)
+
+
+def _const(mapper, cmd, n=20, t0=0.0):
+    return mapper.map_block(t0, DT, [cmd[0]] * n, [cmd[1]] * n, [cmd[2]] * n, [cmd[3]] * n)
+
+
+ODD = dict(stroke_offset_rad=[0.04, -0.02], drag_asymmetry=[0.02, -0.01],
+           thrust_misalignment_rad=[0.05, -0.03], gain_rad_per_v=[2.85e-3, 2.75e-3],
+           resonance_hz=[119.0, 121.5], damping_ratio=[0.2, 0.21], lag_s=[5e-5, 0.0])
+COMMANDS = [(1.0e-3, 0.0, 0.0, 0.0), (1.1e-3, 0.3e-6, -0.1e-6, 0.1e-6),
+            (0.8e-3, -0.5e-6, 0.3e-6, -0.1e-6), (1.3e-3, 0.2e-6, 0.25e-6, 0.15e-6)]
+
+
+@pytest.mark.parametrize("calib", ["nominal", "odd"])
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_round_trip_through_plant_model(calib, cmd):
+    # Tolerance: after the warm start has settled (a few samples of a constant command)
+    # the inverse is exact to solver precision; 1e-6 of hover thrust and 1e-12 N m
+    # (1e-6 of the ~1 uNm torque authority) are stated here.
+    mp = MapperParams() if calib == "nominal" else override(MapperParams(), **ODD)
+    block = _const(DriveMapper(mp), cmd)
+    assert block.limit_flags & ~LIMIT_SLEW == 0  # reachable, no limit (slew at start-up)
+    drive = (block.amp_left_v[-1], block.amp_right_v[-1], block.bias_v[-1], block.split[-1])
+    wrench = actuation.stroke_averaged_wrench(calibration_of(mp), *drive)
+    assert wrench[0] == pytest.approx(cmd[0], abs=1e-9)
+    assert np.allclose(wrench[1:], cmd[1:], atol=1e-12, rtol=0.0)
+
+
+def test_modulation_scheme():
+    m = DriveMapper()
+    hover = _const(m, (1.0e-3, 0.0, 0.0, 0.0))
+    a0 = hover.amp_left_v[-1]
+    assert a0 == pytest.approx(hover.amp_right_v[-1]) and hover.bias_v[-1] == 0.0
+    more = _const(DriveMapper(), (1.44e-3, 0.0, 0.0, 0.0))
+    assert more.amp_left_v[-1] / a0 == pytest.approx(1.2, rel=1e-3)  # thrust ~ amplitude^2
+    roll = _const(DriveMapper(), (1.0e-3, 0.3e-6, 0.0, 0.0))
+    assert roll.amp_left_v[-1] > a0 > roll.amp_right_v[-1]          # differential amplitude
+    pitch = _const(DriveMapper(), (1.0e-3, 0.0, 0.3e-6, 0.0))
+    assert pitch.bias_v[-1] != 0.0 and pitch.split[-1] == pytest.approx(0.0, abs=1e-9)
+    yaw = _const(DriveMapper(), (1.0e-3, 0.0, 0.0, 0.1e-6))
+    assert yaw.split[-1] != 0.0 and yaw.amp_left_v[-1] == pytest.approx(yaw.amp_right_v[-1])
+
+
+def test_waveform_matches_plant_contract_and_phase_is_time_based():
+    mp = MapperParams()
+    m = DriveMapper(mp)
+    t0 = 0.123
+    _const(m, COMMANDS[1], t0=t0 - 20 * DT)  # settle the warm start and the slew limiter
+    b = _const(m, COMMANDS[1], n=100, t0=t0)
+    ph = (2 * math.pi * mp.carrier_hz * (t0 + DT * np.arange(100))) % (2 * math.pi)
+    assert np.allclose(b.carrier_phase_rad, ph, atol=1e-9)
+    vl, vr = actuation.drive_voltages(calibration_of(mp), ph, b.amp_left_v[-1],
+                                      b.amp_right_v[-1], b.bias_v[-1], b.split[-1])
+    assert np.allclose(b.v_left_v, vl, atol=1e-9) and np.allclose(b.v_right_v, vr, atol=1e-9)
+    # the same time gives the same phase in a fresh mapper (deterministic from time)
+    b2 = _const(DriveMapper(mp), COMMANDS[1], n=5, t0=t0)
+    assert b2.carrier_phase_rad == b.carrier_phase_rad[:5]
+
+
+def test_rail_limit():
+    mp = override(MapperParams(), max_amplitude_v=300.0)  # only the rail limits
+    b = _const(DriveMapper(mp), (3.0e-3, 0.0, 0.0, 0.0), n=200)
+    assert b.limit_flags & LIMIT_RAIL and not b.limit_flags & LIMIT_AMPLITUDE
+    assert min(b.v_left_v + b.v_right_v) >= 0.0 and max(b.v_left_v + b.v_right_v) <= 300.0
+    assert b.amp_left_v[-1] == pytest.approx(150.0)  # the whole half-rail
+    assert b.limit_hits == 200
+    # with a bias the headroom shrinks on one side: A <= 150 - |bias|
+    b = _const(DriveMapper(mp), (1.6e-3, 0.0, 0.5e-6, 0.0), n=200)
+    assert b.limit_flags & LIMIT_RAIL
+    assert b.amp_left_v[-1] == pytest.approx(150.0 - abs(b.bias_v[-1]))
+
+
+def test_amplitude_bias_split_limits():
+    mp = override(MapperParams(), max_amplitude_v=100.0, max_bias_v=5.0, max_split=0.05)
+    b = _const(DriveMapper(mp), (1.0e-3, 0.0, 0.0, 0.0))
+    assert b.limit_flags & LIMIT_AMPLITUDE and max(b.amp_left_v) <= 100.0
+    b = _const(DriveMapper(mp), (0.6e-3, 0.0, 0.6e-6, 0.0))
+    assert b.limit_flags & LIMIT_BIAS and max(abs(x) for x in b.bias_v) <= 5.0
+    b = _const(DriveMapper(mp), (0.6e-3, 0.0, 0.0, 0.2e-6))
+    assert b.limit_flags & LIMIT_SPLIT and max(abs(x) for x in b.split) <= 0.05
+
+
+def test_slew_limit_per_sample():
+    mp = override(MapperParams(), slew_limit_v_per_sample=5.0)
+    b = _const(DriveMapper(mp), (1.0e-3, 0.0, 0.0, 0.0), n=400)
+    v = np.array((150.0,) + b.v_left_v)
+    assert np.max(np.abs(np.diff(v))) <= 5.0 + 1e-9
+    assert b.limit_flags & LIMIT_SLEW
+    # the default limit leaves the steady 120 Hz carrier untouched
+    m = DriveMapper()
+    _const(m, (1.0e-3, 0.0, 0.0, 0.0), n=400)
+    assert _const(m, (1.0e-3, 0.0, 0.0, 0.0), n=400, t0=0.04).limit_flags == 0
+
+
+def test_thrust_torque_and_nonfinite_flags_and_counts():
+    m = DriveMapper()
+    b = _const(m, (-1e-4, 0.0, 0.0, 0.0), n=10)
+    assert b.limit_flags == LIMIT_THRUST and set(b.amp_left_v) == {0.0}
+    b = _const(m, (0.2e-3, 2e-6, 0.0, 0.0), n=10)  # roll beyond what 0.2 mN allows
+    assert b.limit_flags & LIMIT_TORQUE
+    b = m.map_block(0.0, DT, [1e-3, math.nan, 1e-3], [0.0, 0.0, math.inf], [0.0] * 3, [0.0] * 3)
+    assert b.limit_flags & LIMIT_NONFINITE and b.limit_hits >= 2
+    assert all(math.isfinite(v) for v in b.v_left_v + b.v_right_v)
+    assert m.flag_counts["nonfinite"] == 2 and m.flag_counts["thrust"] == 10
+    assert m.total_limit_hits >= 22
+
+
+def test_ramp_down_to_mid_rail():
+    mp = override(MapperParams(), ramp_down_rate_vps=2000.0)
+    m = DriveMapper(mp)
+    _const(m, (1.0e-3, 0.2e-6, 0.3e-6, 0.1e-6), n=50)
+    a0 = m._drive[0]
+    b = m.ramp_down_block(0.005, DT, 1000)
+    amps = np.array(b.amp_left_v)
+    assert np.all(np.diff(amps) <= 0.0)
+    assert amps[0] == pytest.approx(a0 - 2000.0 * DT)
+    k0 = int(math.ceil(a0 / (2000.0 * DT)))
+    assert amps[k0 + 5] == 0.0 and b.bias_v[-1] == 0.0 and b.split[-1] == 0.0
+    assert b.v_left_v[-1] == pytest.approx(mp.v_mid_v) and b.v_right_v[-1] == pytest.approx(150.0)
+
+
+def test_trims_and_reset():
+    mp = override(MapperParams(), trim_torque_nm=[0.0, 0.2e-6, 0.0], trim_bias_v=0.0)
+    trimmed = _const(DriveMapper(mp), (1.0e-3, 0.0, 0.0, 0.0))
+    direct = _const(DriveMapper(), (1.0e-3, 0.0, 0.2e-6, 0.0))
+    assert trimmed.bias_v[-1] == pytest.approx(direct.bias_v[-1])
+    volt = _const(DriveMapper(override(MapperParams(), trim_bias_v=3.0, trim_amp_diff_v=2.0)),
+                  (1.0e-3, 0.0, 0.0, 0.0))
+    plain = _const(DriveMapper(), (1.0e-3, 0.0, 0.0, 0.0))
+    assert volt.bias_v[-1] == pytest.approx(3.0)
+    assert volt.amp_left_v[-1] - plain.amp_left_v[-1] == pytest.approx(2.0)
+    m = DriveMapper()
+    _const(m, (1.0e-3, 0.0, 0.0, 0.0))
+    m.reset()
+    b = m.ramp_down_block(0.0, DT, 3)
+    assert b.v_left_v == (150.0, 150.0, 150.0)
+
+
+def test_carrier_peak_and_argument_checks():
+    p = np.linspace(0, 2 * math.pi, 200001)
+    for s in (0.0, 0.3, 1.0):
+        assert carrier_peak(s) == pytest.approx(np.max(np.abs(np.sin(p) + 0.5 * s * np.sin(2 * p))),
+                                                abs=1e-9)
+    m = DriveMapper()
+    with pytest.raises(ValueError, match="equally long"):
+        m.map_block(0.0, DT, [1e-3, 1e-3], [0.0], [0.0], [0.0])
+    with pytest.raises(ValueError, match="dt_s"):
+        m.map_block(0.0, 0.0, [1e-3], [0.0], [0.0], [0.0])
+    with pytest.raises(ValueError, match="v_mid_v"):
+        override(MapperParams(), v_mid_v=300.0)
