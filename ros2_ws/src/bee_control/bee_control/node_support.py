@@ -127,13 +127,18 @@ def format_help(description: str, groups: Sequence[Group]) -> str:
 
 
 def make_executor():
-    """The EventsExecutor where available (it keeps up with 10 kHz streams), else single-threaded."""
-    try:
+    """The executor every node spins.
+
+    The SingleThreadedExecutor. rclpy's experimental EventsExecutor (faster for topics) was
+    measured unusable here: it never dispatches service requests and ignores SIGINT/SIGTERM
+    (see docs/performance.md). ``BEE_EXECUTOR=events`` selects it anyway, for measurements.
+    """
+    import os
+    if os.environ.get("BEE_EXECUTOR", "single") == "events":
         from rclpy.experimental import EventsExecutor
         return EventsExecutor()
-    except ImportError:  # pragma: no cover - Jazzy has it
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
 
 
 def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Group],

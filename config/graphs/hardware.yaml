@@ -1,0 +1,24 @@
+graph: hardware
+description: >
+  The real robot on the wall clock: VICON bridge (poses of the flying robot), adaptive tracking
+  controller, drive mapper (with its watchdog) and flight recorder, each its own process.  Before
+  flying, set bridge.hostname in config/vicon.yaml and check its rate on /diagnostics.
+nodes:
+  - name: vicon_bridge
+    package: bee_control
+    executable: vicon_bridge_node
+    params: [config/vicon.yaml]
+  - name: controller
+    package: bee_control
+    executable: controller_node
+    params: [config/controller.yaml]
+  - name: drive_mapper
+    package: bee_control
+    executable: drive_mapper_node
+    params: [config/mapper.yaml]
+    set: {node.realtime: true}
+  - name: flight_recorder
+    package: bee_ilc
+    executable: recorder_node
+    params: [config/recorder.yaml]
+    set: {use_sim_time: false}
