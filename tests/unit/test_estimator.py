@@ -76,8 +76,8 @@ def test_sinusoid_derivative_accuracy():
         return p, q
 
     errs = []
-    # query 0.7 ms after each capture (prediction between samples)
-    est = StateEstimator()
+    # query 0.7 ms after each capture (prediction between samples); observer poles at 100 rad/s
+    est = StateEstimator(EstimatorParams(position_bandwidth_radps=100.0, attitude_bandwidth_radps=100.0))
     for k in range(1500):
         t = k * T
         est.update_mocap(t, *pose(t))

@@ -105,7 +105,7 @@ def test_modes_arming_and_idle_output():
 
 
 @pytest.mark.parametrize("setup,reason", [
-    (dict(stale_s=0.05), "mocap stale"), (dict(valid=False), "estimate invalid"),
+    (dict(stale_s=0.15), "mocap stale"), (dict(valid=False), "estimate invalid"),
     (dict(nan=True), "non-finite estimate"), (dict(tilt_rad=1.2), "tilt 69 deg")])
 def test_abort_reasons_and_latch(setup, reason):
     est = FakeEstimator()
@@ -294,7 +294,8 @@ def test_closed_loop_perch_with_estimator_and_nominal_model():
     kinds = [e[0] for _, e in events]
     assert kinds == ["armed", "hover_ready", "perch_start", "trajectory_done"], events
     t_start = next(t for t, e in events if e[0] == "perch_start")
-    assert t_start >= gate_in + 0.3 - 1e-9  # not before the dwell inside the gate
+    # not before the dwell inside the gate (judged on the estimate: within a mocap period of truth)
+    assert t_start >= gate_in + 0.3 - 2e-3
     # the robot flew the shifted reference and ends near its end point
     assert abs(model.position_m[0] - ref.position_m[-1, 0]) < 3e-3
 

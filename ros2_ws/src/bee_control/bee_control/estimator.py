@@ -41,15 +41,16 @@ class EstimatorParams:
     sample_period_s: float = param(0.002, 1e-4, 0.1, "s",
                                    "nominal motion-capture period (VICON 500 Hz, sec. 5.1)")
     position_bandwidth_radps: float = param(
-        100.0, 1.0, 500.0, "rad/s", "translational observer poles (4 repeated) at "
-        "exp(-bw*T); acceleration error ~6 (w/bw)^2 (2.4 % at 1 Hz); noise gains per unit "
-        "position noise: 0.67 (pos), 100 1/s (vel), 6900 1/s^2 (acc)")
+        50.0, 1.0, 500.0, "rad/s", "translational observer poles (4 repeated) at "
+        "exp(-bw*T); acceleration error ~6 (w/bw)^2; noise gains grow ~bw (vel) and ~bw^2 (acc): "
+        "6900 1/s^2 per unit position noise at 100 rad/s; 50 rad/s keeps the 0.15 mm mocap "
+        "noise from reaching the thrust law (closed-loop runs crashed at 100)")
     attitude_bandwidth_radps: float = param(
-        100.0, 1.0, 500.0, "rad/s", "attitude observer poles (4 repeated); rate noise "
-        "~100 1/s x attitude noise (0.1 rad/s per mrad)")
+        50.0, 1.0, 500.0, "rad/s", "attitude observer poles (4 repeated); rate noise "
+        "~bw x attitude noise")
     predict_to_query_time: bool = param(
         True, doc="latency compensation: predict from the capture stamp to the query time")
-    max_stale_s: float = param(0.03, 0.0, 1.0, "s",
+    max_stale_s: float = param(0.1, 0.0, 1.0, "s",
                                "estimate invalid when the last accepted sample is older")
     position_gate_m: float = param(0.005, 1e-5, 1.0, "m",
                                    "innovation gate on position at the nominal period")

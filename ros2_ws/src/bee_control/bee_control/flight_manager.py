@@ -38,7 +38,7 @@ class FlightManagerParams:
                                  "weights of sqrt(sum w_i S_i^2); yaw (S_3 = w_k) weighs less "
                                  "because yaw is only damped")
     hover_dwell_s: float = param(0.3, 0.0, 60.0, "s", "the gate must hold this long")
-    abort_stale_s: float = param(0.03, 0.0, 10.0, "s", "abort when mocap is older than this")
+    abort_stale_s: float = param(0.1, 0.0, 10.0, "s", "abort when mocap is older than this")
     tilt_limit_rad: float = param(1.0, 0.05, math.pi, "rad",
                                   "abort beyond this tilt (angle of k from K) in hover/trajectory")
     perch_tilt_limit_rad: float = param(2.0, 0.05, math.pi, "rad",

@@ -24,6 +24,7 @@ from bee_control.node_support import Diagnostics, Group, declare_group, reject_u
 from bee_control.schema import param
 from bee_msgs.msg import MocapSync, SimTick
 
+from bee_sim.closed_loop import delivery_step
 from bee_sim.mocap_emulator import MocapEmulator, MocapParams
 
 
@@ -96,8 +97,7 @@ class MocapEmulatorNode(Node):
             self.pub_pose.publish(msg)
             self.stats["published"] += 1
             sync.capture_stamps.append(msg.header.stamp)
-            step = max(0, math.ceil((d_ns - t_ns) / msg_util.s_to_ns(tick.dt_s) - 1e-9))
-            sync.delivery_step.append(min(step, tick.steps - 1))
+            sync.delivery_step.append(delivery_step(s.delivery_time_s, t_ns * 1e-9, tick.dt_s, tick.steps))
         self.queue = keep
         self.stats["windows"] += 1
         self.pub_sync.publish(sync)

@@ -34,6 +34,7 @@ from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from bee_sim.contact import FloorParams, WallParams
+from bee_sim.closed_loop import spin_up_hover
 from bee_sim.plant import Plant, RobotParams
 
 
@@ -119,6 +120,8 @@ class PlantSimulatorNode(Node):
             dx, dy = rng.normal(0.0, req.scatter_m, size=2)
             x, y = x + float(dx), y + float(dy)
         self.plant.reset((x, y, z), on_floor=req.on_floor)
+        if not req.on_floor:
+            spin_up_hover(self.plant, self.t_ns * 1e-9, self.p.dt_s)
         # Align flights to the window grid; sim time never goes backwards.
         self.flight = _Flight(flight_id=req.flight_id, seed=int(req.seed), t0_ns=self.t_ns,
                               end_ns=self.t_ns + msg_util.s_to_ns(req.duration_s),

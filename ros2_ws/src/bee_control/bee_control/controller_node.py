@@ -1,0 +1,307 @@
+"""Controller node: the 10 kHz adaptive tracking loop (section 3) between mocap and the mapper.
+
+Loop per 100 us step: estimate (``StateEstimator``) -> mode logic and control law
+(``FlightManager`` around ``AdaptiveTrackingController`` or the ``CascadedController`` baseline)
+-> one sample of ``/bee/control/wrench``.
+
+Lockstep (simulated graph): each ``/bee/sim/mocap_sync`` names the poses delivered in the window
+and the step of each delivery; once they have all arrived the node computes every sample of the
+window and answers with one WrenchBlock, plus one ControllerState (the window's last step) and the
+window's flight events. Nothing depends on arrival timing, so flights are reproducible.
+
+Modes come from ``/bee/control/set_mode``; a request made before a flight is armed when the
+estimator first has a valid estimate (until then the robot gets the open-loop trim command:
+thrust m (g + T_o_hat), torque tau_o_hat, i.e. the command that cancels the estimated offsets).
+The ILC feedforward comes latched on ``/bee/ilc/feedforward``. Trim estimates are saved to
+``node.trim_file`` at the end of every flight and loaded at the start of the next.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+
+from bee_control import msg_util
+from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
+from bee_control.cascaded import CascadedController, CascadedParams
+from bee_control.estimator import EstimatorParams, StateEstimator
+from bee_control.flight_manager import FlightManager, FlightManagerParams
+from bee_control.node_support import Diagnostics, Group, RateStats, declare_group, reject_unknown_parameters, run_node
+from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
+from bee_control.reference import FeedforwardTable, PolynomialTrajectory, SampledTrajectory
+from bee_control.schema import param
+from bee_control.trim_store import TrimStoreError, load_trim, save_trim
+from bee_control.window_loop import ModeRequest, WindowLoop
+from bee_msgs.msg import ControllerState, Feedforward, FlightEvent, MocapSync, WrenchBlock
+from bee_msgs.srv import SetMode
+
+MODE_CODES = {"idle": ControllerState.MODE_IDLE, "hover": ControllerState.MODE_HOVER,
+              "trajectory": ControllerState.MODE_TRAJECTORY, "abort": ControllerState.MODE_ABORT}
+EVENT_CODES = {"armed": FlightEvent.ARMED, "hover_ready": FlightEvent.HOVER_READY,
+               "perch_start": FlightEvent.PERCH_START, "aborted": FlightEvent.ABORTED,
+               "trajectory_done": FlightEvent.TRAJECTORY_DONE}
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerNodeParams:
+    controller_type: str = param("single_loop", doc="'single_loop' (section 3) or 'cascaded' (figure 4 baseline)")
+    trim_file: str = param("", doc="trim estimates saved after / loaded before each flight ('' = none)")
+    initial_t_o_mps2: float = param(0.0, -5.0, 5.0, "m/s^2", "T_o_hat of the first flight (open-loop trim result)")
+    initial_eps: tuple = param((0.0, 0.0), -0.5, 0.5, "rad", "eps_i, eps_j estimates of the first flight")
+    initial_tau_o_nm: tuple = param((0.0, 0.0, 0.0), -2e-6, 2e-6, "N m",
+                                    "tau_o_hat of the first flight (open-loop trim result, sec. 5.2)")
+    perch_origin_m: tuple = param((-0.01, 0.0, 0.08), -1.0, 1.0, "m",
+                                  "world position of the perching reference's start (sec. 5.6: X = -1.0 cm)")
+    figure9_waypoints_m: tuple = param((0.0, 0.0, 0.0, 0.03, 0.0, 0.02, 0.05, 0.0, 0.0), -1.0, 1.0, "m",
+                                       "3 waypoints of the 'figure9' test trajectory, relative to the setpoint")
+    figure9_duration_s: float = param(1.5, 0.1, 30.0, "s", "duration of the 'figure9' trajectory (sec. 5.3)")
+    frame_id: str = param("world", doc="frame of the state message")
+
+
+def _vec(v, xyz) -> None:
+    v.x, v.y, v.z = float(xyz[0]), float(xyz[1]), float(xyz[2])
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        self.est_p = declare_group(self, "estimator.", EstimatorParams)
+        self.track_p = declare_group(self, "tracking.", TrackingParams)
+        self.casc_p = declare_group(self, "cascaded.", CascadedParams)
+        self.modes_p = declare_group(self, "modes.", FlightManagerParams)
+        self.p = declare_group(self, "node.", ControllerNodeParams)
+        reject_unknown_parameters(self)
+        if self.p.controller_type not in ("single_loop", "cascaded"):
+            from bee_control.node_support import ParameterError
+            raise ParameterError(f"{self.get_name()}: parameter 'node.controller_type' must be "
+                                 f"'single_loop' or 'cascaded', got {self.p.controller_type!r}")
+        self.default_trim = AdaptiveEstimates(self.p.initial_t_o_mps2, self.p.initial_eps[0],
+                                              self.p.initial_eps[1], tuple(self.p.initial_tau_o_nm))
+        self.controller_type = self.p.controller_type
+        self.next_controller_type = self.p.controller_type
+        self.loop = WindowLoop(lambda: self._new_manager(self.controller_type),
+                               self.track_p.mass_kg, self.track_p.gravity_mps2)
+        self.flight_id = None
+        self.poses: dict[int, tuple] = {}
+        self.syncs: list[MocapSync] = []
+        self.feedforward: Feedforward | None = None
+        self.seq = 0
+        self.stats = {"windows": 0, "steps": 0, "poses": 0, "flights": 0}
+        self.compute = RateStats(2e-3, 2e-3)
+        self._compute_us: list[float] = []
+        self.pub_wrench = self.create_publisher(WrenchBlock, "/bee/control/wrench", STREAM_QOS)
+        self.pub_state = self.create_publisher(ControllerState, "/bee/control/state", STREAM_QOS)
+        self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
+        self.create_subscription(PoseStamped, "/bee/mocap/pose", self.on_pose, STREAM_QOS)
+        self.create_subscription(MocapSync, "/bee/sim/mocap_sync", self.on_sync, STREAM_QOS)
+        self.create_subscription(Feedforward, "/bee/ilc/feedforward", self.on_feedforward, LATCHED_QOS)
+        self.create_subscription(FlightEvent, "/bee/flight/event", self.on_event, EVENT_QOS)
+        self.create_service(SetMode, "/bee/control/set_mode", self.on_set_mode)
+        self.diag = Diagnostics(self, "controller", self._diag)
+
+    # ------------------------------------------------------------------ configuration
+    def _trim(self) -> AdaptiveEstimates:
+        if self.p.trim_file and Path(self.p.trim_file).exists():
+            try:
+                return load_trim(self.p.trim_file)
+            except TrimStoreError as exc:
+                self.get_logger().error(f"trim file refused, using the configured trim: {exc}")
+        return self.default_trim
+
+    def _new_manager(self, controller_type: str) -> FlightManager:
+        if controller_type == "cascaded":
+            factory = lambda init: CascadedController(self.casc_p, init)  # noqa: E731
+        else:
+            factory = lambda init: AdaptiveTrackingController(self.track_p, init)  # noqa: E731
+        return FlightManager(self.modes_p, factory, StateEstimator(self.est_p), self._trim())
+
+    def on_feedforward(self, msg: Feedforward) -> None:
+        self.feedforward = msg
+
+    def on_set_mode(self, req: SetMode.Request, resp: SetMode.Response):
+        mode = req.mode
+        ctype = req.controller_type or self.p.controller_type
+        if ctype not in ("single_loop", "cascaded"):
+            resp.accepted, resp.reason = False, f"unknown controller_type {ctype!r}"
+            return resp
+        sp = (req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z)
+        reference, ff = None, None
+        try:
+            if mode in ("trajectory", "perch"):
+                if req.reference_path == "figure9":
+                    w = self.p.figure9_waypoints_m
+                    reference = PolynomialTrajectory((w[0:3], w[3:6], w[6:9]), self.p.figure9_duration_s,
+                                                     origin_m=sp)
+                else:
+                    origin = self.p.perch_origin_m if mode == "perch" else sp
+                    reference = SampledTrajectory.from_npz(req.reference_path, origin_m=origin)
+            elif mode not in ("idle", "hover"):
+                raise ValueError(f"unknown mode {mode!r} (idle, hover, trajectory, perch)")
+        except (ValueError, OSError, KeyError) as exc:
+            resp.accepted, resp.reason = False, f"reference refused: {exc}"
+            return resp
+        if mode == "perch" and req.ff_iteration > 0:
+            have = self.feedforward.iteration if self.feedforward is not None else 0
+            if have != req.ff_iteration:
+                resp.accepted = False
+                resp.reason = f"feedforward iteration {req.ff_iteration} not received yet (have {have})"
+                return resp
+            f = self.feedforward
+            ff = FeedforwardTable(f.t0_s, f.dt_s, list(f.thrust_mps2), list(f.tau_bar_radps2))
+        self.next_controller_type = ctype
+        self.loop.request(ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0))
+        resp.accepted, resp.reason = True, "armed at the next flight start" if mode != "idle" else "idle"
+        return resp
+
+    # ------------------------------------------------------------------ lockstep
+    def on_pose(self, msg: PoseStamped) -> None:
+        p, q = msg.pose.position, msg.pose.orientation
+        self.poses[msg_util.time_to_ns(msg.header.stamp)] = ((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+        self.stats["poses"] += 1
+        if self.syncs:
+            self._process()
+
+    def on_sync(self, msg: MocapSync) -> None:
+        self.syncs.append(msg)
+        self._process()
+
+    def on_event(self, ev: FlightEvent) -> None:
+        if ev.kind == FlightEvent.ENDED and ev.source != self.get_name():
+            self._save_trim()
+            m = self.loop.manager
+            if m is not None and m.mode != "idle":
+                try:
+                    m.set_mode("idle", 0.0)
+                except ValueError:
+                    pass
+
+    def _save_trim(self) -> None:
+        if self.loop.manager is not None and self.p.trim_file:
+            try:
+                save_trim(self.p.trim_file, self.loop.manager.trim_estimates, note=f"after {self.flight_id}")
+            except (OSError, ValueError) as exc:
+                self.get_logger().error(f"could not save trim estimates: {exc}")
+
+    def _process(self) -> None:
+        while self.syncs:
+            sync = self.syncs[0]
+            stamps = [msg_util.time_to_ns(s) for s in sync.capture_stamps]
+            if any(s not in self.poses for s in stamps):
+                return  # a pose of this window is still on its way
+            self.syncs.pop(0)
+            t_wall = time.perf_counter()
+            self._window(sync, stamps)
+            self._compute_us.append((time.perf_counter() - t_wall) * 1e6)
+
+    def _window(self, sync: MocapSync, stamps: list[int]) -> None:
+        if sync.flight_id != self.flight_id:
+            if self.loop.manager is not None:
+                self._save_trim()
+            self.flight_id = sync.flight_id
+            self.controller_type = self.next_controller_type
+            self.loop.new_flight()
+            self.stats["flights"] += 1
+        deliveries = []
+        for step_idx, cap in sorted(zip(sync.delivery_step, stamps)):
+            pos, quat = self.poses.pop(cap)
+            deliveries.append((step_idx, cap * 1e-9, pos, quat))
+        t0_ns = msg_util.time_to_ns(sync.header.stamp)
+        n, dt = sync.steps, sync.dt_s
+        r = self.loop.run(t0_ns * 1e-9, n, dt, deliveries)
+        self.stats["windows"] += 1
+        self.stats["steps"] += n
+        w = WrenchBlock()
+        w.header.stamp = sync.header.stamp
+        w.header.frame_id = "bee/base_link"
+        w.sequence = self.seq
+        self.seq += 1
+        w.dt_s = dt
+        w.thrust_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm = (r.thrust_n, r.torque_x_nm,
+                                                                   r.torque_y_nm, r.torque_z_nm)
+        w.armed = r.armed
+        self.pub_wrench.publish(w)
+        self._publish_state(r.last, t0_ns + msg_util.s_to_ns((n - 1) * dt))
+        for kind, reason, t in r.events:
+            self._publish_event(kind, reason, t, r.last)
+
+    def _publish_state(self, step, t_ns: int) -> None:
+        s = ControllerState()
+        s.header.stamp = msg_util.ns_to_time(t_ns)
+        s.header.frame_id = self.p.frame_id
+        mode = step.mode
+        if mode == "perch":
+            s.mode = ControllerState.MODE_PERCH if step.reference is not None and \
+                step.mode_reason == "perching" else ControllerState.MODE_PERCH_WAIT
+        else:
+            s.mode = MODE_CODES.get(mode, ControllerState.MODE_IDLE)
+        s.mode_reason = step.mode_reason
+        s.controller_type = self.controller_type
+        s.traj_time_s = float(step.traj_time_s) if s.mode in (ControllerState.MODE_PERCH,
+                                                              ControllerState.MODE_TRAJECTORY) else math.nan
+        s.ff_iteration = self.loop.ff_iteration
+        if step.reference is not None:
+            _vec(s.ref_position_m, step.reference.position_m)
+            _vec(s.ref_velocity_mps, step.reference.velocity_mps)
+            _vec(s.ref_accel_mps2, step.reference.accel_mps2)
+        e = step.estimate
+        _vec(s.position_m, e.position_m)
+        _vec(s.velocity_mps, e.velocity_mps)
+        _vec(s.accel_mps2, e.accel_mps2)
+        msg_util.set_quat(s.orientation, e.quat_xyzw)
+        _vec(s.omega_body_radps, e.omega_body_radps)
+        s.mocap_stale_s = float(e.stale_s)
+        a = e.accel_mps2
+        s.gamma_mps2 = math.sqrt(a[0] ** 2 + a[1] ** 2 + (a[2] + self.track_p.gravity_mps2) ** 2)
+        o = step.output
+        s.s_gamma = float(o.s_gamma)
+        _vec(s.s_tau, o.s_tau)
+        s.lyapunov_v = float(o.lyapunov_v)
+        est = o.estimates
+        s.eps_i, s.eps_j, s.t_o_mps2 = float(est.eps_i), float(est.eps_j), float(est.t_o_mps2)
+        _vec(s.tau_o_nm, est.tau_o_nm)
+        s.thrust_cmd_n = float(o.thrust_n)
+        _vec(s.torque_cmd_nm, o.torque_nm)
+        self.pub_state.publish(s)
+
+    def _publish_event(self, kind: str, reason: str, t_s: float, step) -> None:
+        ev = FlightEvent()
+        ev.header.stamp = msg_util.ns_to_time(msg_util.s_to_ns(t_s))
+        ev.header.frame_id = self.p.frame_id
+        ev.kind = EVENT_CODES.get(kind, FlightEvent.ABORTED)
+        ev.source = self.get_name()
+        ev.flight_id = self.flight_id or ""
+        ev.reason = reason
+        if step is not None:
+            _vec(ev.position_m, step.estimate.position_m)
+            _vec(ev.velocity_mps, step.estimate.velocity_mps)
+            ev.tilt_rad = float(msg_util.tilt_from_quat(step.estimate.quat_xyzw))
+        self.pub_event.publish(ev)
+        if kind == "aborted":
+            self.get_logger().warning(f"{self.flight_id}: aborted: {reason}")
+
+    def _diag(self) -> dict:
+        d = dict(self.stats)
+        c = sorted(self._compute_us)
+        self._compute_us = []
+        if c:
+            d.update(window_compute_p50_us=c[len(c) // 2], window_compute_max_us=c[-1])
+        d["mode"] = self.loop.manager.mode if self.loop.manager else "idle"
+        return d
+
+
+DESCRIPTION = "Adaptive tracking controller (section 3) at 10 kHz, with the cascaded baseline (figure 4)."
+GROUPS = [Group("estimator.", EstimatorParams, "state estimator"), Group("tracking.", TrackingParams, "single loop"),
+          Group("cascaded.", CascadedParams, "baseline"), Group("modes.", FlightManagerParams, "modes"),
+          Group("node.", ControllerNodeParams, "node")]
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, DESCRIPTION, GROUPS, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,99 @@
+"""The controller's 10 kHz loop over one block of samples (plain Python, no rclpy).
+
+Used by the controller node (one lockstep window per MocapSync) and by the in-process closed
+loop (``bee_sim.closed_loop``), so both run exactly the same sequence per 100 us step:
+
+1. deliver the mocap poses due at this step to the estimator;
+2. arm a pending mode request as soon as the estimate is valid;
+3. ``FlightManager.step`` -> one thrust/torque sample.
+
+While a request waits for a valid estimate (the first ~50 ms of a flight) the output is the
+open-loop trim command: thrust m (g + T_o_hat) and torque tau_o_hat, the command whose net effect
+on the controller's model is zero (tau = tau_c - tau_o, Gamma = T_c - T_o).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Sequence
+
+from bee_control.flight_manager import FlightManager, Step
+
+
+@dataclasses.dataclass(frozen=True)
+class ModeRequest:
+    mode: str
+    setpoint_m: tuple | None = None
+    reference: Any = None
+    feedforward: Any = None
+    ff_iteration: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowResult:
+    thrust_n: list
+    torque_x_nm: list
+    torque_y_nm: list
+    torque_z_nm: list
+    armed: bool
+    last: Step | None
+    events: tuple          # (kind, reason, t_s)
+
+
+class WindowLoop:
+    """Owns the FlightManager of the current flight and the pending mode request."""
+
+    def __init__(self, manager_factory: Callable[[], FlightManager], mass_kg: float,
+                 gravity_mps2: float) -> None:
+        self._factory = manager_factory
+        self.mass_kg = mass_kg
+        self.gravity_mps2 = gravity_mps2
+        self.manager: FlightManager | None = None
+        self.pending: ModeRequest | None = None
+        self.ff_iteration = 0
+
+    def new_flight(self) -> None:
+        """A new flight: fresh estimator and controller (estimates from the manager factory)."""
+        self.manager = self._factory()
+        self.ff_iteration = 0
+
+    def request(self, req: ModeRequest) -> None:
+        self.pending = req
+
+    def run(self, t0_s: float, n: int, dt_s: float,
+            deliveries: Sequence[tuple[int, float, tuple, tuple]]) -> WindowResult:
+        """``deliveries``: (step index, capture time [s], position, quat xyzw), sorted by step."""
+        if self.manager is None:
+            self.new_flight()
+        m = self.manager
+        thrust, tx, ty, tz = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+        events = []
+        di, nd = 0, len(deliveries)
+        step = None
+        armed = False
+        for j in range(n):
+            t = t0_s + j * dt_s
+            while di < nd and deliveries[di][0] <= j:
+                _, cap, pos, quat = deliveries[di]
+                m.on_mocap(cap, pos, quat)
+                di += 1
+            if self.pending is not None and m.estimator.estimate(t).valid:
+                pm, self.pending = self.pending, None
+                try:
+                    m.set_mode(pm.mode, t, pm.setpoint_m, pm.reference, pm.feedforward)
+                    self.ff_iteration = pm.ff_iteration
+                except ValueError as exc:
+                    events.append(("aborted", f"mode '{pm.mode}' refused: {exc}", t))
+            step = m.step(t)
+            if self.pending is not None and step.mode == "idle":
+                e = m.trim_estimates
+                thrust[j] = self.mass_kg * (self.gravity_mps2 + e.t_o_mps2)
+                tx[j], ty[j], tz[j] = e.tau_o_nm
+                armed = True
+            else:
+                o = step.output
+                thrust[j] = o.thrust_n
+                tx[j], ty[j], tz[j] = o.torque_nm
+                armed = armed or step.mode not in ("idle", "abort")
+            for kind, reason in step.events:
+                events.append((kind, reason, t))
+        return WindowResult(thrust, tx, ty, tz, armed, step, tuple(events))

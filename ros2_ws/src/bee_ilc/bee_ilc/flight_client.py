@@ -1,0 +1,161 @@
+"""The campaign's rclpy client of the flight graph: services and events, waited on with deadlines.
+
+One node in the campaign process. Every call spins the node until the answer arrives or its
+deadline passes (then :class:`FlightGraphError` says which service or event was missing).
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+from bee_control.qos import EVENT_QOS, LATCHED_QOS
+from bee_msgs.msg import Feedforward, FlightEvent
+from bee_msgs.srv import ComputeFeedforward, SetMode, StartFlight, StartRecording
+from std_srvs.srv import Trigger
+
+KIND_NAMES = {FlightEvent.ARMED: "armed", FlightEvent.HOVER_READY: "hover_ready",
+              FlightEvent.PERCH_START: "perch_start", FlightEvent.CONTACT: "contact",
+              FlightEvent.PERCHED: "perched", FlightEvent.CRASHED: "crashed",
+              FlightEvent.ABORTED: "aborted", FlightEvent.ENDED: "ended",
+              FlightEvent.BOUNCED: "bounced", FlightEvent.LANDED: "landed",
+              FlightEvent.DETACHED: "detached", FlightEvent.TRAJECTORY_DONE: "trajectory_done"}
+
+LOCKSTEP_LINKS = (("/bee/sim/tick", "sub"), ("/bee/sim/mocap_sync", "sub"),
+                  ("/bee/control/wrench", "sub"), ("/bee/drive", "sub"))
+
+
+class FlightGraphError(RuntimeError):
+    """A service or event of the flight graph did not answer in time, or refused."""
+
+
+class FlightClient:
+    def __init__(self, node_name: str = "campaign", context=None) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self._own_context = context is None
+        if context is None:
+            from rclpy.context import Context
+            context = Context()
+            rclpy.init(context=context)
+        self.context = context
+        self.node = rclpy.create_node(node_name, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        n = self.node
+        self.cli_mode = n.create_client(SetMode, "/bee/control/set_mode")
+        self.cli_flight = n.create_client(StartFlight, "/bee/sim/start_flight")
+        self.cli_rec_start = n.create_client(StartRecording, "/bee/recorder/start")
+        self.cli_rec_stop = n.create_client(Trigger, "/bee/recorder/stop")
+        self.cli_ilc = n.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
+        self.events: list[FlightEvent] = []
+        self.feedforward: Feedforward | None = None
+        n.create_subscription(FlightEvent, "/bee/flight/event", self.events.append, EVENT_QOS)
+        n.create_subscription(Feedforward, "/bee/ilc/feedforward", self._on_ff, LATCHED_QOS)
+
+    def _on_ff(self, msg: Feedforward) -> None:
+        self.feedforward = msg
+
+    # -------------------------------------------------------------- waiting
+    def spin_until(self, cond: Callable[[], object], timeout_s: float, what: str,
+                   alive: Callable[[], None] | None = None):
+        deadline = time.monotonic() + timeout_s
+        while True:
+            v = cond()
+            if v:
+                return v
+            if alive is not None:
+                alive()
+            if time.monotonic() > deadline:
+                raise FlightGraphError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def pause(self, seconds: float, alive=None) -> None:
+        """Keep spinning (callbacks keep running) for ``seconds`` of wall time."""
+        until = time.monotonic() + seconds
+        self.spin_until(lambda: time.monotonic() >= until, seconds + 1.0, "pause", alive)
+
+    def call(self, client, request, timeout_s: float = 30.0, alive=None):
+        self.spin_until(client.service_is_ready, timeout_s, f"service {client.srv_name}", alive)
+        fut = client.call_async(request)
+        self.spin_until(fut.done, timeout_s, f"answer of {client.srv_name}", alive)
+        if fut.exception() is not None:
+            raise FlightGraphError(f"{client.srv_name} failed: {fut.exception()}")
+        return fut.result()
+
+    def wait_graph(self, timeout_s: float = 60.0, need_recorder: bool = True, need_ilc: bool = True,
+                   alive=None) -> None:
+        """Wait until every service exists and every lockstep link has a subscriber."""
+        clients = [self.cli_mode, self.cli_flight]
+        if need_recorder:
+            clients += [self.cli_rec_start, self.cli_rec_stop]
+        if need_ilc:
+            clients.append(self.cli_ilc)
+        for c in clients:
+            self.spin_until(c.service_is_ready, timeout_s, f"service {c.srv_name}", alive)
+        for topic, _ in LOCKSTEP_LINKS:
+            self.spin_until(lambda t=topic: self.node.count_subscribers(t) >= 1
+                            and self.node.count_publishers(t) >= 1, timeout_s,
+                            f"publisher and subscriber on {topic}", alive)
+
+    # -------------------------------------------------------------- flight steps
+    def set_mode(self, mode: str, setpoint=(0.0, 0.0, 0.08), reference_path: str = "",
+                 ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
+                 alive=None, timeout_s: float = 30.0) -> None:
+        req = SetMode.Request(mode=mode, reference_path=reference_path, ff_iteration=ff_iteration,
+                              controller_type=controller_type, start_delay_s=start_delay_s)
+        req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = (float(c) for c in setpoint)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.call(self.cli_mode, req, alive=alive)
+            if r.accepted:
+                return
+            # The latched feedforward of a new iteration may still be on its way to the controller.
+            if "feedforward" not in r.reason or time.monotonic() > deadline:
+                raise FlightGraphError(f"controller refused mode '{mode}': {r.reason}")
+            self.pause(0.2, alive)
+
+    def start_recording(self, name: str, alive=None) -> str:
+        r = self.call(self.cli_rec_start, StartRecording.Request(name=name), alive=alive)
+        if not r.success:
+            raise FlightGraphError(f"recorder refused '{name}': {r.message}")
+        return r.path
+
+    def stop_recording(self, timeout_s: float = 30.0, alive=None) -> str:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.call(self.cli_rec_stop, Trigger.Request(), alive=alive)
+            if r.success:
+                return r.message
+            if r.message != "draining" or time.monotonic() > deadline:
+                raise FlightGraphError(f"recorder did not close the bag: {r.message}")
+            self.pause(0.05, alive)
+
+    def fly(self, flight_id: str, start_m, scatter_m: float, seed: int, duration_s: float,
+            linger_s: float, alive=None, timeout_s: float = 600.0) -> list[FlightEvent]:
+        """Start a simulated flight and wait for its ENDED event; returns its events."""
+        first = len(self.events)
+        req = StartFlight.Request(flight_id=flight_id, scatter_m=float(scatter_m), seed=int(seed),
+                                  duration_s=float(duration_s), linger_s=float(linger_s))
+        req.start_position_m.x, req.start_position_m.y, req.start_position_m.z = (float(c) for c in start_m)
+        r = self.call(self.cli_flight, req, alive=alive)
+        if not r.accepted:
+            raise FlightGraphError(f"simulator refused flight '{flight_id}': {r.reason}")
+        ended = lambda: any(e.kind == FlightEvent.ENDED and e.flight_id == flight_id  # noqa: E731
+                            for e in self.events[first:])
+        self.spin_until(ended, timeout_s, f"end of flight '{flight_id}'", alive)
+        return [e for e in self.events[first:] if e.flight_id in (flight_id, "")]
+
+    def compute_feedforward(self, record_path: str, alive=None) -> ComputeFeedforward.Response:
+        return self.call(self.cli_ilc, ComputeFeedforward.Request(record_path=record_path),
+                         timeout_s=120.0, alive=alive)
+
+    def wait_feedforward(self, iteration: int, timeout_s: float = 30.0, alive=None) -> None:
+        self.spin_until(lambda: self.feedforward is not None and self.feedforward.iteration == iteration,
+                        timeout_s, f"feedforward iteration {iteration}", alive)
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown()
+        self.node.destroy_node()
+        if self._own_context:
+            rclpy.try_shutdown(context=self.context)

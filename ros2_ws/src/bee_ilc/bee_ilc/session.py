@@ -1,0 +1,150 @@
+"""A running simulated flight graph plus the campaign's client of it (used by every experiment).
+
+:class:`Session` brings up the lockstep graph (``config/graphs/sim_lockstep.yaml``) with the
+experiment's overrides (records, ILC state and trim file inside the experiment's directory),
+waits until it is connected, and offers one method per kind of flight. Every wait also checks
+that no required node has died (the error names it and its exit code).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Mapping
+
+from bee_control.launch_graph import Graph, GraphError, load_graph
+from bee_control.schema import param
+
+from bee_ilc.flight_client import KIND_NAMES, FlightClient, FlightGraphError
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightOutcome:
+    """What the campaign learns from the events of one flight."""
+    flight_id: str
+    record_path: str
+    outcome: str                 # reason of the ENDED event: perched | crashed | landed | timeout | ...
+    closest_x_m: float           # max X reached (world)
+    contact_tilt_rad: float      # nan without wall contact
+    contact_speed_mps: float     # normal speed at first contact, nan without contact
+    perch_started: bool
+    aborted_reason: str
+    wall_s: float                # wall-clock duration of the flight
+    sim_s: float                 # simulated duration
+
+    @property
+    def perched(self) -> bool:
+        return self.outcome == "perched"
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionParams:
+    graph: str = param("config/graphs/sim_lockstep.yaml", doc="graph description to bring up")
+    robot_file: str = param("config/robot.yaml", doc="true robot of the simulator (--robot FILE)")
+    connect_timeout_s: float = param(90.0, 1.0, 600.0, "s", "time allowed for the graph to come up")
+
+
+class Session:
+    def __init__(self, root: Path, out_dir: Path, params: SessionParams,
+                 node_overrides: Mapping[str, Mapping[str, object]] | None = None,
+                 log=print) -> None:
+        self.root = Path(root)
+        self.out_dir = Path(out_dir)
+        self.params = params
+        self.log = log
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        name, specs = load_graph(self.root / params.graph)
+        for s in specs:
+            if s.name == "plant_simulator":
+                s.params = [params.robot_file if p == "config/robot.yaml" else p for p in s.params]
+        overrides = {
+            "flight_recorder": {"recorder.root": str(self.out_dir / "flights")},
+            "ilc_server": {"server.flights_root": str(self.out_dir / "flights"),
+                           "server.state_dir": str(self.out_dir / "ilc_state")},
+            "controller": {"node.trim_file": str(self.out_dir / "trim_estimates.yaml")},
+        }
+        present = {s.name for s in specs}
+        overrides = {k: v for k, v in overrides.items() if k in present}
+        for node, kv in (node_overrides or {}).items():
+            overrides.setdefault(node, {}).update(kv)
+        self.graph = Graph(specs, self.root, overrides=overrides, out=open(self.out_dir / "graph.log", "a"),
+                           log_dir=self.out_dir / "logs")
+        self.client: FlightClient | None = None
+        self.has_recorder = "flight_recorder" in present
+        self.has_ilc = "ilc_server" in present
+
+    def alive(self) -> None:
+        dead = self.graph.dead_required()
+        if dead:
+            raise GraphError(f"required node '{dead[0]}' exited with code {dead[1]} "
+                             f"(see {self.out_dir / 'logs' / (dead[0] + '.log')})")
+
+    def __enter__(self) -> "Session":
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        t0 = time.monotonic()
+        self.graph.start()
+        try:
+            self.client = FlightClient()
+            self.client.wait_graph(self.params.connect_timeout_s, self.has_recorder, self.has_ilc, self.alive)
+        except BaseException:
+            self.close()
+            raise
+        self.log(f"graph up in {time.monotonic() - t0:.1f} s ({len(self.graph.specs)} node processes)")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        self.graph.stop()
+
+    # ------------------------------------------------------------------ flights
+    def flight(self, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float,
+               seed: int, scatter_m: float = 0.0, linger_s: float = 0.3, reference_path: str = "",
+               ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
+               record: bool = True) -> FlightOutcome:
+        c = self.client
+        c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
+                   alive=self.alive)
+        if record and self.has_recorder:
+            c.start_recording(flight_id, alive=self.alive)
+        t0 = time.monotonic()
+        try:
+            events = c.fly(flight_id, start_m, scatter_m, seed, duration_s, linger_s, alive=self.alive)
+        finally:
+            path = c.stop_recording(alive=self.alive) if record and self.has_recorder else ""
+        wall = time.monotonic() - t0
+        return summarise_events(flight_id, path, events, wall)
+
+    def compute_feedforward(self, record_path: str):
+        return self.client.compute_feedforward(record_path, alive=self.alive)
+
+    def wait_feedforward(self, iteration: int) -> None:
+        self.client.wait_feedforward(iteration, alive=self.alive)
+
+
+def summarise_events(flight_id: str, record_path: str, events, wall_s: float) -> FlightOutcome:
+    by_kind = {}
+    for e in events:
+        by_kind.setdefault(KIND_NAMES.get(e.kind, str(e.kind)), []).append(e)
+    ended = by_kind.get("ended", [None])[-1]
+    armed = by_kind.get("armed", [None])[0]
+    contact = (by_kind.get("contact") or [None])[0]
+    t = lambda e: e.header.stamp.sec + e.header.stamp.nanosec * 1e-9  # noqa: E731
+    aborted = by_kind.get("aborted")
+    return FlightOutcome(
+        flight_id=flight_id, record_path=record_path,
+        outcome=ended.reason if ended else "unknown",
+        closest_x_m=float(ended.closest_x_m) if ended else math.nan,
+        contact_tilt_rad=float(contact.tilt_rad) if contact else math.nan,
+        contact_speed_mps=float(contact.normal_speed_mps) if contact else math.nan,
+        perch_started="perch_start" in by_kind,
+        aborted_reason=aborted[0].reason if aborted else "",
+        wall_s=wall_s, sim_s=(t(ended) - t(armed)) if ended and armed else math.nan)
+
+
+__all__ = ["Session", "SessionParams", "FlightOutcome", "FlightGraphError", "GraphError"]
