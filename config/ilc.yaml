@@ -19,7 +19,7 @@ ilc_server:
       # Discard rule (sec. 4.4, 5.6): update only from attempts started in a stable hover.
       start_x_min_m: -0.01        # -1 cm <= X <= 1 cm from the hover setpoint (sec. 5.6)
       start_x_max_m: 0.01
-      start_s_tau_max: 2.0        # rad/s, weighted |S_tau_hat| (eq. 27); our choice, not in the paper
+      start_s_tau_max: 3.0        # rad/s, weighted |S_tau_hat| (eq. 27); our choice, not in the paper
       start_speed_max_mps: 0.1    # our choice
       start_tilt_max_rad: 0.2     # our choice (~11 deg)
       min_duration_s: 0.1         # flights with less usable data carry no useful update (our choice)

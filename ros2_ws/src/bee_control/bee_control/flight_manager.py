@@ -32,7 +32,7 @@ class FlightManagerParams:
                                   "perch may start when |X - X_sp| <= this (sec. 5.6: 1 cm)")
     hover_gate_radius_m: float = param(0.03, 0.0, 10.0, "m",
                                        "... and the 3-D distance to the setpoint <= this")
-    s_tau_gate_radps: float = param(1.0, 0.0, 100.0, "rad/s",
+    s_tau_gate_radps: float = param(2.5, 0.0, 100.0, "rad/s",
                                     "... and the weighted norm of S_tau_hat <= this (sec. 4.4)")
     s_tau_weights: tuple = param((1.0, 1.0, 0.2), 0.0, 100.0, "",
                                  "weights of sqrt(sum w_i S_i^2); yaw (S_3 = w_k) weighs less "

@@ -1,0 +1,24 @@
+# The experiments of ./bee perch | hover | track | trim (bee_ilc.experiments.CampaignParams).
+# Override any value with --set campaign.<key>=<value>.
+campaign:
+  ros__parameters:
+    campaign:
+      hover_setpoint_m: [0.0, 0.0, 0.08]   # sec. 5.6: hover setpoint at X = 0 (8 cm above the floor)
+      wall_x_m: 0.104                      # sec. 5.6: wall at 10.4 cm (must match robot.yaml wall.x_m)
+      start_scatter_m: 0.003               # seeded start scatter (the hover gate then waits, sec. 4.4)
+      trim_flights_max: 4                  # figure 16 used 9 flights (> 30 s); the sim settles sooner
+      trim_flights_min: 2
+      trim_flight_s: 3.0
+      trim_settled_nm: 2.0e-8              # settled: roll/pitch tau_o_hat moved < 0.02 uNm in a flight
+      reference_path: config/perch_reference.npz
+      attempt_timeout_s: 5.0
+      linger_s: 0.3                        # a perch must still hold 0.3 s after attaching
+      max_iterations: 8                    # sec. 5.6: perched at iteration 8
+      attempts_per_iteration: 3
+      perches_required: 1
+      hover_flight_s: 10.0                 # ./bee hover (figure 8)
+      hover_flights: 1
+      rms_from_s: 2.0
+      track_flights: 5                     # sec. 5.3: five flights per controller
+      track_hover_s: 1.0
+      controllers: single_loop,cascaded

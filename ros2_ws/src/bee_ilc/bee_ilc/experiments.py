@@ -1,0 +1,395 @@
+"""The lab's experiments through the real node graph: ``./bee perch | hover | track | trim``.
+
+* ``perch`` (the main job, sections 5.2-5.6): trimming flights until the adaptive estimates
+  settle (figure 16); then per iteration (= version of U_d_hat): hover at the setpoint, the
+  controller starts the perching reference when the hover gate holds, contact / perched / crashed
+  is detected by the simulator, the record is closed, ``/bee/ilc/compute_feedforward`` turns it
+  into the next estimate, repeat; stops on success (``perches_required`` perches at one iteration)
+  or after ``max_iterations``. ``--resume DIR`` continues a campaign from its saved state.
+* ``hover`` (figure 8), ``track`` (figures 9-11), ``trim`` (figure 16).
+
+Common options: ``--seed N``, ``--out DIR``, ``--set key=value`` (``campaign.key`` for the
+experiment's own settings in config/campaign.yaml, ``node.param`` for any node parameter),
+``--robot FILE`` (the simulated robot). Records, ILC state, logs, summary.json, report.md and
+figures land in the output directory.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from bee_control.launch_graph import GraphError, parse_sets
+from bee_control.schema import from_mapping, param, to_mapping
+from bee_ilc import flight_data, report
+from bee_ilc.ilc_state import atomic_write_bytes, sha256_file
+from bee_ilc.session import FlightGraphError, Session, SessionParams
+from bee_ilc.trajectory import load_reference
+
+@dataclasses.dataclass(frozen=True)
+class CampaignParams:
+    hover_setpoint_m: tuple = param((0.0, 0.0, 0.08), -1.0, 1.0, "m", "hover setpoint (sec. 5.6: X = 0)")
+    wall_x_m: float = param(0.104, -1.0, 1.0, "m", "wall plane (sec. 5.6: 10.4 cm); must match robot.yaml wall.x_m")
+    start_scatter_m: float = param(0.003, 0.0, 0.05, "m", "seeded scatter of the start position (X, Y)")
+    trim_flights_max: int = param(4, 0, 50, "", "closed-loop trimming flights at most (figure 16: 9)")
+    trim_flights_min: int = param(2, 0, 50, "", "trimming flights at least")
+    trim_flight_s: float = param(3.0, 0.5, 60.0, "s", "duration of one trimming flight")
+    trim_settled_nm: float = param(0.02e-6, 0.0, 1e-5, "N m",
+                                   "estimates settled: pitch/roll tau_o_hat moved less than this in a flight")
+    reference_path: str = param("config/perch_reference.npz", doc="perching reference (make_trajectory)")
+    attempt_timeout_s: float = param(5.0, 1.0, 60.0, "s", "longest attempt (hover gate wait + trajectory + fall)")
+    linger_s: float = param(0.3, 0.0, 5.0, "s", "simulate this long after perched/crashed (a perch must hold)")
+    max_iterations: int = param(8, 0, 50, "", "stop after flying this U_d_hat iteration without success")
+    attempts_per_iteration: int = param(3, 1, 20, "", "attempts at most with one U_d_hat")
+    perches_required: int = param(1, 1, 20, "", "success = this many perches with one U_d_hat")
+    hover_flight_s: float = param(10.0, 1.0, 120.0, "s", "hover: flight duration (figure 8)")
+    hover_flights: int = param(1, 1, 20, "", "hover: flights per controller")
+    rms_from_s: float = param(2.0, 0.0, 60.0, "s", "hover/trim: RMS error from this time on")
+    track_flights: int = param(5, 1, 20, "", "track: flights per controller (sec. 5.3: 5)")
+    track_hover_s: float = param(1.0, 0.0, 10.0, "s", "track: hover before the trajectory starts")
+    controllers: str = param("single_loop,cascaded", doc="hover/track: controllers to compare")
+
+
+def _load_campaign_params(sets: dict) -> CampaignParams:
+    doc = yaml.safe_load((ROOT_REPO / "config" / "campaign.yaml").read_text())
+    values = dict(doc["campaign"]["ros__parameters"]["campaign"])
+    values.update(sets.pop("campaign", {}))
+    return from_mapping(CampaignParams, values, prefix="campaign.")
+
+
+ROOT_REPO = Path.cwd()
+
+
+def _now_utc() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def _write_json(path: Path, d: dict) -> None:
+    atomic_write_bytes(str(path), json.dumps(d, indent=1, sort_keys=True, default=str).encode())
+
+
+class Experiment:
+    """Shared machinery: output directory, session, Ctrl-C handling, timing."""
+
+    def __init__(self, kind: str, args, params: CampaignParams, node_sets: dict) -> None:
+        self.kind = kind
+        self.args = args
+        self.p = params
+        self.node_sets = node_sets
+        self.t_start = time.monotonic()
+        self.started_utc = _now_utc()
+        self.seed = int(args.seed)
+        self.robot = str(args.robot)
+        if args.resume:
+            self.out = Path(args.resume)
+        elif args.out:
+            self.out = Path(args.out)
+        else:
+            stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+            self.out = ROOT_REPO / "runs" / f"{kind}-{stamp}"
+        self.name = self.out.name
+
+    def session(self) -> Session:
+        sp = SessionParams(robot_file=self.robot)
+        return Session(ROOT_REPO, self.out, sp, self.node_sets, log=self.say)
+
+    def say(self, text: str) -> None:
+        print(text, flush=True)
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t_start
+
+
+# ---------------------------------------------------------------------------------- perch
+class PerchCampaign(Experiment):
+    def __init__(self, args, params, node_sets):
+        super().__init__("perch", args, params, node_sets)
+        self.progress_path = self.out / "progress.json"
+        self.attempts: list[report.AttemptResult] = []
+        self.trim: list[report.TrimFlightResult] = []
+        self.iteration = 0
+        self.attempt_in_iteration = 0
+        self.perches_this_iteration = 0
+        self.trim_done = False
+        self.trim_wall_s = math.nan
+        self.reference_path = params.reference_path
+        self.reference = load_reference(self.reference_path)
+        self.reference_sha = sha256_file(self.reference_path)
+        self.resumed_from = ""
+        self.stop_reason = ""
+        if args.resume:
+            self._load_progress()
+        if args.max_iterations is not None:
+            self.p = dataclasses.replace(self.p, max_iterations=int(args.max_iterations))
+
+    # -- persistence (after every attempt, atomically)
+    def _save_progress(self) -> None:
+        d = {"format": "beeflight.perch_progress/1", "iteration": self.iteration,
+             "attempt_in_iteration": self.attempt_in_iteration,
+             "perches_this_iteration": self.perches_this_iteration, "trim_done": self.trim_done,
+             "seed": self.seed, "robot": self.robot, "reference_sha256": self.reference_sha,
+             "attempts": [a.to_json_dict(self.p.wall_x_m) for a in self.attempts],
+             "trim_records": [t.record_path for t in self.trim]}
+        _write_json(self.progress_path, d)
+
+    def _load_progress(self) -> None:
+        if not self.progress_path.is_file():
+            raise SystemExit(f"--resume {self.out}: no progress.json there (not a campaign directory)")
+        d = json.loads(self.progress_path.read_text())
+        if d.get("format") != "beeflight.perch_progress/1":
+            raise SystemExit(f"--resume: {self.progress_path} has an unknown format")
+        if d["reference_sha256"] != self.reference_sha:
+            raise SystemExit(f"--resume: the campaign used another reference (sha256 {d['reference_sha256']})")
+        self.iteration = int(d["iteration"])
+        self.attempt_in_iteration = int(d["attempt_in_iteration"])
+        self.perches_this_iteration = int(d["perches_this_iteration"])
+        self.trim_done = bool(d["trim_done"])
+        self.seed = int(d["seed"])
+        self.robot = d["robot"]
+        self.attempts = [report.AttemptResult.from_json_dict(a) for a in d["attempts"]]
+        for i, path in enumerate(d.get("trim_records", [])):
+            self._add_trim(path, i)
+        self.resumed_from = str(self.out)
+
+    def _add_trim(self, path: str, index: int) -> None:
+        try:
+            rec = flight_data.read_flight(path)
+            self.trim.append(report.trim_flight_from_record(rec, index, self.p.rms_from_s * 0.0))
+        except (ValueError, OSError) as exc:
+            self.say(f"  (trim record {path} not usable for the report: {exc})")
+
+    # -- the campaign
+    def run(self) -> int:
+        p = self.p
+        self.say(f"perching campaign '{self.name}' -> {self.out}")
+        with self.session() as s:
+            if not self.trim_done:
+                self._trim_phase(s)
+            self.say(report.table_header())
+            for a in self.attempts:
+                self.say(report.attempt_line(a, p.wall_x_m))
+            while True:
+                if self.perches_this_iteration >= p.perches_required:
+                    return self._finish(True, f"perched {self.perches_this_iteration}x at iteration {self.iteration}")
+                if self.iteration > p.max_iterations:
+                    return self._finish(False, f"no success within {p.max_iterations} iterations")
+                if self.stop_reason:
+                    return self._finish(False, self.stop_reason)
+                self._attempt(s)
+
+    def _trim_phase(self, s: Session) -> None:
+        p = self.p
+        t0 = time.monotonic()
+        self.say(f"trimming: up to {p.trim_flights_max} closed-loop hover flights of {p.trim_flight_s:.1f} s")
+        for i in range(len(self.trim), p.trim_flights_max):
+            o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
+                         start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + i,
+                         scatter_m=p.start_scatter_m, linger_s=0.0)
+            self._add_trim(o.record_path, i)
+            t = self.trim[-1] if self.trim else None
+            if t is None:
+                continue
+            moved = max(abs(t.tau_o_x_nm[-1] - t.tau_o_x_nm[0]), abs(t.tau_o_y_nm[-1] - t.tau_o_y_nm[0]))
+            self.say(f"  trim flight {i}: {o.outcome}, RMS error {np.linalg.norm(t.rms_error_m) * 100:.2f} cm, "
+                     f"tau_o_hat (roll, pitch) = ({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm, "
+                     f"moved {moved * 1e6:.3f} uNm")
+            self._save_progress()
+            if i + 1 >= p.trim_flights_min and moved < p.trim_settled_nm and o.outcome == "timeout":
+                break
+        self.trim_done = True
+        self.trim_wall_s = time.monotonic() - t0
+        self._save_progress()
+
+    def _attempt(self, s: Session) -> None:
+        p = self.p
+        self.attempt_in_iteration += 1
+        a_no = self.attempt_in_iteration
+        it = self.iteration
+        flight_id = f"iter{it:02d}/attempt{a_no:02d}"
+        seed = self.seed * 1000 + 100 + len(self.attempts)
+        if it > 0:
+            s.wait_feedforward(it)
+        o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
+                     duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
+                     linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it)
+        traj, start_x, duration = None, math.nan, math.nan
+        try:
+            rec = flight_data.read_flight(o.record_path)
+            traj = report.attempt_trajectory_from_record(rec, "truth", t_ref_max_s=float(self.reference.t_s[-1]) + 0.3)
+            start = flight_data.start_conditions(rec, p.hover_setpoint_m[0])
+            start_x = start.x_m
+            tm = flight_data.perch_time_map(rec)
+            if tm is not None:
+                duration = flight_data.usable_end_s(rec) - tm[0]
+        except (ValueError, OSError) as exc:
+            self.say(f"  record {o.record_path} unreadable: {exc}")
+        # A failed attempt feeds the ILC (a new iteration when accepted); a perched one keeps the
+        # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
+        accepted, reason, delta = False, "", math.nan
+        if o.perched:
+            self.perches_this_iteration += 1
+            reason = "perched: estimate kept"
+        else:
+            r = s.compute_feedforward(o.record_path)
+            accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
+            if accepted:
+                self.iteration = int(r.iteration)
+                self.attempt_in_iteration = 0
+                self.perches_this_iteration = 0
+        if (not accepted and self.attempt_in_iteration >= p.attempts_per_iteration
+                and self.perches_this_iteration < p.perches_required):
+            self.stop_reason = (f"{self.attempt_in_iteration} attempts with iteration {it} gave "
+                                f"{self.perches_this_iteration} perch(es) and no accepted update")
+        res = report.AttemptResult(
+            campaign=self.name, iteration=it, attempt=a_no, record_path=o.record_path, outcome=o.outcome,
+            closest_x_m=o.closest_x_m, contact_tilt_deg=math.degrees(o.contact_tilt_rad),
+            contact_speed_mps=o.contact_speed_mps, delta_norm=delta, ilc_accepted=accepted,
+            ilc_reason=reason or o.aborted_reason, start_x_m=start_x, duration_s=duration,
+            end_wall_clock_s=self.elapsed(), traj=traj)
+        self.attempts.append(res)
+        self.say(report.attempt_line(res, p.wall_x_m))
+        self._save_progress()
+
+    def _finish(self, success: bool, reason: str) -> int:
+        self._write_report(success, reason)
+        wall = self.elapsed()
+        self.say(f"\n{'SUCCESS' if success else 'FAILED'}: {reason}")
+        self.say(f"report: {self.out / 'report.md'}")
+        self.say(f"wall-clock time: {wall:.1f} s")
+        return 0 if success else 1
+
+    def _write_report(self, success: bool, reason: str, figures: bool = True) -> None:
+        summary = report.CampaignSummary(
+            campaign=self.name, started_utc=self.started_utc, wall_clock_s=self.elapsed(), success=success,
+            stop_reason=reason, perches_required=self.p.perches_required, max_iterations=self.p.max_iterations,
+            seed=self.seed, robot=self.robot, trim_wall_clock_s=self.trim_wall_s,
+            reference_path=self.reference_path, reference_sha256=self.reference_sha,
+            resumed_from=self.resumed_from, config=to_mapping(self.p))
+        report.write_campaign_report(self.out, summary, self.attempts, self.reference, self.trim,
+                                     self.p.wall_x_m, self.p.hover_setpoint_m, figures=figures)
+
+    def interrupted(self) -> int:
+        self._save_progress()
+        self._write_report(False, "interrupted (Ctrl-C); continue with --resume " + str(self.out))
+        self.say(f"\ninterrupted: everything recorded so far is in {self.out}; continue with "
+                 f"./bee perch --resume {self.out}")
+        return 130
+
+
+# ---------------------------------------------------------------------------------- hover / track / trim
+class FlightsExperiment(Experiment):
+    def _series(self, rec, controller: str, index: int, t_origin: float) -> report.FlightSeries:
+        sel = np.isfinite(rec.state_ref_pos).all(axis=1) & (rec.state_mode != 0)
+        ts, ref = rec.state_t_s[sel], rec.state_ref_pos[sel]
+        if ts.size < 2:
+            raise ValueError(f"{rec.path}: no controller reference in the record")
+        t = rec.mocap_t_s[(rec.mocap_t_s >= ts[0]) & (rec.mocap_t_s <= ts[-1])]
+        pos = np.stack([np.interp(t, rec.mocap_t_s, rec.mocap_pos[:, i]) for i in range(3)], axis=1)
+        refi = np.stack([np.interp(t, ts, ref[:, i]) for i in range(3)], axis=1)
+        return report.FlightSeries(controller, index, t - t_origin, pos, refi, rec.path)
+
+    def run(self) -> int:
+        p = self.p
+        controllers = [c.strip() for c in (self.args.controller or p.controllers).split(",") if c.strip()]
+        flights, trims = [], []
+        ok, messages = True, []
+        with self.session() as s:
+            for ctype in controllers:
+                n = p.hover_flights if self.kind == "hover" else (p.track_flights if self.kind == "track"
+                                                                   else p.trim_flights_max)
+                for i in range(n):
+                    fid = f"{self.kind}/{ctype}/flight{i:02d}"
+                    seed = self.seed * 1000 + i
+                    if self.kind == "track":
+                        o = s.flight(fid, "trajectory", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
+                                     duration_s=p.track_hover_s + 1.5 + 0.5, seed=seed,
+                                     scatter_m=0.0, linger_s=0.0, reference_path="figure9",
+                                     controller_type=ctype)
+                    else:
+                        dur = self.args.duration or (p.hover_flight_s if self.kind == "hover" else p.trim_flight_s)
+                        o = s.flight(fid, "hover", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
+                                     duration_s=dur, seed=seed, scatter_m=p.start_scatter_m, linger_s=0.0,
+                                     controller_type=ctype)
+                    rec = flight_data.read_flight(o.record_path)
+                    if o.outcome != "timeout":
+                        ok = False
+                        messages.append(f"{fid}: {o.outcome} {o.aborted_reason}")
+                    if self.kind == "trim":
+                        trims.append(report.trim_flight_from_record(rec, i, p.rms_from_s))
+                        t = trims[-1]
+                        self.say(f"{fid}: {o.outcome}; RMS {np.round(t.rms_error_m * 1000, 2)} mm; tau_o_hat "
+                                 f"({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm")
+                    else:
+                        t_origin = rec.state_t_s[0] if self.kind == "hover" else \
+                            (rec.state_t_s[np.flatnonzero(np.isfinite(rec.state_traj_time_s))[0]]
+                             if np.isfinite(rec.state_traj_time_s).any() else rec.state_t_s[0])
+                        fs = self._series(rec, ctype, i, t_origin)
+                        flights.append(fs)
+                        t_from = p.rms_from_s if self.kind == "hover" else 0.0
+                        rms = report.rms_per_axis(fs.t_s, fs.position_m, fs.reference_m, t_from)
+                        self.say(f"{fid}: {o.outcome}; RMS error X/Y/Z = {rms[0] * 1000:.2f} / "
+                                 f"{rms[1] * 1000:.2f} / {rms[2] * 1000:.2f} mm (wall {o.wall_s:.1f} s)")
+        summary = report.ExperimentSummary(
+            experiment=self.kind, name=self.name, started_utc=self.started_utc, wall_clock_s=self.elapsed(),
+            success=ok, message="; ".join(messages) or "all flights completed", seed=self.seed, robot=self.robot,
+            t_from_s=p.rms_from_s if self.kind == "hover" else 0.0, config=to_mapping(p))
+        writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
+        if writer:
+            writer(self.out, summary, flights)
+        else:
+            report.write_trim_report(self.out, summary, trims)
+        self.say(f"report: {self.out / 'report.md'}; wall-clock time {self.elapsed():.1f} s")
+        return 0 if ok else 1
+
+
+# ---------------------------------------------------------------------------------- CLI
+def _parser(kind: str) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=f"./bee {kind}", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seed", type=int, default=1, help="seed of every random choice (default 1)")
+    ap.add_argument("--out", help="output directory (default runs/<kind>-<time>)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="campaign.<key>=v (config/campaign.yaml) or <node>.<param>=v (repeatable)")
+    ap.add_argument("--robot", default="config/robot.yaml", help="simulated robot parameter file")
+    ap.add_argument("--resume", help="perch: continue the campaign in this directory")
+    ap.add_argument("--max-iterations", type=int, dest="max_iterations", help="perch: iterations at most")
+    ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
+    ap.add_argument("--controller", help="hover/track: single_loop, cascaded or both (comma-separated)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("perch", "hover", "track", "trim"):
+        print("usage: ./bee perch|hover|track|trim [options]; --help for each", file=sys.stderr)
+        return 2
+    kind, rest = argv[0], argv[1:]
+    args = _parser(kind).parse_args(rest)
+    try:
+        sets = parse_sets(args.set)
+        params = _load_campaign_params(sets)
+    except (GraphError, ValueError, OSError, KeyError) as exc:
+        print(f"./bee {kind}: {exc}", file=sys.stderr)
+        return 2
+    if not Path(args.robot).is_file():
+        print(f"./bee {kind}: --robot {args.robot}: no such file", file=sys.stderr)
+        return 2
+    exp = PerchCampaign(args, params, sets) if kind == "perch" else FlightsExperiment(kind, args, params, sets)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        return exp.run()
+    except KeyboardInterrupt:
+        return exp.interrupted() if isinstance(exp, PerchCampaign) else 130
+    except (GraphError, FlightGraphError) as exc:
+        print(f"\n./bee {kind}: {exc}", file=sys.stderr)
+        if isinstance(exp, PerchCampaign):
+            exp._save_progress()
+        return 1
