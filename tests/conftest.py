@@ -67,8 +67,10 @@ def _kill_all() -> None:
 def ros_env(monkeypatch) -> dict:
     """A unique DDS domain with localhost-only discovery for this test (also for this process)."""
     domain = 1 + (os.getpid() * 7 + next(_domain_counter)) % 100
-    env = {"ROS_DOMAIN_ID": str(domain), "ROS_LOCALHOST_ONLY": "1",
-           "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PYTHONUNBUFFERED": "1"}
+    env = {"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+           "PYTHONUNBUFFERED": "1"}
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)   # deprecated in Jazzy; the range replaces it
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
     for k, v in env.items():
         monkeypatch.setenv(k, v)
     return env

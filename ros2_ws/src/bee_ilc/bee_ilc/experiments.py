@@ -332,7 +332,7 @@ class FlightsExperiment(Experiment):
                         t_origin = rec.state_t_s[0] if self.kind == "hover" else \
                             (rec.state_t_s[np.flatnonzero(np.isfinite(rec.state_traj_time_s))[0]]
                              if np.isfinite(rec.state_traj_time_s).any() else rec.state_t_s[0])
-                        fs = self._series(rec, ctype, i, t_origin)
+                        fs = self._series(rec, "single" if ctype == "single_loop" else ctype, i, t_origin)
                         flights.append(fs)
                         t_from = p.rms_from_s if self.kind == "hover" else 0.0
                         rms = report.rms_per_axis(fs.t_s, fs.position_m, fs.reference_m, t_from)

@@ -1,0 +1,89 @@
+"""The simulated flight graph over real DDS: determinism, hover quality, zero-loss records, crash safety."""
+from __future__ import annotations
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, wait_for
+
+from bee_ilc.bag_read import open_bag
+from bee_ilc.session import Session, SessionParams
+
+SETPOINT = (0.0, 0.0, 0.08)
+WINDOW_S = 0.002
+
+
+def _hover(out, flight_id, seed, duration_s, scatter_m=0.003, **kw):
+    with Session(ROOT, out, SessionParams(), log=lambda *_: None, **kw) as s:
+        return s.flight(flight_id, "hover", setpoint=SETPOINT, start_m=SETPOINT, duration_s=duration_s,
+                        seed=seed, scatter_m=scatter_m, linger_s=0.0)
+
+
+def _payloads(bag_dir, topic):
+    return [m.data for m in open_bag(bag_dir).messages([topic])]
+
+
+def test_same_seed_same_bytes_other_seed_differs(ros_env, tmp_path):
+    a = _hover(tmp_path / "a", "det/flight", seed=5, duration_s=0.6)
+    b = _hover(tmp_path / "b", "det/flight", seed=5, duration_s=0.6)
+    c = _hover(tmp_path / "c", "det/flight", seed=6, duration_s=0.6)
+    for topic in ("/bee/truth/odom", "/bee/mocap/pose"):
+        pa, pb, pc = (_payloads(x.record_path, topic) for x in (a, b, c))
+        assert len(pa) > 100
+        assert pa == pb, f"{topic}: same seed, different payloads"
+        assert pa != pc, f"{topic}: different seeds, identical payloads"
+    assert _payloads(a.record_path, "/bee/control/wrench") == _payloads(b.record_path, "/bee/control/wrench")
+
+
+def test_hover_10s_rms_and_every_sample_recorded(ros_env, tmp_path):
+    from rclpy.serialization import deserialize_message
+    from bee_msgs.msg import MocapSync
+    from bee_ilc import flight_data, report
+    duration = 10.0
+    o = _hover(tmp_path, "hover/flight", seed=3, duration_s=duration)
+    assert o.outcome == "timeout", o          # flew the whole duration (no crash, no abort)
+    rec = flight_data.read_flight(o.record_path)
+    t = rec.mocap_t_s - rec.mocap_t_s[0]
+    rms = report.rms_per_axis(t, rec.mocap_pos, np.array(SETPOINT), t_from_s=2.0)
+    print(f"hover RMS after 2 s: X {rms[0] * 1e3:.2f} Y {rms[1] * 1e3:.2f} Z {rms[2] * 1e3:.2f} mm")
+    assert np.linalg.norm(rms) <= 5e-3
+    # zero loss: every window of the lockstep chain is in the record exactly once
+    counts = open_bag(o.record_path).counts()
+    windows = int(round(duration / WINDOW_S))
+    for topic in ("/bee/sim/tick", "/bee/sim/mocap_sync", "/bee/control/wrench", "/bee/drive",
+                  "/bee/control/state"):
+        assert counts[topic] == windows, (topic, counts[topic], windows)
+    assert counts["/bee/truth/odom"] == windows + 1          # + the final state at the end
+    syncs = [deserialize_message(d, MocapSync) for d in _payloads(o.record_path, "/bee/sim/mocap_sync")]
+    assert counts["/bee/mocap/pose"] == sum(len(s.capture_stamps) for s in syncs)
+    assert counts["/bee/mocap/pose"] > 0.9 * windows          # ~1 % dropouts at 500 Hz
+
+
+def test_recorder_killed_mid_flight_leaves_a_recoverable_record(ros_env, tmp_path):
+    from bee_ilc.bag_recover import recover
+    from rosbags.rosbag2 import Reader
+    with Session(ROOT, tmp_path, SessionParams(), log=lambda *_: None) as s:
+        for spec in s.graph.specs:
+            if spec.name == "flight_recorder":
+                spec.required = False
+        c = s.client
+        c.set_mode("hover", SETPOINT, alive=s.alive)
+        bag = c.start_recording("crash/flight", alive=s.alive)
+        from bee_msgs.srv import StartFlight
+        req = StartFlight.Request(flight_id="crash/flight", seed=1, duration_s=3.0, linger_s=0.0)
+        req.start_position_m.z = SETPOINT[2]
+        assert c.call(c.cli_flight, req, alive=s.alive).accepted
+        mcap = os.path.join(bag, os.path.basename(bag) + "_0.mcap")
+        # kill once a few flushes have reached the file (flush period 0.25 s of log time)
+        c.spin_until(lambda: os.path.getsize(mcap) > 200_000, 60, "record data on disk")
+        os.killpg(s.graph.procs["flight_recorder"].pid, signal.SIGKILL)
+        s.graph.procs["flight_recorder"].wait(10)
+    assert not os.path.exists(os.path.join(bag, "metadata.yaml"))
+    report = recover(bag)
+    assert report.messages_recovered["/bee/drive"] > 50
+    with Reader(bag) as r:
+        n = sum(1 for _ in r.messages())
+    assert n == sum(report.messages_recovered.values())
