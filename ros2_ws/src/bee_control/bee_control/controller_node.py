@@ -153,7 +153,8 @@ class ControllerNode(Node):
             f = self.feedforward
             ff = FeedforwardTable(f.t0_s, f.dt_s, list(f.thrust_mps2), list(f.tau_bar_radps2))
         self.next_controller_type = ctype
-        self.loop.request(ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0))
+        self.loop.request(ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
+                                      max(0.0, float(req.start_delay_s))))
         resp.accepted, resp.reason = True, "armed at the next flight start" if mode != "idle" else "idle"
         return resp
 

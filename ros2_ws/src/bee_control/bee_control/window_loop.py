@@ -26,6 +26,7 @@ class ModeRequest:
     reference: Any = None
     feedforward: Any = None
     ff_iteration: int = 0
+    start_delay_s: float = 0.0   # trajectory: hover at its first point this long, then fly it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,11 +50,13 @@ class WindowLoop:
         self.gravity_mps2 = gravity_mps2
         self.manager: FlightManager | None = None
         self.pending: ModeRequest | None = None
+        self.deferred: tuple[float, ModeRequest] | None = None
         self.ff_iteration = 0
 
     def new_flight(self) -> None:
         """A new flight: fresh estimator and controller (estimates from the manager factory)."""
         self.manager = self._factory()
+        self.deferred = None
         self.ff_iteration = 0
 
     def request(self, req: ModeRequest) -> None:
@@ -78,11 +81,15 @@ class WindowLoop:
                 di += 1
             if self.pending is not None and m.estimator.estimate(t).valid:
                 pm, self.pending = self.pending, None
-                try:
-                    m.set_mode(pm.mode, t, pm.setpoint_m, pm.reference, pm.feedforward)
-                    self.ff_iteration = pm.ff_iteration
-                except ValueError as exc:
-                    events.append(("aborted", f"mode '{pm.mode}' refused: {exc}", t))
+                if pm.mode == "trajectory" and pm.start_delay_s > 0.0:
+                    # hover at the trajectory's first point first (sec. 5.3: "initially set to hover
+                    # at the starting position")
+                    self.deferred = (t + pm.start_delay_s, pm)
+                    pm = ModeRequest("hover", pm.reference.sample(0.0).position_m)
+                self._arm(pm, t, events)
+            elif self.deferred is not None and t >= self.deferred[0]:
+                pm, self.deferred = self.deferred[1], None
+                self._arm(pm, t, events)
             step = m.step(t)
             if self.pending is not None and step.mode == "idle":
                 e = m.trim_estimates
@@ -97,3 +104,10 @@ class WindowLoop:
             for kind, reason in step.events:
                 events.append((kind, reason, t))
         return WindowResult(thrust, tx, ty, tz, armed, step, tuple(events))
+
+    def _arm(self, pm: ModeRequest, t: float, events: list) -> None:
+        try:
+            self.manager.set_mode(pm.mode, t, pm.setpoint_m, pm.reference, pm.feedforward)
+            self.ff_iteration = pm.ff_iteration
+        except ValueError as exc:
+            events.append(("aborted", f"mode '{pm.mode}' refused: {exc}", t))

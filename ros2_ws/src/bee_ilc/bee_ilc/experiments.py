@@ -303,6 +303,13 @@ class FlightsExperiment(Experiment):
         flights, trims = [], []
         ok, messages = True, []
         with self.session() as s:
+            if self.kind == "track":
+                # sec. 5.3: the robot is trimmed before the comparison (closed-loop trimming flights)
+                for i in range(p.trim_flights_min):
+                    o = s.flight(f"track/trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
+                                 start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + 900 + i,
+                                 scatter_m=p.start_scatter_m, linger_s=0.0)
+                    self.say(f"track/trim/flight{i:02d}: {o.outcome} (trimming before the comparison)")
             for ctype in controllers:
                 n = p.hover_flights if self.kind == "hover" else (p.track_flights if self.kind == "track"
                                                                    else p.trim_flights_max)
@@ -313,7 +320,7 @@ class FlightsExperiment(Experiment):
                         o = s.flight(fid, "trajectory", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                                      duration_s=p.track_hover_s + 1.5 + 0.5, seed=seed,
                                      scatter_m=0.0, linger_s=0.0, reference_path="figure9",
-                                     controller_type=ctype)
+                                     controller_type=ctype, start_delay_s=p.track_hover_s)
                     else:
                         dur = self.args.duration or (p.hover_flight_s if self.kind == "hover" else p.trim_flight_s)
                         o = s.flight(fid, "hover", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
