@@ -154,10 +154,10 @@ def _perch_fm(position, s_tau, params=None):
 
 
 @pytest.mark.parametrize("position,s_tau,starts", [
-    ((0.009, 0.0, 0.0), (0.0, 0.0, 2.0), True),    # S norm sqrt(0.2*4) = 0.89 <= 1
+    ((0.009, 0.0, 0.0), (0.0, 0.0, 5.0), True),    # S norm sqrt(0.2*25) = 2.24 <= 2.5
     ((-0.009, 0.005, 0.0), (0.5, 0.5, 0.0), True),
     ((0.011, 0.0, 0.0), (0.0, 0.0, 0.0), False),   # |X - X_sp| > 1 cm
-    ((0.0, 0.0, 0.0), (0.0, 0.0, 3.0), False),     # S norm sqrt(0.2*9) = 1.34 > 1
+    ((0.0, 0.0, 0.0), (0.0, 0.0, 6.0), False),     # S norm sqrt(0.2*36) = 2.68 > 2.5
     ((0.0, 0.029, 0.0), (0.0, 0.0, 0.0), True),    # 2.9 cm in Y: inside the 3 cm radius
     ((0.0, 0.0, 0.031), (0.0, 0.0, 0.0), False)])  # 3.1 cm in Z: outside
 def test_hover_gate(position, s_tau, starts):

@@ -47,12 +47,20 @@ class Trace:
     ref_m: list = dataclasses.field(default_factory=list)
     mode: list = dataclasses.field(default_factory=list)
     tau_o_nm: list = dataclasses.field(default_factory=list)
+    # controller state at the last step of each window (what the node publishes per window)
+    mode_reason: list = dataclasses.field(default_factory=list)
+    traj_time_s: list = dataclasses.field(default_factory=list)
+    s_tau: list = dataclasses.field(default_factory=list)
     events: list = dataclasses.field(default_factory=list)
     status: str = ""
+    # delivered motion-capture samples (bee_sim.mocap_emulator.MocapSample) and the plant's
+    # bee_sim.contact.ContactEvent objects, in order
+    mocap: list = dataclasses.field(default_factory=list)
+    contacts: list = dataclasses.field(default_factory=list)
 
     def arrays(self) -> dict:
-        return {k: np.asarray(v) for k, v in dataclasses.asdict(self).items() if isinstance(v, list)
-                and k != "events"}
+        return {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)
+                if isinstance(getattr(self, f.name), list) and f.name not in ("events", "mocap", "contacts")}
 
 
 def run_flight(plant: Plant, emulator: MocapEmulator, loop, mapper, *, duration_s: float,
@@ -93,6 +101,11 @@ def run_flight(plant: Plant, emulator: MocapEmulator, loop, mapper, *, duration_
                            else (math.nan,) * 3)
         trace.mode.append(last.mode if last is not None else "")
         trace.tau_o_nm.append(last.output.estimates.tau_o_nm if last is not None else (0.0,) * 3)
+        trace.mode_reason.append(last.mode_reason if last is not None else "")
+        trace.traj_time_s.append(last.traj_time_s if last is not None else 0.0)
+        trace.s_tau.append(tuple(last.output.s_tau) if last is not None else (0.0,) * 3)
+        trace.mocap.extend(due)
+        trace.contacts.extend(events)
         trace.events.extend([(kind, reason, tt) for kind, reason, tt in r.events])
         trace.events.extend([(e.kind, e.detail, e.t_s) for e in events])
         if stop is not None and stop(plant.state.status):
