@@ -9,6 +9,12 @@ and the step of each delivery; once they have all arrived the node computes ever
 window and answers with one WrenchBlock, plus one ControllerState (the window's last step) and the
 window's flight events. Nothing depends on arrival timing, so flights are reproducible.
 
+Real time (``node.realtime: true``): the loop runs on the wall clock in its own thread, one
+100 us step per period, poses applied on arrival, one WrenchBlock (n = 1) per step and a
+ControllerState every ``node.rt_state_every_steps`` steps (see :mod:`bee_control.controller_realtime`;
+scheduler settings in the ``rt.`` group). /diagnostics then carries the achieved rate, deadline
+misses and period jitter.
+
 Modes come from ``/bee/control/set_mode``; a request made before a flight is armed when the
 estimator first has a valid estimate (until then the robot gets the open-loop trim command:
 thrust m (g + T_o_hat), torque tau_o_hat, i.e. the command that cancels the estimated offsets).
@@ -32,6 +38,7 @@ from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
 from bee_control.node_support import Diagnostics, Group, RateStats, declare_group, reject_unknown_parameters, run_node
 from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
+from bee_control.realtime import SchedulerParams
 from bee_control.reference import FeedforwardTable, PolynomialTrajectory, SampledTrajectory
 from bee_control.schema import param
 from bee_control.trim_store import TrimStoreError, load_trim, save_trim
@@ -60,6 +67,11 @@ class ControllerNodeParams:
                                        "3 waypoints of the 'figure9' test trajectory, relative to the setpoint")
     figure9_duration_s: float = param(1.5, 0.1, 30.0, "s", "duration of the 'figure9' trajectory (sec. 5.3)")
     frame_id: str = param("world", doc="frame of the state message")
+    realtime: bool = param(False, doc="true: 10 kHz loop on the wall clock in its own thread, poses on "
+                           "arrival (VICON bridge or real-time emulator); false: lockstep with the simulator")
+    rt_period_s: float = param(1e-4, 2e-5, 1e-2, "s", "real time: control period (10 kHz, sec. 5.1)")
+    rt_state_every_steps: int = param(20, 1, 10000, "", "real time: one ControllerState every this many "
+                                      "steps (20 = 500 Hz)")
 
 
 def _vec(v, xyz) -> None:
@@ -74,6 +86,7 @@ class ControllerNode(Node):
         self.casc_p = declare_group(self, "cascaded.", CascadedParams)
         self.modes_p = declare_group(self, "modes.", FlightManagerParams)
         self.p = declare_group(self, "node.", ControllerNodeParams)
+        self.rt_p = declare_group(self, "rt.", SchedulerParams)
         reject_unknown_parameters(self)
         if self.p.controller_type not in ("single_loop", "cascaded"):
             from bee_control.node_support import ParameterError
@@ -97,11 +110,21 @@ class ControllerNode(Node):
         self.pub_state = self.create_publisher(ControllerState, "/bee/control/state", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
         self.create_subscription(PoseStamped, "/bee/mocap/pose", self.on_pose, STREAM_QOS)
-        self.create_subscription(MocapSync, "/bee/sim/mocap_sync", self.on_sync, STREAM_QOS)
+        self.rt = None
+        if self.p.realtime:
+            from bee_control.controller_realtime import RealtimeRunner
+            self.rt = RealtimeRunner(self, self.rt_p, self.p.rt_period_s, self.p.rt_state_every_steps,
+                                     self.modes_p.abort_stale_s)
+            self._rt_wrench = WrenchBlock()
+            self._rt_wrench.header.frame_id = "bee/base_link"
+        else:
+            self.create_subscription(MocapSync, "/bee/sim/mocap_sync", self.on_sync, STREAM_QOS)
         self.create_subscription(Feedforward, "/bee/ilc/feedforward", self.on_feedforward, LATCHED_QOS)
         self.create_subscription(FlightEvent, "/bee/flight/event", self.on_event, EVENT_QOS)
         self.create_service(SetMode, "/bee/control/set_mode", self.on_set_mode)
         self.diag = Diagnostics(self, "controller", self._diag)
+        if self.rt is not None:
+            self.rt.start()
 
     # ------------------------------------------------------------------ configuration
     def _trim(self) -> AdaptiveEstimates:
@@ -153,14 +176,21 @@ class ControllerNode(Node):
             f = self.feedforward
             ff = FeedforwardTable(f.t0_s, f.dt_s, list(f.thrust_mps2), list(f.tau_bar_radps2))
         self.next_controller_type = ctype
-        self.loop.request(ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
-                                      max(0.0, float(req.start_delay_s))))
+        mreq = ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
+                           max(0.0, float(req.start_delay_s)))
+        if self.rt is not None:
+            self.rt.request(mreq)
+        else:
+            self.loop.request(mreq)
         resp.accepted, resp.reason = True, "armed at the next flight start" if mode != "idle" else "idle"
         return resp
 
     # ------------------------------------------------------------------ lockstep
     def on_pose(self, msg: PoseStamped) -> None:
         p, q = msg.pose.position, msg.pose.orientation
+        if self.rt is not None:
+            self.rt.on_pose(msg_util.time_to_ns(msg.header.stamp), (p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+            return
         self.poses[msg_util.time_to_ns(msg.header.stamp)] = ((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
         self.stats["poses"] += 1
         if self.syncs:
@@ -171,7 +201,14 @@ class ControllerNode(Node):
         self._process()
 
     def on_event(self, ev: FlightEvent) -> None:
-        if ev.kind == FlightEvent.ENDED and ev.source != self.get_name():
+        if self.rt is not None:
+            if ev.source != self.get_name():
+                if ev.kind == FlightEvent.ARMED:
+                    self.rt.on_armed(ev.flight_id)
+                elif ev.kind == FlightEvent.ENDED:
+                    self.rt.on_ended(ev.flight_id)
+            return
+        if ev.kind == FlightEvent.ENDED and ev.source != self.get_name() and ev.flight_id == self.flight_id:
             self._save_trim()
             m = self.loop.manager
             if m is not None and m.mode != "idle":
@@ -219,6 +256,7 @@ class ControllerNode(Node):
         w.header.stamp = sync.header.stamp
         w.header.frame_id = "bee/base_link"
         w.sequence = self.seq
+        w.flight_id = self.flight_id or ""
         self.seq += 1
         w.dt_s = dt
         w.thrust_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm = (r.thrust_n, r.torque_x_nm,
@@ -228,6 +266,23 @@ class ControllerNode(Node):
         self._publish_state(r.last, t0_ns + msg_util.s_to_ns((n - 1) * dt))
         for kind, reason, t in r.events:
             self._publish_event(kind, reason, t, r.last)
+
+    def publish_wrench_sample(self, t_ns: int, dt_s: float, r) -> None:
+        """Real time: one WrenchBlock of one sample stamped ``t_ns`` (system clock); reuses one message."""
+        w = self._rt_wrench
+        w.header.stamp.sec, w.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+        w.sequence = self.seq
+        self.seq += 1
+        w.flight_id = self.flight_id or ""
+        w.dt_s = dt_s
+        w.thrust_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm = (r.thrust_n, r.torque_x_nm,
+                                                                   r.torque_y_nm, r.torque_z_nm)
+        w.armed = r.armed
+        self.pub_wrench.publish(w)
+
+    def close(self) -> None:
+        if self.rt is not None:
+            self.rt.close()
 
     def _publish_state(self, step, t_ns: int) -> None:
         s = ControllerState()
@@ -291,6 +346,8 @@ class ControllerNode(Node):
         if c:
             d.update(window_compute_p50_us=c[len(c) // 2], window_compute_max_us=c[-1])
         d["mode"] = self.loop.manager.mode if self.loop.manager else "idle"
+        if self.rt is not None:
+            d.update(self.rt.diag())
         return d
 
 

@@ -45,7 +45,7 @@ class DriveMapperNode(Node):
         self.pub_drive = self.create_publisher(DriveSignal, "/bee/drive", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
         self.create_subscription(WrenchBlock, "/bee/control/wrench", self.on_wrench, STREAM_QOS)
-        self.create_subscription(FlightEvent, "/bee/flight/event", self.on_event, EVENT_QOS)
+        self._flight_id = None
         self._last_cmd_wall = None
         self._tripped = False
         self._dt_s = 1e-4
@@ -54,13 +54,13 @@ class DriveMapperNode(Node):
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diag = Diagnostics(self, "drive_mapper", lambda: dict(self.stats))
 
-    def on_event(self, ev: FlightEvent) -> None:
-        if ev.kind == FlightEvent.ARMED and ev.source != self.get_name():
-            self.core.reset()
-            self._tripped = False
-
     def on_wrench(self, msg: WrenchBlock) -> None:
         self.stats["blocks_in"] += 1
+        if msg.flight_id != self._flight_id:
+            # a new flight: the slew limiter and ramp start from rest (decided by the block itself,
+            # not by the arrival order of events, so lockstep flights stay reproducible)
+            self._flight_id = msg.flight_id
+            self.core.reset()
         self._last_cmd_wall = time.monotonic()
         self._tripped = False
         t0_s = msg_util.time_to_ns(msg.header.stamp) * 1e-9

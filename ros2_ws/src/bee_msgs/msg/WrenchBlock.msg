@@ -3,6 +3,7 @@
 
 std_msgs/Header header         # stamp = time of sample 0; frame_id = body frame name
 uint64 sequence                # block counter since the controller started
+string flight_id               # flight the block belongs to (the mapper resets its state on a new one)
 float64 dt_s                   # sample period [s]
 float64[] thrust_n             # thrust along body k [N]
 float64[] torque_x_nm          # body roll torque (about i) [N m]
