@@ -7,11 +7,13 @@ ilc_server:
       grid_dt_s: 0.002
       # Size of a significant error in each component of delta = X_dot - X_dot_ref (eq. 56), order
       # [X_dot m/s, X_ddot m/s^2, Z_dot m/s, Z_ddot m/s^2, theta_dot rad/s, theta_ddot rad/s^2, Gamma_dot m/s^3]:
-      # 5 cm/s, 0.5 m/s^2 (5 cm/s over the ~0.1 s manoeuvre time scale), 1 rad/s, 10 rad/s^2, and
-      # 150 m/s^3 = 1 m/s^2 (~10 % g) over the thrust lag 1/gamma. kappa_i = kappa_gain / lambda_max / scale_i^2,
-      # so every component counts O(1) per significant error; SI weights would let Gamma_dot and theta_ddot
-      # (hundreds) drown the cm/s velocity errors that decide the perch.
-      delta_scale: [0.05, 0.5, 0.05, 0.5, 1.0, 10.0, 150.0]
+      # 5 cm/s, 0.5 m/s^2 (5 cm/s over the ~0.1 s manoeuvre time scale) on the translational components;
+      # kappa_i = kappa_gain / lambda_max / scale_i^2. Through the closed loop (closed_loop: true) theta_ddot
+      # and Gamma_dot are the controller's high-gain outputs (K: ~4000 rad/s^2 per m of X error, ~500 per rad;
+      # G_10 up to ~450 rad/s^2 per m/s^2 of thrust correction near the end): at 10 rad/s^2 / 150 m/s^3 they
+      # set lambda_max ~2e4 (step 300x smaller) and the learning stalled (bench/perch_study.py). At 10 rad/s,
+      # 1000 rad/s^2, 1500 m/s^3 (the noise level of twice-differentiated mocap) lambda_max ~60.
+      delta_scale: [0.05, 0.5, 0.05, 0.5, 10.0, 1000.0, 1500.0]
       # Step as a fraction of the stability bound: eq. 59 holds (weighted norm) for 0 < kappa_gain < 2.
       kappa_gain: 1.0
       # Zero-phase Gaussian smoothing of the correction (sigma, s); symmetric PSD, so it keeps eq. 59.
@@ -23,3 +25,15 @@ ilc_server:
       start_speed_max_mps: 0.1    # our choice
       start_tilt_max_rad: 0.2     # our choice (~11 deg)
       min_duration_s: 0.1         # flights with less usable data carry no useful update (our choice)
+      # F through the tracking controller's feedback (F_cl = d X_dot / d U_ilc of x' = A x + B (K x + G u), K, G
+      # finite differences of the real controller along the reference); false = the open-loop F of eq. 60-62.
+      closed_loop: true
+      # Feedback gains of the closed-loop F: the controller's (config/controller.yaml, group tracking).
+      fb_gamma_per_s: 150.0          # thrust constant gamma (eq. 4, 23) [1/s]
+      fb_k_gamma_per_s: 30.0         # K_Gamma (eq. 11) [1/s]
+      fb_big_lambda: [20.0, 100.0]   # Lambda_1 [1/s], Lambda_2 [1/s^2] (eq. 8)
+      fb_lambda: [8.5, 200.0, 1150.0]  # lambda_1..3 (eq. 13, sec. 6.1) [1/s, 1/s^2, 1/s^3]
+      fb_inertia_kgm2: 2.0e-9        # J_j, pitch inertia [kg m^2]
+      fb_k_tau_kgm2ps: 7.0e-8        # K_tau pitch (eq. 30, sec. 6.1) [kg m^2/s]
+      fb_r33_min: 0.2                # R33 floor of the thrust law (eq. 23)
+      fb_linearise_dt_s: 0.001       # K, G evaluated every 1 ms and interpolated (9 central differences each) [s]

@@ -1,4 +1,5 @@
 """Tests of the lifted ILC (eq. 56-62) and the discard rule (sec. 4.4)."""
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +16,21 @@ GOOD_START = StartConditions(x_m=0.002, s_tau_norm=0.3, speed_mps=0.02, tilt_rad
 
 @pytest.fixture(scope="module")
 def small():
-    """N = 131 (5 ms grid) problem and its dense F."""
+    """N = 131 (5 ms grid) closed-loop problem and its dense F."""
     prob = IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, smoothing_s=0.0))
     return prob, ilc.dense_f(prob)
 
 
-def test_structured_products_equal_dense_oracle(small):
-    prob, f = small
+@pytest.fixture(scope="module")
+def small_ol():
+    """The same with the open-loop F of eq. 60-62."""
+    prob = IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, smoothing_s=0.0, closed_loop=False))
+    return prob, ilc.dense_f(prob)
+
+
+@pytest.mark.parametrize("which", ["small", "small_ol"])
+def test_structured_products_equal_dense_oracle(which, request):
+    prob, f = request.getfixturevalue(which)
     rng = np.random.default_rng(7)
     v = rng.standard_normal((prob.n, 7))
     u = rng.standard_normal((prob.n, 2))
@@ -39,9 +48,9 @@ def test_dense_f_is_lower_block_triangular_with_b_on_the_diagonal(small):
         np.testing.assert_array_equal(f[7 * k:7 * k + 7, 2 * k:2 * k + 2], prob.b[k])
 
 
-def test_dense_f_is_the_derivative_of_the_discretised_model(small):
+def test_dense_f_is_the_derivative_of_the_discretised_model(small_ol):
     """Finite differences of x_{k+1} = x_k + dt dx_k, dx_k = f(X_ref + x, U_ff + u) - f(X_ref, U_ff)."""
-    prob, f = small
+    prob, f = small_ol
     rng = np.random.default_rng(11)
     du = rng.standard_normal((prob.n, 2)) * [1.0, 10.0]
 
@@ -142,8 +151,9 @@ def _fly_mismatched(prob: IlcProblem, u_d: np.ndarray):
     return ts, xs, xdot
 
 
-def test_ilc_converges_on_a_mismatched_plant():
-    prob = IlcProblem.from_reference(REF, IlcParams())
+def test_open_loop_ilc_converges_on_a_mismatched_open_loop_plant():
+    prob = IlcProblem.from_reference(REF, IlcParams(closed_loop=False,
+                                                    delta_scale=(0.05, 0.5, 0.05, 0.5, 1.0, 10.0, 150.0)))
     u_d = np.zeros((prob.n, 2))
     norms, x_err = [], []
     for _ in range(9):
@@ -158,6 +168,121 @@ def test_ilc_converges_on_a_mismatched_plant():
     assert norms[-1] < 0.35 * norms[0]
     assert np.all(norms[1:] / norms[:-1] < 0.95)
     assert x_err[-1] < 0.3 * x_err[0]                        # terminal X approaches the reference
+
+
+def _ref_samples(prob: IlcProblem) -> list:
+    js = np.hstack([REF.jerk_mps3[:, [0, 2]], REF.snap_mps4[:, [0, 2]]])
+    js = np.stack([np.interp(prob.t_s, REF.t_s, c) for c in js.T], axis=1)
+    return [ilc.reference_sample(prob.t_s[k], prob.state_ref[k], prob.xdot_ref[k], js[k]) for k in range(prob.n)]
+
+
+def test_closed_loop_f_is_the_derivative_through_the_real_controller(small):
+    """x_{k+1} = x_k + dt dx_k, dx_k = f(X_ref + x, U_c(X_ref + x, u)) - f(X_ref, U_c(X_ref, 0)), U_c the
+    tracking controller's law (every grid point is a linearisation point on the 5 ms grid)."""
+    prob, f = small
+    ctrl = ilc.linearisation_controller(prob.params)
+    refs = _ref_samples(prob)
+    rng = np.random.default_rng(12)
+    du = rng.standard_normal((prob.n, 2)) * [0.1, 1.0]
+    u0 = np.array([ilc.planar_control(ctrl, prob.state_ref[k], refs[k], (0.0, 0.0), prob.model)
+                   for k in range(prob.n)])
+    f0 = model2d.derivative(prob.state_ref, u0, prob.model)
+
+    def lifted(eps: float) -> np.ndarray:
+        x, out = np.zeros(7), np.empty((prob.n, 7))
+        for k in range(prob.n):
+            st = prob.state_ref[k] + x
+            uc = ilc.planar_control(ctrl, st, refs[k], eps * du[k], prob.model)
+            out[k] = model2d.derivative(st, np.array(uc), prob.model) - f0[k]
+            x = x + prob.dt_s * out[k]
+        return out
+    fd = (lifted(1e-5) - lifted(-1e-5)) / 2e-5
+    lin = (f @ du.ravel()).reshape(prob.n, 7)
+    assert np.abs(fd - lin).max() <= 1e-4 * np.abs(lin).max()
+
+
+def test_closed_loop_at_hover_has_the_controller_design_poles():
+    """Without drag the linearised loop at hover is (s + K_tau/J)(s^3 + l1 s^2 + l2 s + l3) laterally
+    and (s + K_Gamma)(s^2 + L1 s + L2) in altitude (eq. 8, 11, 13, 30)."""
+    m0 = model2d.Model2dParams(xi_per_s=0.0)
+    n = 20
+    p = IlcParams()
+    prob = IlcProblem(np.arange(n) * 0.002, np.tile(model2d.hover_state(m0), (n, 1)),
+                      np.tile([m0.g_mps2, 0.0], (n, 1)), p, m0, np.zeros((n, 4)))
+    got = np.sort_complex(np.linalg.eigvals(prob.a[5]))
+    want = np.sort_complex(np.r_[np.roots([1.0, *p.fb_lambda]), -p.fb_k_tau_kgm2ps / p.fb_inertia_kgm2,
+                                 np.roots([1.0, *p.fb_big_lambda]), -p.fb_k_gamma_per_s])
+    np.testing.assert_allclose(got, want, atol=1e-3)
+    np.testing.assert_allclose(prob.g_ff[5], np.eye(2), atol=1e-6)   # no Gamma_dot coupling upright at rest
+
+
+def _fly_with_feedback(prob: IlcProblem, u_d: np.ndarray, true: model2d.Model2dParams,
+                       gain_tau: float = 1.0, bias: float = 0.0, k_tau_scale: float = 1.0):
+    """Flight of the closed loop: the tracking law (K_tau scaled by ``k_tau_scale``) plus U_d_hat drives a
+    plant ``true`` with torque gain/bias; RK4 at 0.5 ms, recorded at 500 Hz."""
+    pp = dataclasses.replace(prob.params, fb_k_tau_kgm2ps=prob.params.fb_k_tau_kgm2ps * k_tau_scale)
+    ctrl = ilc.linearisation_controller(pp)
+    js = np.hstack([REF.jerk_mps3[:, [0, 2]], REF.snap_mps4[:, [0, 2]]])
+    xdr = model2d.derivative(REF.state2d, REF.u_ff, REF.model_params())
+
+    def u_plant(t: float, x: np.ndarray) -> np.ndarray:
+        k = min(int(round(t / (REF.t_s[1] - REF.t_s[0]))), REF.t_s.size - 1)
+        ref = ilc.reference_sample(t, REF.state2d[k], xdr[k], js[k])
+        ff = (np.interp(t, prob.t_s, u_d[:, 0]), np.interp(t, prob.t_s, u_d[:, 1]))
+        tc, tb = ilc.planar_control(ctrl, x, ref, ff, true)
+        return np.array([tc, gain_tau * tb + bias])
+    h = 0.0005
+    t = np.arange(0.0, REF.t_s[-1] + 1e-9, h)
+    xs = np.empty((t.size, 7))
+    x = REF.state2d[0].copy()
+    for k in range(t.size):
+        xs[k] = x
+        if k + 1 == t.size:
+            break
+        tk = t[k]
+        k1 = model2d.derivative(x, u_plant(tk, x), true)
+        k2 = model2d.derivative(x + 0.5 * h * k1, u_plant(tk, x + 0.5 * h * k1), true)
+        k3 = model2d.derivative(x + 0.5 * h * k2, u_plant(tk, x + 0.5 * h * k2), true)
+        k4 = model2d.derivative(x + h * k3, u_plant(tk + h, x + h * k3), true)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    ts, xr = t[::4], xs[::4]
+    xdot = model2d.derivative(xr, np.array([u_plant(tk, xk) for tk, xk in zip(ts, xr)]), true)
+    return ts, xr, xdot
+
+
+def test_closed_loop_f_predicts_a_feedback_plant_far_better_than_open_loop_f():
+    prob_cl = IlcProblem.from_reference(REF, IlcParams())
+    prob_ol = IlcProblem.from_reference(REF, IlcParams(closed_loop=False))
+    true = REF.model_params()
+    t = prob_cl.t_s
+    du = np.zeros((prob_cl.n, 2))
+    du[:, 1] = 5.0 * np.exp(-0.5 * ((t - 0.3) / 0.03) ** 2)      # small tau_bar bump [rad/s^2]
+    du[:, 0] = 0.3 * np.exp(-0.5 * ((t - 0.2) / 0.03) ** 2)      # small thrust bump [m/s^2]
+    _, _, xd0 = _fly_with_feedback(prob_cl, np.zeros_like(du), true)
+    _, _, xd1 = _fly_with_feedback(prob_cl, du, true)
+    meas = (xd1 - xd0)[:, [0, 2]]                                   # change of X_dot, Z_dot
+    err_cl = np.linalg.norm(meas - prob_cl.f_times(du)[:, [0, 2]]) / np.linalg.norm(meas)
+    err_ol = np.linalg.norm(meas - prob_ol.f_times(du)[:, [0, 2]]) / np.linalg.norm(meas)
+    assert err_cl < 0.1 and err_ol > 10.0 * err_cl
+
+
+def test_ilc_converges_on_a_mismatched_feedback_plant():
+    """Closed-loop plant unlike the model: xi, gamma, torque gain and bias, controller K_tau 20 % off."""
+    prob = IlcProblem.from_reference(REF, IlcParams())
+    true = model2d.Model2dParams(xi_per_s=2.6, gamma_per_s=120.0)
+    u_d = np.zeros((prob.n, 2))
+    norms, x_err = [], []
+    for _ in range(8):
+        ts, xs, xdot = _fly_with_feedback(prob, u_d, true, gain_tau=0.9, bias=3.0, k_tau_scale=1.2)
+        upd = prob.update(u_d, ts, xs, xdot, GOOD_START)
+        assert upd.accepted and not upd.truncated
+        norms.append(upd.delta_norm)
+        x_err.append(abs(xs[-1, 0] - REF.state2d[-1, 0]))
+        u_d = upd.u_d_new
+    norms = np.array(norms)
+    assert np.all(np.diff(norms) < 0.0)                      # every iteration
+    assert norms[-1] < 0.5 * norms[0]
+    assert x_err[-1] < 0.6 * x_err[0]                        # terminal X approaches the reference
 
 
 def test_grid_too_coarse_for_thrust_lag_is_rejected():

@@ -284,3 +284,25 @@ def recover(bag_dir: str | Path, *, compression: str = "zstd",
                           metadata_written=True, backup_path=backup,
                           stop_reason=prefix.stop_reason,
                           bytes_discarded=size - prefix.last_good)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bee_ilc.bag_recover BAG_DIR...``: recover records of crashed recorders."""
+    import sys
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print("usage: python -m bee_ilc.bag_recover BAG_DIR [BAG_DIR ...]")
+        return 0 if args else 2
+    code = 0
+    for d in args:
+        try:
+            r = recover(d)
+            print(f"{d}: {sum(r.messages_recovered.values())} messages ({r.stop_reason})")
+        except (ValueError, OSError) as exc:
+            print(f"{d}: {exc}", file=sys.stderr)
+            code = 1
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -15,6 +15,15 @@ the printed one keeps only the contiguous chains (no skipped samples, hence no b
 multiplicities, no "1" of I + dt A).  Both agree for m - n <= 2 and differ beyond: e.g. the thrust lag
 (1 - gamma dt)^k becomes (-gamma dt)^k and the tau -> theta -> X integrator ramps are lost; at the
 5 ms grid ||F_printed - F|| ~ 2.7 ||F||.  Here the exact derivative of the discretisation is used.
+Closed loop (``closed_loop``, default): the robot flies under the single-loop tracking controller,
+which rejects most of a correction (the K_tau / J ~ 35 1/s rate loop on torque), so F is taken
+through the feedback: U = U_c(X, U_ilc) with the controller's law, linearised along the reference,
+dU = K x + G u (K (2x7), G (2x2); G_10 != 0 through the law's Gamma_dot terms). Then
+A_cl = A + B K and B_cl = B G replace A and B in every formula above. K and G are central finite
+differences of the real ``AdaptiveTrackingController.update`` (a fresh controller with zero estimates,
+no limits, Gamma filter at the measured Gamma) about reference points, the 2D state mapped to a 3D
+Estimate (rotation about J by -theta, omega_j = -theta_dot) and the body torque projected on -J / J_j;
+faithful to every term of eq. (22)-(30), with no hand derivation to get wrong.
 F (7N x 2N, ~4.7 GB dense at N = 6500) is never formed: F u is a forward recursion and F^T v the
 adjoint (backward) recursion, both O(N); :func:`dense_f` exists as a test oracle for small N.
 """
@@ -27,6 +36,9 @@ import numpy as np
 import scipy.fft
 from scipy.sparse.linalg import LinearOperator, eigsh
 
+from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
+from bee_control.estimator import Estimate
+from bee_control.reference import Feedforward2D, ReferenceSample
 from bee_control.schema import param
 from bee_ilc import model2d
 from bee_ilc.model2d import Model2dParams
@@ -39,7 +51,7 @@ class IlcParams:
 
     grid_dt_s: float = param(0.002, 1e-5, 0.05, "s",
                              "ILC grid; 2 ms = the 500 Hz motion-capture rate (sec. 5.1), where measurements exist")
-    delta_scale: tuple = param((0.05, 0.5, 0.05, 0.5, 1.0, 10.0, 150.0), 1e-9, None,
+    delta_scale: tuple = param((0.05, 0.5, 0.05, 0.5, 10.0, 1000.0, 1500.0), 1e-9, None,
                                "m/s, m/s^2, m/s, m/s^2, rad/s, rad/s^2, m/s^3",
                                "size of a significant error in each X_dot component; kappa_i ~ 1/scale_i^2")
     kappa_gain: float = param(1.0, 1e-6, 1.9, "",
@@ -51,6 +63,18 @@ class IlcParams:
     start_speed_max_mps: float = param(0.1, 0.0, None, "m/s", "discard if the start speed is above")
     start_tilt_max_rad: float = param(0.2, 0.0, 3.2, "rad", "discard if |tilt| at start is above")
     min_duration_s: float = param(0.1, 0.0, None, "s", "discard flights with less usable data than this")
+    closed_loop: bool = param(True, doc="F through the tracking controller's feedback (True) or the open-loop "
+                                        "model of eq. 60-62 (False)")
+    # feedback of the closed-loop F: the controller's values (config/controller.yaml, group tracking)
+    fb_gamma_per_s: float = param(150.0, 1.0, 1e4, "1/s", "controller thrust constant gamma (eq. 4, 23)")
+    fb_k_gamma_per_s: float = param(30.0, 0.0, 1e4, "1/s", "K_Gamma (eq. 11)")
+    fb_big_lambda: tuple = param((20.0, 100.0), 0.0, 1e6, "1/s, 1/s^2", "Lambda_1, Lambda_2 (eq. 8)")
+    fb_lambda: tuple = param((8.5, 200.0, 1150.0), 0.0, 1e8, "1/s, 1/s^2, 1/s^3", "lambda_1..3 (eq. 13)")
+    fb_inertia_kgm2: float = param(2.0e-9, 1e-12, 1e-6, "kg m^2", "J_j, pitch inertia of the controller")
+    fb_k_tau_kgm2ps: float = param(70e-9, 0.0, 1e-3, "kg m^2/s", "K_tau on pitch (eq. 30)")
+    fb_r33_min: float = param(0.2, 1e-3, 1.0, "", "floor of R33 in the thrust law (eq. 23)")
+    fb_linearise_dt_s: float = param(0.001, 1e-5, 0.05, "s",
+                                     "spacing of the linearisation points of K, G (interpolated between)")
 
     def validate(self) -> None:
         if self.start_x_min_m > self.start_x_max_m:
@@ -99,7 +123,9 @@ class IlcProblem:
     """The lifted LTV model along one reference on the ILC grid, and the eq. (57) update."""
 
     def __init__(self, t_s: np.ndarray, state_ref: np.ndarray, u_ff: np.ndarray,
-                 params: IlcParams, model: Model2dParams):
+                 params: IlcParams, model: Model2dParams, jerk_snap: np.ndarray | None = None):
+        """``jerk_snap`` (N, 4): reference [X^(3), Z^(3), X^(4), Z^(4)] for the feedback law; default
+        from the model's acceleration by finite differences."""
         t_s = np.asarray(t_s, dtype=float)
         n = t_s.size
         if t_s.ndim != 1 or n < 2:
@@ -118,8 +144,23 @@ class IlcProblem:
         self.u_ff = np.array(u_ff, dtype=float)
         # eq. (52): X_dot_ref* = f*(U_ff*)
         self.xdot_ref = model2d.derivative(self.state_ref, self.u_ff, model)
-        # eq. (60): A_k, B_k along the reference
-        self.a, self.b = model2d.jacobians(self.state_ref, self.u_ff, model)
+        # eq. (60): A_k, B_k along the reference (open loop)
+        self.a_ol, self.b_ol = model2d.jacobians(self.state_ref, self.u_ff, model)
+        if params.closed_loop:
+            if jerk_snap is None:
+                jerk = np.gradient(self.xdot_ref[:, [1, 3]], self.dt_s, axis=0)
+                jerk_snap = np.hstack([jerk, np.gradient(jerk, self.dt_s, axis=0)])
+            jerk_snap = np.asarray(jerk_snap, dtype=float)
+            if jerk_snap.shape != (n, 4):
+                raise ValueError(f"jerk_snap must have shape ({n}, 4), got {jerk_snap.shape}")
+            self.k_fb, self.g_ff = feedback_jacobians(self.t_s, self.state_ref, jerk_snap, params, model)
+            # closed loop: x' = A x + B (K x + G u)
+            self.a = self.a_ol + self.b_ol @ self.k_fb
+            self.b = self.b_ol @ self.g_ff
+        else:
+            self.k_fb = np.zeros((n, 2, 7))
+            self.g_ff = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
+            self.a, self.b = self.a_ol, self.b_ol
         self._m = np.eye(7) + self.dt_s * self.a            # I + dt A_k
         self._mt = np.ascontiguousarray(np.swapaxes(self._m, 1, 2))
         self.weights = 1.0 / np.asarray(params.delta_scale) ** 2
@@ -139,7 +180,8 @@ class IlcProblem:
         t = ref.t_s[0] + np.arange(int(np.floor(t_f / params.grid_dt_s + 1e-9)) + 1) * params.grid_dt_s
         def interp(y: np.ndarray) -> np.ndarray:
             return np.stack([np.interp(t, ref.t_s, c) for c in y.T], axis=1)
-        return cls(t - ref.t_s[0], interp(ref.state2d), interp(ref.u_ff), params, model)
+        js = np.hstack([ref.jerk_mps3[:, [0, 2]], ref.snap_mps4[:, [0, 2]]])
+        return cls(t - ref.t_s[0], interp(ref.state2d), interp(ref.u_ff), params, model, interp(js))
 
     # -- lifted operators ------------------------------------------------------------------------
     def f_times(self, u: np.ndarray) -> np.ndarray:
@@ -250,10 +292,93 @@ class IlcProblem:
         rms = np.sqrt(np.mean(d[used] ** 2, axis=0))
         norm = float(np.sqrt(np.mean(np.sum(d[used] ** 2 * self.weights, axis=1))))
         # eq. (57): U_d_hat_{j+1} = U_d_hat_j - S F^T kappa delta_j  (rows without data are zero:
-        # F truncated to the available samples)
-        u_new = u_d_hat - self.smooth(self.ft_times(self.kappa * d))
+        # F truncated to the available samples). A flight joined at t0' > 0 (eq. 63) never flew the
+        # inputs before its first sample: those columns of F are zero (mask M, step M S M F^T kappa delta).
+        mask = (np.arange(self.n) >= int(np.argmax(used)))[:, None]
+        u_new = u_d_hat - mask * self.smooth(mask * self.ft_times(self.kappa * d))
         return IlcUpdate(u_new, norm, rms, n_used, truncated, True,
                          "partial update (truncated F)" if truncated else "full update")
+
+
+# -- the controller's feedback in the I-K plane --------------------------------------------------
+def linearisation_controller(params: IlcParams) -> AdaptiveTrackingController:
+    """The tracking controller with the feedback gains of ``params``, zero estimates and no limits."""
+    base = TrackingParams()
+    tp = dataclasses.replace(
+        base, gamma_per_s=params.fb_gamma_per_s, k_gamma_per_s=params.fb_k_gamma_per_s,
+        big_lambda_1_per_s=params.fb_big_lambda[0], big_lambda_2_per_s2=params.fb_big_lambda[1],
+        lambda_1_per_s=params.fb_lambda[0], lambda_2_per_s2=params.fb_lambda[1],
+        lambda_3_per_s3=params.fb_lambda[2],
+        inertia_kgm2=(base.inertia_kgm2[0], params.fb_inertia_kgm2, base.inertia_kgm2[2]),
+        k_tau_kgm2ps=(base.k_tau_kgm2ps[0], params.fb_k_tau_kgm2ps, base.k_tau_kgm2ps[2]),
+        r33_min=params.fb_r33_min, thrust_max_mps2=100.0, torque_max_nm=(1e-3, 1e-3, 1e-3),
+        heading_control=False)
+    return AdaptiveTrackingController(tp, AdaptiveEstimates())
+
+
+def planar_control(ctrl: AdaptiveTrackingController, state: np.ndarray, ref: ReferenceSample,
+                   u_ilc: tuple[float, float], model: Model2dParams) -> tuple[float, float]:
+    """The controller's instantaneous law at a 2D state (7,): returns (T_c m/s^2, tau_bar rad/s^2).
+
+    The state maps to a noise-free 3D estimate in the I-K plane (eq. 45 acceleration, R a rotation
+    about J by -theta, omega_j = -theta_dot); the controller is reset (zero estimates, its Gamma filter
+    at the measured Gamma, as in the 2D model) and the body torque is projected on -J and divided by J_j.
+    """
+    x, xd, z, zd, th, thd, gam = (float(v) for v in state)
+    s, c = np.sin(th), np.cos(th)
+    ax = -gam * s - model.xi_per_s * xd
+    az = gam * c - model.g_mps2
+    est = Estimate(ref.t_s, (x, 0.0, z), (xd, 0.0, zd), (ax, 0.0, az), (c, 0.0, -s, 0.0, 1.0, 0.0, s, 0.0, c),
+                   (0.0, -float(np.sin(0.5 * th)), 0.0, float(np.cos(0.5 * th))), (0.0, -thd, 0.0), 0.0, True)
+    ctrl.reset()
+    out = ctrl.update(ref.t_s, est, ref, Feedforward2D(float(u_ilc[0]), float(u_ilc[1])))
+    if out.abort_reason:
+        raise ValueError(f"controller refused the linearisation point: {out.abort_reason}")
+    # world torque R tau_body; tau_bar about -J: -(R21 t0 + R22 t1 + R23 t2) / J_j with R2* = (0, 1, 0)
+    return out.thrust_norm_mps2, -out.torque_nm[1] / ctrl.params.inertia_kgm2[1]
+
+
+def reference_sample(t_s: float, state: np.ndarray, xdot: np.ndarray, jerk_snap: np.ndarray) -> ReferenceSample:
+    """World-frame reference sample (Y = 0) from a 2D state (7,), its derivative (7,) and [jX, jZ, sX, sZ]."""
+    return ReferenceSample(float(t_s), (float(state[0]), 0.0, float(state[2])),
+                           (float(state[1]), 0.0, float(state[3])), (float(xdot[1]), 0.0, float(xdot[3])),
+                           (float(jerk_snap[0]), 0.0, float(jerk_snap[1])),
+                           (float(jerk_snap[2]), 0.0, float(jerk_snap[3])))
+
+
+_FD_STEP = np.array([1e-6, 1e-5, 1e-6, 1e-5, 1e-6, 1e-5, 1e-5, 1e-5, 1e-5])   # X (7), then U_ilc (2)
+
+
+def feedback_jacobians(t_s: np.ndarray, state_ref: np.ndarray, jerk_snap: np.ndarray, params: IlcParams,
+                       model: Model2dParams) -> tuple[np.ndarray, np.ndarray]:
+    """K = dU_c/dX (N, 2, 7) and G = dU_c/dU_ilc (N, 2, 2) of the tracking law along the reference.
+
+    Central differences of :func:`planar_control` (the real controller core) at points every
+    ``fb_linearise_dt_s`` (and the last), linearly interpolated to the grid ``t_s`` (N,).
+    """
+    n = t_s.size
+    dt = float(t_s[1] - t_s[0])
+    stride = max(1, int(round(params.fb_linearise_dt_s / dt)))
+    idx = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+    zeros = np.zeros((n, 2))
+    xdot = model2d.derivative(state_ref, zeros, model)        # accelerations do not depend on U
+    ctrl = linearisation_controller(params)
+    jac = np.empty((idx.size, 2, 9))
+    for row, k in enumerate(idx):
+        ref = reference_sample(t_s[k], state_ref[k], xdot[k], jerk_snap[k])
+        for col in range(9):
+            h = _FD_STEP[col]
+            pt = np.r_[state_ref[k], 0.0, 0.0]
+            pt[col] += h
+            up = planar_control(ctrl, pt[:7], ref, pt[7:], model)
+            pt[col] -= 2.0 * h
+            dn = planar_control(ctrl, pt[:7], ref, pt[7:], model)
+            jac[row, :, col] = (np.subtract(up, dn)) / (2.0 * h)
+    full = np.empty((n, 2, 9))
+    for i in range(2):
+        for j in range(9):
+            full[:, i, j] = np.interp(t_s, t_s[idx], jac[:, i, j])
+    return full[:, :, :7], full[:, :, 7:]
 
 
 def dense_f(problem: IlcProblem) -> np.ndarray:
