@@ -18,6 +18,18 @@ ilc_server:
       kappa_gain: 1.0
       # Zero-phase Gaussian smoothing of the correction (sigma, s); symmetric PSD, so it keeps eq. 59.
       smoothing_s: 0.004
+      # Step rule. 'gradient' = eq. 57 with the fixed kappa above: in the closed loop it removed only
+      # ~2 % of the X_dot error per flight (bench/perch_study.py: max X stayed ~5 cm over 8 flights).
+      # 'gauss_newton' = 5 CG iterations on the weighted least-squares form of eq. 58 (early stopping
+      # regularises); input_scale preconditions [T m/s^2, tau_bar rad/s^2] so that the torque channel,
+      # which must learn the ~0.5-1 uNm wing-drag pitching moment (robot-parameters.md), is not starved
+      # by the thrust channel. With it both seeds perch within 5 attempts (bench/perch_study.py).
+      step_method: gauss_newton
+      cg_iterations: 5
+      input_scale: [0.1, 100.0]
+      # |U_d_hat| clip: the thrust correction at half g; tau_bar at 1 uNm / J_j = 500 rad/s^2, the
+      # torque authority of sec. 6.1 (a larger learned torque would only saturate the actuator).
+      correction_limit: [5.0, 500.0]
       # Discard rule (sec. 4.4, 5.6): update only from attempts started in a stable hover.
       start_x_min_m: -0.01        # -1 cm <= X <= 1 cm from the hover setpoint (sec. 5.6)
       start_x_max_m: 0.01

@@ -17,14 +17,15 @@ GOOD_START = StartConditions(x_m=0.002, s_tau_norm=0.3, speed_mps=0.02, tilt_rad
 @pytest.fixture(scope="module")
 def small():
     """N = 131 (5 ms grid) closed-loop problem and its dense F."""
-    prob = IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, smoothing_s=0.0))
+    prob = IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, smoothing_s=0.0, step_method="gradient"))
     return prob, ilc.dense_f(prob)
 
 
 @pytest.fixture(scope="module")
 def small_ol():
     """The same with the open-loop F of eq. 60-62."""
-    prob = IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, smoothing_s=0.0, closed_loop=False))
+    prob = IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, smoothing_s=0.0, closed_loop=False,
+                                                    step_method="gradient"))
     return prob, ilc.dense_f(prob)
 
 
@@ -122,7 +123,7 @@ def test_smoothing_is_symmetric_and_contractive():
 
 
 def test_eq58_on_the_linear_lifted_model_decreases_weighted_error_every_iteration():
-    prob = IlcProblem.from_reference(REF, IlcParams())
+    prob = IlcProblem.from_reference(REF, IlcParams(step_method="gradient"))
     rng = np.random.default_rng(4)
     u_true = np.cumsum(rng.standard_normal((prob.n, 2)), axis=0) * [0.05, 1.0]   # unknown U_d
     u_hat = np.zeros((prob.n, 2))
@@ -152,7 +153,7 @@ def _fly_mismatched(prob: IlcProblem, u_d: np.ndarray):
 
 
 def test_open_loop_ilc_converges_on_a_mismatched_open_loop_plant():
-    prob = IlcProblem.from_reference(REF, IlcParams(closed_loop=False,
+    prob = IlcProblem.from_reference(REF, IlcParams(closed_loop=False, step_method="gradient",
                                                     delta_scale=(0.05, 0.5, 0.05, 0.5, 1.0, 10.0, 150.0)))
     u_d = np.zeros((prob.n, 2))
     norms, x_err = [], []
@@ -298,3 +299,65 @@ def test_shapes_are_checked(small):
         prob.update(np.zeros((3, 2)), prob.t_s, prob.state_ref, prob.xdot_ref, GOOD_START)
     with pytest.raises(ValueError, match="v"):
         prob.ft_times(np.zeros((prob.n, 6)))
+
+
+def _linear_flights(prob: IlcProblem, u_true: np.ndarray, flights: int) -> list:
+    """Weighted |delta| of successive updates on the exactly linear lifted model."""
+    u_hat, norms = np.zeros((prob.n, 2)), []
+    for _ in range(flights):
+        xdot = prob.xdot_ref + prob.f_times(u_hat - u_true)
+        upd = prob.update(u_hat, prob.t_s, prob.state_ref, xdot, GOOD_START)
+        norms.append(upd.delta_norm)
+        u_hat = upd.u_d_new
+    return norms
+
+
+def test_gauss_newton_step_removes_far_more_error_per_flight_than_the_gradient_step():
+    rng = np.random.default_rng(4)
+    gn = IlcProblem.from_reference(REF, IlcParams(step_method="gauss_newton"))
+    gr = IlcProblem.from_reference(REF, IlcParams(step_method="gradient"))
+    rng.standard_normal((gn.n, 2))
+    # torque-dominated unknown input, as the wing-drag pitching moment of the perch (~100 rad/s^2)
+    u_true = np.cumsum(rng.standard_normal((gn.n, 2)), axis=0) * [0.05, 20.0]
+    n_gn, n_gr = _linear_flights(gn, u_true, 4), _linear_flights(gr, u_true, 4)
+    assert n_gn[0] == pytest.approx(n_gr[0])                 # same first flight
+    assert np.all(np.diff(n_gn) < 0.0)                       # still decreasing every flight (eq. 59)
+    assert n_gn[1] < 0.6 * n_gr[1] and n_gn[3] < 0.5 * n_gr[3]
+
+
+def test_gauss_newton_step_is_the_cg_minimiser_of_the_linearised_error(small):
+    """One CG iteration = the eq. 57 direction with its exact line search; more iterations do no worse."""
+    prob, f = small
+    rng = np.random.default_rng(9)
+    d = rng.standard_normal((prob.n, 7)) * prob.params.delta_scale
+    used = np.ones(prob.n, dtype=bool)
+    mask = np.ones((prob.n, 1))
+    w = np.tile(prob.weights, prob.n)
+
+    def resid(p: IlcProblem) -> float:
+        du = p.gauss_newton_step(d, used, mask)
+        r = d.ravel() + f @ du.ravel()
+        return float(r @ (w * r))
+    one = dataclasses.replace(prob.params, step_method="gauss_newton", cg_iterations=1, input_scale=(1.0, 1.0))
+    p1 = IlcProblem.from_reference(REF, one)
+    g = f.T @ (w * d.ravel())                                 # gradient direction F^T W d
+    step = -(g @ g) / ((f @ g) @ (w * (f @ g))) * g            # exact line search along it
+    np.testing.assert_allclose(p1.gauss_newton_step(d, used, mask).ravel(), step, rtol=1e-8, atol=1e-14)
+    costs = [resid(IlcProblem.from_reference(REF, dataclasses.replace(one, cg_iterations=k))) for k in (1, 3, 10)]
+    assert costs[0] < float(d.ravel() @ (w * d.ravel())) and costs[2] <= costs[1] <= costs[0]
+
+
+def test_estimate_is_clipped_to_the_correction_limit(small):
+    prob, _ = small
+    p = IlcProblem(prob.t_s, prob.state_ref, prob.u_ff,
+                   dataclasses.replace(prob.params, correction_limit=(0.5, 20.0)), prob.model)
+    u0 = np.random.default_rng(2).standard_normal((p.n, 2)) * [1.0, 40.0]
+    upd = p.update(u0, p.t_s, p.state_ref, p.xdot_ref, GOOD_START)          # zero error: no step
+    assert upd.accepted
+    np.testing.assert_allclose(upd.u_d_new, np.clip(u0, [-0.5, -20.0], [0.5, 20.0]), atol=1e-12)
+    assert np.any(np.abs(u0[:, 1]) > 20.0)
+
+
+def test_unknown_step_method_is_rejected():
+    with pytest.raises(ValueError, match="step_method"):
+        from_mapping(IlcParams, {"step_method": "newton"})

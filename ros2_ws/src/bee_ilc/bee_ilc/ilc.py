@@ -24,6 +24,9 @@ differences of the real ``AdaptiveTrackingController.update`` (a fresh controlle
 no limits, Gamma filter at the measured Gamma) about reference points, the 2D state mapped to a 3D
 Estimate (rotation about J by -theta, omega_j = -theta_dot) and the body torque projected on -J / J_j;
 faithful to every term of eq. (22)-(30), with no hand derivation to get wrong.
+Step rule (``step_method``): the fixed gradient step of eq. (57), or (default) a Gauss-Newton step, a
+few conjugate-gradient iterations on min ||W^1/2 (delta + F dU)||^2 (the quantity eq. 58 decreases),
+preconditioned by ``input_scale``; the estimate is clipped to ``correction_limit`` (the actuator range).
 F (7N x 2N, ~4.7 GB dense at N = 6500) is never formed: F u is a forward recursion and F^T v the
 adjoint (backward) recursion, both O(N); :func:`dense_f` exists as a test oracle for small N.
 """
@@ -63,6 +66,13 @@ class IlcParams:
     start_speed_max_mps: float = param(0.1, 0.0, None, "m/s", "discard if the start speed is above")
     start_tilt_max_rad: float = param(0.2, 0.0, 3.2, "rad", "discard if |tilt| at start is above")
     min_duration_s: float = param(0.1, 0.0, None, "s", "discard flights with less usable data than this")
+    step_method: str = param("gauss_newton", doc="'gradient': the fixed step of eq. 57; 'gauss_newton': a few "
+                             "conjugate-gradient iterations on the weighted least-squares problem of eq. 58")
+    cg_iterations: int = param(5, 1, 200, "", "CG iterations of the Gauss-Newton step (few = regularised)")
+    input_scale: tuple = param((0.1, 100.0), 1e-9, None, "m/s^2, rad/s^2",
+                               "size of a unit correction [T, tau_bar] in the Gauss-Newton step (preconditioner)")
+    correction_limit: tuple = param((5.0, 500.0), 0.0, None, "m/s^2, rad/s^2",
+                                    "|U_d_hat| is clipped to this [T, tau_bar]; 500 rad/s^2 = 1 uNm / J (sec. 6.1)")
     closed_loop: bool = param(True, doc="F through the tracking controller's feedback (True) or the open-loop "
                                         "model of eq. 60-62 (False)")
     # feedback of the closed-loop F: the controller's values (config/controller.yaml, group tracking)
@@ -77,6 +87,10 @@ class IlcParams:
                                      "spacing of the linearisation points of K, G (interpolated between)")
 
     def validate(self) -> None:
+        if self.step_method not in ("gradient", "gauss_newton"):
+            raise ValueError(f"parameter 'step_method' must be 'gradient' or 'gauss_newton', got {self.step_method!r}")
+        if len(self.input_scale) != 2 or len(self.correction_limit) != 2:
+            raise ValueError("parameters 'input_scale' and 'correction_limit' must have 2 elements [T, tau_bar]")
         if self.start_x_min_m > self.start_x_max_m:
             raise ValueError("parameter 'start_x_min_m' must not exceed 'start_x_max_m'")
 
@@ -294,10 +308,48 @@ class IlcProblem:
         # eq. (57): U_d_hat_{j+1} = U_d_hat_j - S F^T kappa delta_j  (rows without data are zero:
         # F truncated to the available samples). A flight joined at t0' > 0 (eq. 63) never flew the
         # inputs before its first sample: those columns of F are zero (mask M, step M S M F^T kappa delta).
-        mask = (np.arange(self.n) >= int(np.argmax(used)))[:, None]
-        u_new = u_d_hat - mask * self.smooth(mask * self.ft_times(self.kappa * d))
+        mask = (np.arange(self.n) >= int(np.argmax(used)))[:, None].astype(float)
+        if self.params.step_method == "gauss_newton":
+            u_new = u_d_hat + self.gauss_newton_step(d, used, mask)
+        else:
+            u_new = u_d_hat - mask * self.smooth(mask * self.ft_times(self.kappa * d))
+        lim = np.asarray(self.params.correction_limit, dtype=float)
+        u_new = np.clip(u_new, -lim, lim)
         return IlcUpdate(u_new, norm, rms, n_used, truncated, True,
                          "partial update (truncated F)" if truncated else "full update")
+
+
+    def gauss_newton_step(self, d: np.ndarray, used: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Correction dU (N, 2) that approximately minimises ||W^1/2 (d + F dU)||^2 over the used rows.
+
+        eq. (58) with the step chosen by least squares instead of the fixed kappa of eq. (57):
+        dU = M S M D z, D = diag(input_scale), z from ``cg_iterations`` conjugate-gradient iterations on
+        the normal equations (D M S M F^T W F M S M D) z = -D M S M F^T W d, started at z = 0. The first
+        iteration is a line-searched eq. (57) step; stopping early regularises the ill-conditioned
+        directions (CG on the normal equations converges along the large singular values first).
+        ``d`` (N, 7) is delta (zero where unused), ``used`` (N,) bool, ``mask`` (N, 1) the columns flown.
+        """
+        w = self.weights * np.asarray(used, dtype=float)[:, None]
+        scale = np.asarray(self.params.input_scale, dtype=float)
+
+        def to_u(z: np.ndarray) -> np.ndarray:
+            return mask * self.smooth(mask * (scale * z))
+
+        def normal(z: np.ndarray) -> np.ndarray:
+            return scale * (mask * self.smooth(mask * self.ft_times(w * self.f_times(to_u(z)))))
+        r = -scale * (mask * self.smooth(mask * self.ft_times(w * d)))
+        z, p, rr = np.zeros_like(r), r.copy(), float(np.sum(r * r))
+        for _ in range(self.params.cg_iterations):
+            if rr <= 1e-30:
+                break
+            ap = normal(p)
+            alpha = rr / float(np.sum(p * ap))
+            z += alpha * p
+            r -= alpha * ap
+            rr_new = float(np.sum(r * r))
+            p = r + (rr_new / rr) * p
+            rr = rr_new
+        return to_u(z)
 
 
 # -- the controller's feedback in the I-K plane --------------------------------------------------
