@@ -90,6 +90,7 @@ class RecorderNode(Node):
         self.total = {t: 0 for t in wanted}
         self.last_path = ""
         self.topics = wanted
+        self.latched: dict[str, tuple[bytes, int]] = {}   # last message of latched topics
         self._subs = []
         for topic in wanted:
             type_name, qos = TOPICS[topic]
@@ -104,9 +105,13 @@ class RecorderNode(Node):
         self.diag = Diagnostics(self, "flight_recorder", self._diag)
 
     def _make_cb(self, topic: str):
+        latched = TOPICS[topic][1] is LATCHED_QOS
+
         def cb(data: bytes, info) -> None:
             self.last_msg_wall = time.monotonic()
             self.total[topic] += 1
+            if latched:
+                self.latched[topic] = (data, int(info["source_timestamp"]))
             w = self.writer
             if w is not None:
                 w.write(topic, data, int(info["received_timestamp"]), int(info["source_timestamp"]))
@@ -127,6 +132,11 @@ class RecorderNode(Node):
             type_name, qos = TOPICS[topic]
             qos_list = [_qos_dict(qos)] if qos is not None else [qos_profile_dict("reliable", "volatile", "keep_last", 100)]
             w.add_topic(topic, type_name, qos_list)
+        # a latched topic (the feedforward in use) is part of every record, as rosbag2 does for
+        # transient-local publishers when it starts
+        now_ns = self.get_clock().now().nanoseconds
+        for topic, (data, pub_ns) in self.latched.items():
+            w.write(topic, data, now_ns, pub_ns)
         self.writer = w
         self.closing = False
         self.get_logger().info(f"recording to {w.path}")

@@ -1,0 +1,58 @@
+"""The main job end to end: ./bee perch through the real multi-process graph, stopped and resumed."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+
+from conftest import ROOT
+
+from bee_ilc.bag_read import open_bag
+
+LOCKSTEP_TOPICS = ("/bee/sim/tick", "/bee/sim/mocap_sync", "/bee/control/wrench", "/bee/drive",
+                   "/bee/control/state")
+
+
+def _perch(args, ros_env, timeout_s=900):
+    env = dict(os.environ)
+    env.update(ros_env)
+    return subprocess.run([str(ROOT / "bee"), "perch", *args], capture_output=True, text=True,
+                          timeout=timeout_s, env=env, cwd=ROOT)
+
+
+def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
+    out = tmp_path / "campaign"
+    short = ["--set", "campaign.trim_flights_max=1", "--set", "campaign.trim_flights_min=1"]
+    # 1. a campaign allowed only iterations 0 and 1: it learns but has not perched yet -> exit 1
+    first = _perch(["--out", str(out), "--max-iterations", "1", *short], ros_env)
+    assert first.returncode == 1, first.stdout[-3000:] + first.stderr[-3000:]
+    assert "no success within 1 iterations" in first.stdout
+    progress = json.loads((out / "progress.json").read_text())
+    flown = [(a["iteration"], a["outcome"]) for a in progress["attempts"]]
+    assert [it for it, _ in flown] == [0, 1], flown
+    assert progress["iteration"] == 2                       # the estimate in force after two updates
+    # 2. --resume continues from the saved ILC state (never resets) until it perches
+    second = _perch(["--resume", str(out), *short], ros_env)
+    assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+    assert "SUCCESS" in second.stdout and "wall-clock time" in second.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is True
+    attempts = summary["attempts"]
+    assert attempts[0]["iteration"] == 0 and attempts[1]["iteration"] == 1
+    assert attempts[2]["iteration"] == 2                    # resumed, not restarted
+    assert attempts[-1]["outcome"] == "perched"
+    assert len(attempts) <= 9
+    ilc_index = json.loads((out / "ilc_state" / "index.json").read_text())
+    # every failed attempt went to the ILC (accepted or discarded with a reason), the perch did not
+    assert len(ilc_index["entries"]) == sum(a["outcome"] != "perched" for a in attempts)
+    assert sum(e["accepted"] for e in ilc_index["entries"]) == summary["attempts"][-1]["iteration"]
+    # 3. every attempt's record is a readable bag with every lockstep window recorded once
+    for a in attempts:
+        bag = open_bag(a["record_path"])
+        counts = bag.counts()
+        for topic in ("/bee/mocap/pose", "/bee/truth/odom", "/bee/flight/event", "/bee/ilc/feedforward"):
+            assert counts.get(topic, 0) > 0, (a["record_path"], topic)
+        windows = {counts[t] for t in LOCKSTEP_TOPICS}
+        assert len(windows) == 1, (a["record_path"], {t: counts[t] for t in LOCKSTEP_TOPICS})
+    for name in ("report.md", "perch_xz_paths.png", "perch_time_series.png", "trim_estimates.png"):
+        assert (out / name).stat().st_size > 1000, name
