@@ -16,6 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
+from bee_control.estimator import quat_exp, quat_mul
 from bee_control.schema import param
 
 
@@ -50,24 +51,6 @@ class MocapSample:
     position_m: tuple
     quat_xyzw: tuple
     outlier: bool  # ground-truth label for tests and diagnostics; consumers must not use it
-
-
-def _quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple:
-    """Hamilton product a * b of xyzw quaternions."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def _quat_from_rotvec(rx: float, ry: float, rz: float) -> tuple:
-    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if ang < 1e-12:
-        return (0.5 * rx, 0.5 * ry, 0.5 * rz, 1.0)
-    s = math.sin(0.5 * ang) / ang
-    return (rx * s, ry * s, rz * s, math.cos(0.5 * ang))
 
 
 class MocapEmulator:
@@ -130,7 +113,7 @@ class MocapEmulator:
             d *= p.outlier_size_m / max(float(np.linalg.norm(d)), 1e-12)
             pos = [c + float(e) for c, e in zip(pos, d)]
         s = p.orientation_noise_rad
-        q = _quat_mul(quat_xyzw, _quat_from_rotvec(s * noise[3], s * noise[4], s * noise[5]))
+        q = quat_mul(quat_xyzw, quat_exp(s * noise[3], s * noise[4], s * noise[5]))
         n = math.sqrt(sum(c * c for c in q))
         q = tuple(c / n for c in q)
         ref = self._prev_q if self._prev_q is not None else (0.0, 0.0, 0.0, 1.0)
