@@ -12,6 +12,7 @@ nodes:
     package: bee_control
     executable: controller_node
     params: [config/controller.yaml]
+    set: {node.realtime: true}
   - name: drive_mapper
     package: bee_control
     executable: drive_mapper_node

@@ -5,8 +5,18 @@ Every WrenchBlock is mapped sample by sample by the :class:`bee_control.mapper.D
 limits) and answered with one DriveSignal block of the same length and stamp.
 
 Watchdog (real-time mode): when no command arrives for ``node.watchdog_timeout_s`` of wall time the
-drive ramps to zero and an ``aborted`` FlightEvent says why. In lockstep the simulator cannot advance
+drive ramps to zero and an ``aborted`` FlightEvent says why. The ramp goes out in blocks of
+``watchdog_check_s`` samples, stamped on the system clock from the later of now and the end of the
+previous block (the samples lie ahead of the consumer, never in its past), flagged
+``DriveSignal.WATCHDOG``, until a command arrives again; a check that runs late first advances the
+ramp over the uncovered time, so the drive reaches zero ``amplitude / ramp_down_rate_vps`` after the
+trip however the checks are scheduled. In lockstep the simulator cannot advance
 without a command, so the watchdog is the simulator's stall detection instead.
+
+``DriveSignal.limit_flags`` carries the message's own bits (rail, amplitude, bias, slew, thrust,
+watchdog), translated from the core's; the core's split, torque and non-finite limits have no bit
+in the message and show only in ``limit_hits_total``. Real time: /diagnostics adds the age of each
+command when its drive goes out (publish time - command stamp, system clock).
 """
 from __future__ import annotations
 
@@ -16,12 +26,28 @@ import time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from bee_control import mapper as core_bits
 from bee_control import msg_util
 from bee_control.mapper import DriveMapper, MapperParams
 from bee_control.qos import EVENT_QOS, STREAM_QOS
 from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_control.realtime import Histogram, SchedulerParams, tune_process, tune_thread
 from bee_control.schema import param
 from bee_msgs.msg import DriveSignal, FlightEvent, WrenchBlock
+
+# core limit bit -> DriveSignal bit (the core's split / torque / non-finite bits have none)
+_MSG_BITS = ((core_bits.LIMIT_RAIL, DriveSignal.LIMIT_RAIL), (core_bits.LIMIT_AMPLITUDE, DriveSignal.LIMIT_AMPLITUDE),
+             (core_bits.LIMIT_BIAS, DriveSignal.LIMIT_BIAS), (core_bits.LIMIT_SLEW, DriveSignal.LIMIT_SLEW),
+             (core_bits.LIMIT_THRUST, DriveSignal.LIMIT_THRUST))
+
+
+def msg_limit_flags(core_flags: int) -> int:
+    """The DriveSignal limit bits for the mapper core's ``limit_flags``."""
+    out = 0
+    for core_bit, msg_bit in _MSG_BITS:
+        if core_flags & core_bit:
+            out |= msg_bit
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,6 +55,8 @@ class MapperNodeParams:
     realtime: bool = param(False, doc="true: wall-clock operation with the watchdog; false: lockstep")
     watchdog_timeout_s: float = param(5e-3, 1e-4, 1.0, "s", "no command for this long -> ramp the drive to zero (real time)")
     watchdog_check_s: float = param(5e-4, 1e-4, 0.1, "s", "watchdog check period (real time)")
+    rt_fifo_priority: int = param(0, 0, 99, "", "real time: SCHED_FIFO priority of the node's threads "
+                                  "(0 = normal scheduling; needs CAP_SYS_NICE)")
 
 
 class DriveMapperNode(Node):
@@ -44,15 +72,31 @@ class DriveMapperNode(Node):
                       "watchdog_trips": 0}
         self.pub_drive = self.create_publisher(DriveSignal, "/bee/drive", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
-        self.create_subscription(WrenchBlock, "/bee/control/wrench", self.on_wrench, STREAM_QOS)
+        if self.p.realtime:   # 10 kHz one-sample blocks: take every queued one per dispatch
+            from bee_control.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
+            drain_subscription(self, WrenchBlock, "/bee/control/wrench", self.on_wrench, REALTIME_INPUT_QOS)
+        else:
+            self.create_subscription(WrenchBlock, "/bee/control/wrench", self.on_wrench, STREAM_QOS)
         self._flight_id = None
         self._last_cmd_wall = None
         self._tripped = False
         self._dt_s = 1e-4
+        self._next_ns = 0                 # real time: end of the last published block (system clock)
+        self.cmd_age = Histogram()        # real time: drive publish time - command stamp
+        # time a full ramp takes: the largest amplitude or bias at ramp_down_rate_vps
+        self._ramp_s = max(self.mp.max_amplitude_v, self.mp.max_bias_v) / self.mp.ramp_down_rate_vps
         if self.p.realtime:
             self.create_timer(self.p.watchdog_check_s, self._watchdog,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.diag = Diagnostics(self, "drive_mapper", lambda: dict(self.stats))
+            notes = tune_thread(SchedulerParams()) + [tune_process(self.p.rt_fifo_priority)]
+            self.get_logger().info(f"real time: watchdog {self.p.watchdog_timeout_s * 1e3:.1f} ms; {'; '.join(notes)}")
+        self.diag = Diagnostics(self, "drive_mapper", self._diag)
+
+    def _diag(self) -> dict:
+        d = dict(self.stats)
+        if self.p.realtime:
+            d.update(self.cmd_age.summary("flight_cmd_age"))
+        return d
 
     def on_wrench(self, msg: WrenchBlock) -> None:
         self.stats["blocks_in"] += 1
@@ -61,6 +105,7 @@ class DriveMapperNode(Node):
             # not by the arrival order of events, so lockstep flights stay reproducible)
             self._flight_id = msg.flight_id
             self.core.reset()
+            self.cmd_age.reset()
         self._last_cmd_wall = time.monotonic()
         self._tripped = False
         t0_s = msg_util.time_to_ns(msg.header.stamp) * 1e-9
@@ -72,8 +117,12 @@ class DriveMapperNode(Node):
         else:
             block = self.core.ramp_down_block(t0_s, msg.dt_s, n)
         self._publish(msg.header.stamp, msg.dt_s, block)
+        if self.p.realtime:
+            stamp_ns = msg_util.time_to_ns(msg.header.stamp)
+            self._next_ns = stamp_ns + int(round(n * msg.dt_s * 1e9))
+            self.cmd_age.add_ns(time.time_ns() - stamp_ns)
 
-    def _publish(self, stamp, dt_s: float, block) -> None:
+    def _publish(self, stamp, dt_s: float, block, extra_flags: int = 0) -> None:
         out = DriveSignal()
         out.header.stamp = stamp
         out.sequence = self.seq
@@ -82,7 +131,7 @@ class DriveMapperNode(Node):
         out.voltage_left_v = list(block.v_left_v)
         out.voltage_right_v = list(block.v_right_v)
         out.carrier_phase_rad = list(block.carrier_phase_rad)
-        out.limit_flags = int(block.limit_flags)
+        out.limit_flags = msg_limit_flags(int(block.limit_flags)) | extra_flags
         self.limit_hits += int(block.limit_hits)
         out.limit_hits_total = self.limit_hits
         self.pub_drive.publish(out)
@@ -96,17 +145,26 @@ class DriveMapperNode(Node):
         silent_s = time.monotonic() - self._last_cmd_wall
         if silent_s < self.p.watchdog_timeout_s:
             return
-        now = self.get_clock().now()
+        now_ns = time.time_ns()
+        dt_ns = int(round(self._dt_s * 1e9))
+        if self._tripped and now_ns > self._next_ns + dt_ns:
+            # this check came late: advance the ramp over the time no block covered, so that it
+            # progresses with the wall clock (ramp_down_rate_vps), not with the checks that ran
+            gap = min((now_ns - self._next_ns) // dt_ns, int(self._ramp_s / self._dt_s) + 1)
+            self.core.ramp_down_block(self._next_ns * 1e-9, self._dt_s, gap)
+        t0_ns = max(now_ns, self._next_ns)
         n = max(1, int(round(self.p.watchdog_check_s / self._dt_s)))
-        block = self.core.ramp_down_block(now.nanoseconds * 1e-9, self._dt_s, n)
-        self._publish(now.to_msg(), self._dt_s, block)
+        block = self.core.ramp_down_block(t0_ns * 1e-9, self._dt_s, n)
+        self._publish(msg_util.ns_to_time(t0_ns), self._dt_s, block, DriveSignal.WATCHDOG)
+        self._next_ns = t0_ns + int(round(n * self._dt_s * 1e9))
         if not self._tripped:
             self._tripped = True
             self.stats["watchdog_trips"] += 1
             ev = FlightEvent(kind=FlightEvent.ABORTED, source=self.get_name(),
                              reason=f"watchdog: no command for {silent_s * 1e3:.1f} ms "
                                     f"(limit {self.p.watchdog_timeout_s * 1e3:.1f} ms); drive ramped to zero")
-            ev.header.stamp = now.to_msg()
+            ev.header.stamp = msg_util.ns_to_time(now_ns)
+            ev.flight_id = self._flight_id or ""
             self.pub_event.publish(ev)
             self.get_logger().error(ev.reason)
 

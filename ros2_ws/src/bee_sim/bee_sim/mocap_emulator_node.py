@@ -8,11 +8,20 @@ Lockstep: on every ``/bee/sim/tick`` at a capture instant it captures the true p
 tick, then publishes the poses whose delivery time falls inside the window and a
 ``/bee/sim/mocap_sync`` naming them and their delivery step, which is what the controller waits for.
 Each flight reseeds the emulator from the flight seed, so a flight is reproducible.
+
+Real time (``emulator.realtime: true``): every SimTick is a capture (the simulator ticks at the mocap
+rate); a delivered sample is held and published at capture + latency on the wall clock by a
+delivery thread (:func:`bee_control.realtime.sleep_until_ns`), stamped with its capture time (the
+tick's system-clock stamp). No MocapSync. A sample whose delivery time has already passed when its
+tick arrives goes out at once and counts as ``late``.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
+import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -21,6 +30,7 @@ from rclpy.node import Node
 from bee_control import msg_util
 from bee_control.qos import STREAM_QOS
 from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_control.realtime import Histogram, SchedulerParams, sleep_until_ns, tune_process, tune_thread
 from bee_control.schema import param
 from bee_msgs.msg import MocapSync, SimTick
 
@@ -32,6 +42,11 @@ from bee_sim.mocap_emulator import MocapEmulator, MocapParams
 class EmulatorNodeParams:
     frame_id: str = param("world", doc="frame id of the published poses")
     wall_x_m: float = param(0.104, -1.0, 1.0, "m", "wall plane X, for tracking losses near the wall")
+    realtime: bool = param(False, doc="true: capture every SimTick and publish at capture + latency on the "
+                           "wall clock (no MocapSync); false: lockstep")
+    rt_spin_s: float = param(50e-6, 0.0, 0.01, "s", "real time: busy-wait this long before each delivery time")
+    rt_fifo_priority: int = param(0, 0, 99, "", "real time: SCHED_FIFO priority of the node's threads "
+                                  "(0 = normal scheduling; needs CAP_SYS_NICE)")
 
 
 class MocapEmulatorNode(Node):
@@ -46,14 +61,36 @@ class MocapEmulatorNode(Node):
         self.queue = []  # MocapSample waiting for delivery, in capture order
         self.stats = {"captured": 0, "dropped": 0, "published": 0, "windows": 0}
         self.pub_pose = self.create_publisher(PoseStamped, "/bee/mocap/pose", STREAM_QOS)
-        self.pub_sync = self.create_publisher(MocapSync, "/bee/sim/mocap_sync", STREAM_QOS)
+        self.pub_sync = None
+        if self.p.realtime:
+            self._rt_base_ns = 0
+            self._rt_due: collections.deque[tuple[int, PoseStamped]] = collections.deque()
+            self._rt_cv = threading.Condition()
+            self._rt_stop = False
+            self.stats.update(late=0)
+            self.delivery_error = Histogram()     # publish time - (capture + latency)
+            note = tune_process(self.p.rt_fifo_priority)    # the delivery thread inherits it
+            self.get_logger().info(f"real time: delivery at capture + {self.mp.latency_s * 1e3:.1f} ms; {note}")
+            self._rt_thread = threading.Thread(target=self._rt_deliver, name="mocap_delivery", daemon=True)
+            self._rt_thread.start()
+        else:
+            self.pub_sync = self.create_publisher(MocapSync, "/bee/sim/mocap_sync", STREAM_QOS)
         self.create_subscription(SimTick, "/bee/sim/tick", self.on_tick, STREAM_QOS)
-        self.diag = Diagnostics(self, "mocap_emulator", lambda: dict(self.stats))
+        self.diag = Diagnostics(self, "mocap_emulator", self._diag)
+
+    def _diag(self) -> dict:
+        d = dict(self.stats)
+        if self.p.realtime:
+            d.update(self.delivery_error.summary("delivery_error"))
+        return d
 
     def near_wall(self, x_m: float) -> bool:
         return (self.p.wall_x_m - x_m) < self.mp.near_wall_distance_m
 
     def on_tick(self, tick: SimTick) -> None:
+        if self.p.realtime:
+            self._rt_tick(tick)
+            return
         t_ns = msg_util.time_to_ns(tick.header.stamp)
         window_ns = msg_util.s_to_ns(tick.steps * tick.dt_s)
         if tick.flight_id != self.flight_id:
@@ -101,6 +138,58 @@ class MocapEmulatorNode(Node):
         self.queue = keep
         self.stats["windows"] += 1
         self.pub_sync.publish(sync)
+
+    # ------------------------------------------------------------------ real time
+    def _rt_tick(self, tick: SimTick) -> None:
+        t_ns = msg_util.time_to_ns(tick.header.stamp)
+        if tick.flight_id != self.flight_id:
+            self.flight_id = tick.flight_id
+            self.core.reseed(int(tick.flight_seed))
+            self._rt_base_ns = t_ns   # capture times relative to the flight start: exact frame grid
+        p, q = tick.true_pose.position, tick.true_pose.orientation
+        s = self.core.capture((t_ns - self._rt_base_ns) * 1e-9, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w),
+                              self.near_wall(p.x))
+        if s is None:
+            self.stats["dropped"] += 1
+            return
+        self.stats["captured"] += 1
+        msg = PoseStamped()
+        msg.header.stamp = tick.header.stamp          # capture time (system clock)
+        msg.header.frame_id = self.p.frame_id
+        msg_util.set_point(msg.pose.position, s.position_m)
+        msg_util.set_quat(msg.pose.orientation, s.quat_xyzw)
+        with self._rt_cv:
+            self._rt_due.append((t_ns + msg_util.s_to_ns(self.mp.latency_s), msg))
+            self._rt_cv.notify()
+
+    def _rt_deliver(self) -> None:
+        tune_thread(SchedulerParams())   # timer slack 1 ns for this thread, GIL switch interval
+        spin_ns = int(self.p.rt_spin_s * 1e9)
+        while True:
+            with self._rt_cv:
+                while not self._rt_due and not self._rt_stop:
+                    self._rt_cv.wait(0.5)
+                if self._rt_stop:
+                    return
+                due_ns, msg = self._rt_due.popleft()
+            now_sys = time.time_ns()
+            if due_ns > now_sys:
+                sleep_until_ns(time.perf_counter_ns() + (due_ns - now_sys), spin_ns)
+            else:
+                self.stats["late"] += 1
+            try:
+                self.pub_pose.publish(msg)
+            except Exception:  # noqa: BLE001 - publisher gone at shutdown
+                return
+            self.delivery_error.add_ns(max(0, time.time_ns() - due_ns))
+            self.stats["published"] += 1
+
+    def close(self) -> None:
+        if self.p.realtime:
+            with self._rt_cv:
+                self._rt_stop = True
+                self._rt_cv.notify()
+            self._rt_thread.join(timeout=2.0)
 
 
 DESCRIPTION = "Mocap emulator: 500 Hz noisy, delayed, occasionally missing poses of the simulated robot."

@@ -12,6 +12,11 @@ Lockstep protocol (one window = ``sim.window_steps`` samples of ``sim.dt_s``):
 So the simulator never advances past what the controller and mapper have answered, and a flight is
 a function of config + seed only. Flights are started by the ``/bee/sim/start_flight`` service and
 end on a terminal event (perched, crashed, landed) after ``linger_s``, or at ``duration_s``.
+
+Real time (``sim.realtime: true``): no lockstep and no ``/clock``; a thread integrates at 10 kHz on
+the wall clock (system clock stamps) applying each drive sample at its stamp, and publishes the
+truth and the SimTick every ``window_steps`` steps (:mod:`bee_sim.sim_realtime`; scheduler settings
+in the ``rt.`` group). Flights start and end as in lockstep.
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ from rclpy.node import Node
 from bee_control import msg_util
 from bee_control.qos import EVENT_QOS, STREAM_QOS
 from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_control.realtime import SchedulerParams
 from bee_control.schema import param
 from bee_msgs.msg import DriveSignal, FlightEvent, SimTick
 from bee_msgs.srv import StartFlight
@@ -52,6 +58,10 @@ class SimParams:
     stall_timeout_s: float = param(10.0, 0.1, 600.0, "s", "wall time without a drive block before the flight is ended as stalled")
     body_frame: str = param("bee/base_link", doc="child frame id of /bee/truth/odom")
     world_frame: str = param("world", doc="frame id of poses")
+    realtime: bool = param(False, doc="true: integrate on the wall clock in a thread (no /clock, no lockstep); "
+                           "false: lockstep, the simulator is the clock")
+    rt_late_after_s: float = param(1e-3, 0.0, 1.0, "s", "real time: a drive sample taking effect later than "
+                                   "this after its stamp counts as late")
 
 
 @dataclasses.dataclass
@@ -74,6 +84,7 @@ class PlantSimulatorNode(Node):
         self.wall = declare_group(self, "wall.", WallParams)
         self.floor = declare_group(self, "floor.", FloorParams)
         self.p = declare_group(self, "sim.", SimParams)
+        self.rt_p = declare_group(self, "rt.", SchedulerParams)
         reject_unknown_parameters(self)
         self.plant = Plant(self.robot, self.wall, self.floor, dt_s=self.p.dt_s,
                            rng=np.random.default_rng(self.p.seed))
@@ -91,14 +102,24 @@ class PlantSimulatorNode(Node):
         self.pub_tick = self.create_publisher(SimTick, "/bee/sim/tick", STREAM_QOS)
         self.pub_odom = self.create_publisher(Odometry, "/bee/truth/odom", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
-        self.sub_drive = self.create_subscription(DriveSignal, "/bee/drive", self.on_drive, STREAM_QOS)
+        self.rt = None
+        if self.p.realtime:
+            from bee_sim.sim_realtime import RealtimePlantRunner
+            self.rt = RealtimePlantRunner(self, self.rt_p, self.p.rt_late_after_s)
+        if self.rt is not None:   # 10 kHz one-sample blocks: take every queued one per dispatch
+            from bee_control.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
+            self.sub_drive = drain_subscription(self, DriveSignal, "/bee/drive", self.on_drive, REALTIME_INPUT_QOS)
+        else:
+            self.sub_drive = self.create_subscription(DriveSignal, "/bee/drive", self.on_drive, STREAM_QOS)
         self.srv_start = self.create_service(StartFlight, "/bee/sim/start_flight", self.on_start_flight)
         self.create_timer(0.5, self._check_stall, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diag = Diagnostics(self, "plant_simulator", self._diag_values)
         self._publish_clock()
+        if self.rt is not None:
+            self.rt.start()
         self.get_logger().info(
-            f"plant simulator ready: lockstep window {self.p.window_steps} x {self.p.dt_s * 1e6:.0f} us, "
-            f"wall at X = {self.wall.x_m:.3f} m")
+            f"plant simulator ready: {'real time' if self.rt else 'lockstep window'} {self.p.window_steps} x "
+            f"{self.p.dt_s * 1e6:.0f} us, wall at X = {self.wall.x_m:.3f} m")
 
     # ------------------------------------------------------------------ flights
     def on_start_flight(self, req: StartFlight.Request, resp: StartFlight.Response):
@@ -121,7 +142,9 @@ class PlantSimulatorNode(Node):
             x, y = x + float(dx), y + float(dy)
         self.plant.reset((x, y, z), on_floor=req.on_floor)
         if not req.on_floor:
-            spin_up_hover(self.plant, self.t_ns * 1e-9, self.p.dt_s)
+            spin_up_hover(self.plant, (time.time_ns() if self.rt else self.t_ns) * 1e-9, self.p.dt_s)
+        if self.rt is not None:
+            self.t_ns = time.time_ns()   # real time: the flight starts now (after the spin-up)
         # Align flights to the window grid; sim time never goes backwards.
         self.flight = _Flight(flight_id=req.flight_id, seed=int(req.seed), t0_ns=self.t_ns,
                               end_ns=self.t_ns + msg_util.s_to_ns(req.duration_s),
@@ -131,6 +154,8 @@ class PlantSimulatorNode(Node):
         self._last_progress = time.monotonic()
         self._rtf_wall0, self._rtf_sim0 = time.perf_counter(), self.t_ns
         self._send_tick()
+        if self.rt is not None:
+            self.rt.flight_started()
         resp.accepted, resp.reason = True, "started"
         resp.start_position_m.x, resp.start_position_m.y, resp.start_position_m.z = x, y, z
         return resp
@@ -138,6 +163,9 @@ class PlantSimulatorNode(Node):
     def on_drive(self, msg: DriveSignal) -> None:
         f = self.flight
         if f is None:
+            return
+        if self.rt is not None:
+            self.rt.on_drive(msg)
             return
         stamp_ns = msg_util.time_to_ns(msg.header.stamp)
         if stamp_ns != self.t_ns:
@@ -154,6 +182,27 @@ class PlantSimulatorNode(Node):
         self.window += 1
         self.stats["windows_total"] += 1
         self._last_progress = time.monotonic()
+        if self._after_steps(f, events):
+            self._send_tick()
+
+    def rt_integrate(self, v_left_v: list, v_right_v: list, t_end_ns: int, window_end: bool) -> bool:
+        """Real time (integrator thread): integrate these samples up to ``t_end_ns``; at a window end
+        publish the truth and a SimTick. False once the flight has ended."""
+        f = self.flight
+        if f is None:
+            return False
+        events = self.plant.step_block(v_left_v, v_right_v)
+        self.t_ns = t_end_ns
+        if not self._after_steps(f, events):
+            return False
+        if window_end:
+            self.window += 1
+            self.stats["windows_total"] += 1
+            self._send_tick()
+        return True
+
+    def _after_steps(self, f: _Flight, events) -> bool:
+        """Events of the steps just integrated, then the end test; True while the flight goes on."""
         st = self.plant.state
         f.closest_x_m = max(f.closest_x_m, st.position_m[0])
         for ev in events:
@@ -172,10 +221,11 @@ class PlantSimulatorNode(Node):
             if outcome == "perched" and st.status != "perched":
                 outcome = f"fell after perching ({st.status})"
             self._end_flight(outcome)
-        elif self.t_ns >= f.end_ns:
+            return False
+        if self.t_ns >= f.end_ns:
             self._end_flight("timeout" if st.status != "perched" else "perched")
-        else:
-            self._send_tick()
+            return False
+        return True
 
     def _end_flight(self, outcome: str) -> None:
         f = self.flight
@@ -190,7 +240,7 @@ class PlantSimulatorNode(Node):
         self.flight = None
 
     def _check_stall(self) -> None:
-        if self.flight is not None and time.monotonic() - self._last_progress > self.p.stall_timeout_s:
+        if self.rt is None and self.flight is not None and time.monotonic() - self._last_progress > self.p.stall_timeout_s:
             self.get_logger().error(
                 f"lockstep stalled: no drive block for window {self.window} within "
                 f"{self.p.stall_timeout_s} s (is the mapper/controller/mocap emulator running?)")
@@ -198,6 +248,8 @@ class PlantSimulatorNode(Node):
 
     # ------------------------------------------------------------------ publishing
     def _publish_clock(self) -> None:
+        if self.rt is not None:
+            return  # real time: wall time, no /clock
         self.pub_clock.publish(ClockMsg(clock=msg_util.ns_to_time(self.t_ns)))
 
     def _publish_odom(self) -> None:
@@ -259,7 +311,13 @@ class PlantSimulatorNode(Node):
         d = dict(self.stats)
         d.update(sim_time_s=self.t_ns * 1e-9, real_time_factor_last_flight=self.rtf,
                  flight=self.flight.flight_id if self.flight else "")
+        if self.rt is not None:
+            d.update(self.rt.diag())
         return d
+
+    def close(self) -> None:
+        if self.rt is not None:
+            self.rt.close()
 
 
 DESCRIPTION = "Plant simulator: true robot dynamics driven by the piezo drive signal; owns the lockstep clock."

@@ -1,0 +1,296 @@
+"""Wall-clock scheduling for the real-time flight graph (plain Python, no rclpy).
+
+Shared by the controller's 10 kHz loop and the plant simulator's real-time integrator:
+
+* :class:`DeadlineScheduler` - a periodic loop on absolute deadlines ``t0 + k * period`` of a
+  monotonic clock (``time.perf_counter_ns``): sleep until ``spin_s`` before the deadline (Python's
+  ``time.sleep`` is ``clock_nanosleep`` on CLOCK_MONOTONIC; with the thread's timer slack set to
+  1 ns by :func:`tune_thread` it wakes within tens of microseconds on an idle core), then
+  busy-wait to the deadline. Deadlines never drift (absolute, not ``sleep(period)``); a wake-up
+  more than one period late skips to the latest passed deadline and counts the skipped ones.
+* :func:`sleep_until_ns` - the same two-phase wait for a single deadline (the mocap emulator's
+  delivery times).
+* :func:`tune_thread` - timer slack, the process's GIL switch interval, optional CPU pinning and
+  SCHED_FIFO priority for the calling thread; :func:`tune_process` - SCHED_FIFO for every thread.
+* :class:`Histogram` - 1 us bins (coarser above 5 ms) for percentiles over a whole flight;
+  :class:`LoopStats` - rate, misses, period / lateness / compute percentiles of a loop.
+
+The busy-wait releases the GIL on every turn (``time.sleep(0)``), so the node's executor thread
+(pose callbacks, services) runs in the loop's slack instead of waiting for the interpreter's
+switch interval. Hot path in plain integers; no allocation per period except the returned tuple.
+"""
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import os
+import sys
+import time
+from typing import Callable, NamedTuple
+
+from bee_control.schema import param
+
+_PR_SET_TIMERSLACK = 29
+
+
+@dataclasses.dataclass(frozen=True)
+class SchedulerParams:
+    """Wall-clock loop settings (ROS parameter group ``rt``)."""
+    spin_s: float = param(120e-6, 0.0, 0.01, "s",
+                          "sleep until this long before each deadline, then busy-wait to it "
+                          "(0 = sleep only); at a 100 us period any value >= the period spins "
+                          "the whole slack, i.e. one busy core")
+    switch_interval_s: float = param(1e-4, 1e-6, 0.1, "s",
+                                     "Python GIL switch interval of the process (sys.setswitchinterval; "
+                                     "the default 5 ms lets a callback thread hold the loop for 5 ms)")
+    fifo_priority: int = param(0, 0, 99, "", "SCHED_FIFO priority of the loop thread, the node's other "
+                               "threads one below (0 = normal scheduling; needs CAP_SYS_NICE; FIFO threads "
+                               "preempt every normal process of the machine; one that spins takes its core)")
+    cpu: int = param(-1, -1, 1023, "", "pin the loop thread to this CPU (-1 = no pinning)")
+
+
+class Wake(NamedTuple):
+    """One return of :meth:`DeadlineScheduler.wait` (monotonic clock, ns)."""
+    index: int        # deadline index k (deadline = t0 + k * period)
+    deadline_ns: int
+    now_ns: int       # clock when the wait returned
+    skipped: int      # deadlines passed without a wake-up (the loop was more than a period late)
+
+
+class DeadlineScheduler:
+    """Periodic wake-ups on absolute deadlines of a monotonic clock.
+
+    ``clock_ns`` and ``sleep`` are injectable (tests); ``spin_s`` is the busy-wait margin.
+    """
+
+    def __init__(self, period_s: float, spin_s: float = 120e-6,
+                 clock_ns: Callable[[], int] = time.perf_counter_ns,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f"period_s must be > 0, got {period_s!r}")
+        if not spin_s >= 0.0:
+            raise ValueError(f"spin_s must be >= 0, got {spin_s!r}")
+        self.period_ns = int(round(period_s * 1e9))
+        self.spin_ns = int(round(spin_s * 1e9))
+        self._clock = clock_ns
+        self._sleep = sleep
+        self._t0 = None
+        self._k = 0
+        self.skipped_total = 0
+
+    def start(self, t0_ns: int | None = None) -> int:
+        """Deadline 0 at ``t0_ns`` (default: now); the first :meth:`wait` returns deadline 1."""
+        self._t0 = self._clock() if t0_ns is None else int(t0_ns)
+        self._k = 0
+        return self._t0
+
+    def wait(self) -> Wake:
+        """Block until the next deadline; late by more than a period -> the latest passed one."""
+        if self._t0 is None:
+            raise ValueError("wait() before start()")
+        clock, p = self._clock, self.period_ns
+        k = self._k + 1
+        deadline = self._t0 + k * p
+        now = clock()
+        skipped = 0
+        if now >= deadline + p:
+            k_now = (now - self._t0) // p
+            skipped = k_now - k
+            k, deadline = k_now, self._t0 + k_now * p
+        elif now < deadline:
+            coarse = deadline - self.spin_ns - now
+            if coarse > 0:
+                self._sleep(coarse * 1e-9)
+            sleep = self._sleep
+            now = clock()
+            while now < deadline:
+                sleep(0)          # releases the GIL: the executor thread runs in the slack
+                now = clock()
+        self._k = k
+        self.skipped_total += skipped
+        return Wake(k, deadline, clock(), skipped)
+
+
+def sleep_until_ns(deadline_ns: int, spin_ns: int, clock_ns: Callable[[], int] = time.perf_counter_ns,
+                   sleep: Callable[[float], None] = time.sleep) -> int:
+    """Wait until ``clock_ns() >= deadline_ns`` (sleep, then busy-wait the last ``spin_ns``); returns now."""
+    now = clock_ns()
+    coarse = deadline_ns - spin_ns - now
+    if coarse > 0:
+        sleep(coarse * 1e-9)
+        now = clock_ns()
+    while now < deadline_ns:
+        sleep(0)
+        now = clock_ns()
+    return now
+
+
+def tune_thread(params: SchedulerParams) -> list[str]:
+    """Apply ``params`` to the calling thread (and the process's switch interval).
+
+    Returns one line per setting saying what took effect or why not (for the node's log);
+    never raises for a setting the system refuses.
+    """
+    notes = []
+    sys.setswitchinterval(params.switch_interval_s)
+    notes.append(f"GIL switch interval {params.switch_interval_s * 1e6:.0f} us")
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        ok = libc.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
+        notes.append("timer slack 1 ns" if ok else f"timer slack unchanged (errno {ctypes.get_errno()})")
+    except (OSError, AttributeError) as exc:
+        notes.append(f"timer slack unchanged ({exc})")
+    if params.cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {params.cpu})
+            notes.append(f"pinned to CPU {params.cpu}")
+        except (OSError, ValueError) as exc:
+            notes.append(f"not pinned to CPU {params.cpu} ({exc})")
+    if params.fifo_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(params.fifo_priority))
+            notes.append(f"SCHED_FIFO priority {params.fifo_priority}")
+        except (OSError, AttributeError) as exc:
+            notes.append(f"SCHED_FIFO refused ({exc}); normal scheduling")
+    return notes
+
+
+def tune_process(fifo_priority: int) -> str:
+    """Put every current thread of this process (executor, DDS threads) under SCHED_FIFO at
+    ``fifo_priority`` (threads created later inherit their creator's policy); 0 = leave as is.
+
+    With the GIL, a SCHED_FIFO loop thread alone is not enough: a normal-priority thread of the
+    same process that holds the GIL and is preempted by other processes stalls the loop (priority
+    inversion), so the whole process must run above the rest of the machine. Returns a note."""
+    if fifo_priority <= 0:
+        return "normal scheduling"
+    done, failed = 0, ""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(fifo_priority))
+            done += 1
+        except (OSError, AttributeError) as exc:
+            failed = str(exc)
+    return f"process SCHED_FIFO {fifo_priority} ({done} threads)" + (f"; refused: {failed}" if failed else "")
+
+
+class Histogram:
+    """Counts of non-negative durations: 1 us bins below ``fine_us``, ``coarse_us`` bins up to
+    ``max_us``, one overflow bin; the exact maximum is kept."""
+
+    def __init__(self, fine_us: int = 5000, coarse_us: int = 100, max_us: int = 1_000_000) -> None:
+        if not (1 <= fine_us < max_us and coarse_us >= 1):
+            raise ValueError(f"need 1 <= fine_us < max_us and coarse_us >= 1, got {fine_us!r}, {coarse_us!r}, "
+                             f"{max_us!r}")
+        self._fine = int(fine_us)
+        self._coarse_ns = int(coarse_us) * 1000
+        self._n_bins = self._fine + -(-(int(max_us) - self._fine) // int(coarse_us))
+        self.reset()
+
+    def reset(self) -> None:
+        self._bins = [0] * (self._n_bins + 1)
+        self.count = 0
+        self.max_ns = 0
+
+    def add_ns(self, d_ns: int) -> None:
+        i = d_ns // 1000
+        if i >= self._fine:
+            i = self._fine + (d_ns - self._fine * 1000) // self._coarse_ns
+            if i > self._n_bins:
+                i = self._n_bins
+        elif i < 0:
+            i = 0
+        self._bins[i] += 1
+        self.count += 1
+        if d_ns > self.max_ns:
+            self.max_ns = d_ns
+
+    def _centre_us(self, i: int) -> float:
+        if i < self._fine:
+            return i + 0.5
+        return self._fine + (i - self._fine + 0.5) * self._coarse_ns * 1e-3
+
+    def percentiles_us(self, qs: tuple[float, ...]) -> list[float]:
+        """Centre [us] of the bin holding each quantile ``q`` in ``qs`` (0 < q <= 1, one pass; the
+        overflow bin reports the exact maximum); nan when empty."""
+        for q in qs:
+            if not 0.0 < q <= 1.0:
+                raise ValueError(f"quantiles must be in (0, 1], got {q!r}")
+        if self.count == 0:
+            return [float("nan")] * len(qs)
+        order = sorted(range(len(qs)), key=lambda j: qs[j])
+        out = [self.max_ns * 1e-3] * len(qs)
+        acc, j = 0, 0
+        for i, c in enumerate(self._bins):
+            if not c:
+                continue
+            acc += c
+            while j < len(order) and acc >= qs[order[j]] * self.count:
+                out[order[j]] = self.max_ns * 1e-3 if i == self._n_bins else min(self._centre_us(i),
+                                                                                   self.max_ns * 1e-3)
+                j += 1
+            if j == len(order):
+                break
+        return out
+
+    def summary(self, name: str) -> dict[str, float]:
+        """``{name}_p50_us, _p99_us, _max_us, _n`` for /diagnostics."""
+        p50, p99 = self.percentiles_us((0.5, 0.99))
+        return {f"{name}_p50_us": p50, f"{name}_p99_us": p99, f"{name}_max_us": self.max_ns * 1e-3,
+                f"{name}_n": self.count}
+
+
+class LoopStats:
+    """Statistics of a periodic loop since :meth:`reset`: achieved rate, period jitter, deadline
+    misses (periods longer than ``miss_threshold_s``), wake-up lateness, compute time per period."""
+
+    def __init__(self, period_s: float, miss_threshold_s: float = 150e-6) -> None:
+        if not 0.0 < period_s <= miss_threshold_s:
+            raise ValueError(f"need 0 < period_s <= miss_threshold_s, got {period_s!r}, {miss_threshold_s!r}")
+        self.period_s = period_s
+        self.miss_threshold_ns = int(round(miss_threshold_s * 1e9))
+        self.period = Histogram()
+        self.late = Histogram()
+        self.compute = Histogram()
+        self.reset()
+
+    def reset(self) -> None:
+        for h in (self.period, self.late, self.compute):
+            h.reset()
+        self.wakes = 0
+        self.misses = 0
+        self.skipped = 0
+        self._first_ns = self._prev_ns = None
+
+    def woke(self, wake: Wake) -> None:
+        """Record a wake-up (period = time since the previous one)."""
+        now = wake.now_ns
+        if self._prev_ns is None:
+            self._first_ns = now
+        else:
+            d = now - self._prev_ns
+            self.period.add_ns(d)
+            if d > self.miss_threshold_ns:
+                self.misses += 1
+        self._prev_ns = now
+        self.late.add_ns(now - wake.deadline_ns)
+        self.skipped += wake.skipped
+        self.wakes += 1
+
+    def done(self, wake: Wake, end_ns: int) -> None:
+        """Record the end of the work of the period that started at ``wake``."""
+        self.compute.add_ns(end_ns - wake.now_ns)
+
+    def summary(self, prefix: str) -> dict[str, float]:
+        """Rate [Hz], miss share, skipped periods and period / lateness / compute percentiles [us]."""
+        out = {}
+        n = self.period.count
+        if n and self._prev_ns > self._first_ns:
+            out[f"{prefix}rate_hz"] = n * 1e9 / (self._prev_ns - self._first_ns)
+        out[f"{prefix}periods"] = n
+        out[f"{prefix}deadline_miss_share"] = self.misses / n if n else 0.0
+        out[f"{prefix}skipped_periods"] = self.skipped
+        for name, h in (("period", self.period), ("late", self.late), ("compute", self.compute)):
+            s = h.summary(name)
+            out.update({prefix + k: v for k, v in s.items() if not k.endswith("_n")})
+        return out

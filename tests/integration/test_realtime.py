@@ -1,0 +1,205 @@
+"""The real-time graph over real DDS: the safety chain from lost mocap or a dead controller to zero drive.
+
+Plant simulator, mocap emulator, controller and drive mapper run as separate processes with the
+parameters of config/graphs/sim_realtime.yaml (wall clock, the controller's loop in its own thread on
+the deadline scheduler). This 2-core machine is shared and cannot run the whole graph at 10 kHz (see
+bench/bench_realtime.py: the processes starve each other, poses reach the controller hundreds of ms
+late and the simulated robot comes down), so these tests, which are about the safety chain and not
+the rate, run the controller's loop at 1 kHz (``node.rt_period_s``), give it a mocap timeout of STALE_S
+instead of the 0.1 s default, and keep the flight alive (long linger, no tilt limit: the robot may tumble). The mapper,
+its 5 ms watchdog, the simulator and the emulator run exactly as configured.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import os
+import signal
+import time
+
+import pytest
+import yaml
+
+from conftest import ROOT, wait_for
+
+from bee_control.launch_graph import load_graph
+
+GRAPH = ROOT / "config" / "graphs" / "sim_realtime.yaml"
+NODES = ("plant_simulator", "mocap_emulator", "controller", "drive_mapper")
+STALE_S = 0.5            # controller mocap timeout used here (modes.abort_stale_s)
+CONTROLLER = {"node.rt_period_s": 1e-3, "modes.abort_stale_s": STALE_S, "estimator.max_stale_s": STALE_S,
+              "estimator.max_gap_s": 2 * STALE_S, "modes.tilt_limit_rad": math.pi}  # no tilt abort
+SETPOINT = (0.0, 0.0, 0.08)
+# Scheduling allowance on top of the watchdog's own timeout + check period and the ramp time: the
+# mapper is a normal-priority process on 2 cores shared with other work (load averages of 5-10 seen),
+# which keeps it off the CPU for up to ~100 ms at times; typical figures are printed (a few ms).
+WATCHDOG_TOLERANCE_S = 0.25
+
+pytestmark = pytest.mark.graph
+
+
+def _mapper_params() -> dict:
+    doc = yaml.safe_load((ROOT / "config" / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]
+    return doc["mapper"]
+
+
+def _start_graph(launch, overrides: dict) -> dict:
+    _, specs = load_graph(GRAPH)
+    procs = {}
+    for s in specs:
+        if s.name in NODES:
+            cmd = s.command(ROOT, overrides.get(s.name))
+            procs[s.name] = launch(s.package, s.executable, *cmd[1:], name=s.name)
+    assert set(procs) == set(NODES), f"{GRAPH.name} lacks nodes: {set(NODES) - set(procs)}"
+    return procs
+
+
+class Probe:
+    """The test's view of the graph: events, drive blocks and controller states, plus the services."""
+
+    def __init__(self, node) -> None:
+        from bee_control.qos import EVENT_QOS, STREAM_QOS
+        from bee_control.realtime_ros import drain_subscription
+        from bee_msgs.msg import ControllerState, DriveSignal, FlightEvent
+        from bee_msgs.srv import SetMode, StartFlight
+        self.node = node
+        self.events: list = []
+        self.drive = collections.deque(maxlen=200_000)   # (stamp ns, v_left, v_right, flags) per block
+        self.states = collections.deque(maxlen=5_000)
+        node.create_subscription(FlightEvent, "/bee/flight/event", self.events.append, EVENT_QOS)
+        node.create_subscription(ControllerState, "/bee/control/state", lambda m: self.states.append(m), STREAM_QOS)
+        drain_subscription(node, DriveSignal, "/bee/drive", self._on_drive, STREAM_QOS)
+        self.cli_mode = node.create_client(SetMode, "/bee/control/set_mode")
+        self.cli_flight = node.create_client(StartFlight, "/bee/sim/start_flight")
+
+    def _on_drive(self, msg) -> None:
+        self.drive.append((msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                           tuple(msg.voltage_left_v), tuple(msg.voltage_right_v), msg.limit_flags))
+
+    def spin(self) -> None:
+        self.node.spin_once(timeout_sec=0.01)
+
+    def call(self, client, req, what: str):
+        wait_for(client.service_is_ready, 60, f"service {what}", spin=self.spin)
+        fut = client.call_async(req)
+        wait_for(fut.done, 30, f"answer of {what}", spin=self.spin)
+        return fut.result()
+
+    def event(self, source: str, kind: int, text: str = "", after_ns: int = 0):
+        for e in self.events:
+            stamp = e.header.stamp.sec * 1_000_000_000 + e.header.stamp.nanosec
+            if e.source == source and e.kind == kind and text in e.reason and stamp >= after_ns:
+                return e
+        return None
+
+    def fly_hover(self, flight_id: str) -> None:
+        """SetMode hover, then a long real-time flight; returns once the controller has armed and
+        the drive is flapping (not at the zero level)."""
+        from bee_msgs.msg import FlightEvent
+        from bee_msgs.srv import SetMode, StartFlight
+        req = SetMode.Request(mode="hover")
+        req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = SETPOINT
+        r = self.call(self.cli_mode, req, "set_mode")
+        assert r.accepted, r.reason
+        fr = StartFlight.Request(flight_id=flight_id, seed=3, duration_s=300.0, linger_s=300.0)
+        fr.start_position_m.z = SETPOINT[2]
+        # the simulator refuses until the emulator subscribes to its ticks and the mapper publishes
+        wait_for(lambda: self.call(self.cli_flight, fr, "start_flight").accepted, 60,
+                 "the simulator to accept the flight", spin=self.spin)
+        ev = wait_for(lambda: self.event("controller", FlightEvent.ARMED), 60, "the controller to arm",
+                      spin=self.spin)
+        t_armed = ev.header.stamp.sec * 1_000_000_000 + ev.header.stamp.nanosec
+        mid = _mapper_params()["v_mid_v"]
+        wait_for(lambda: any(abs(v - mid) > 10.0 for b in list(self.drive) if b[0] >= t_armed for v in b[1] + b[2]),
+                 30, "a flapping drive (armed)", spin=self.spin)
+
+    def commanded_flapping(self, mid: float, n: int = 10) -> bool:
+        """The newest ``n`` blocks all come from commands (no WATCHDOG flag) and include a flapping
+        sample (|v - mid| > 10 V): the controller is flying the drive right now."""
+        from bee_msgs.msg import DriveSignal
+        last = list(self.drive)[-n:]
+        return (len(last) == n and not any(b[3] & DriveSignal.WATCHDOG for b in last)
+                and any(abs(v - mid) > 10.0 for b in last for v in b[1] + b[2]))
+
+    def zero_since(self, after_ns: int, mid: float, n: int = 100):
+        """Stamp of the first of ``n`` consecutive blocks after ``after_ns`` that are all exactly at
+        the zero-drive level, or None."""
+        run, first = 0, None
+        for stamp, vl, vr, _ in list(self.drive):
+            if stamp < after_ns:
+                continue
+            if all(v == mid for v in vl + vr):
+                first = stamp if run == 0 else first
+                run += 1
+                if run >= n:
+                    return first
+            else:
+                run = 0
+        return None
+
+
+def test_mocap_silence_aborts_the_controller_and_the_mapper_ramps_the_drive_to_zero(launch, rclpy_node):
+    from bee_msgs.msg import ControllerState, FlightEvent
+    procs = _start_graph(launch, {"controller": CONTROLLER})
+    probe = Probe(rclpy_node)
+    probe.fly_hover("rt/mocap_silence")
+    assert probe.event("controller", FlightEvent.ABORTED) is None     # flying, not aborted yet
+    t_stop = time.time_ns()
+    assert procs["mocap_emulator"].stop() is not None                 # mocap silent from here on
+    ev = wait_for(lambda: probe.event("controller", FlightEvent.ABORTED, "mocap stale"), 30,
+                  "the controller's mocap-timeout abort", spin=probe.spin)
+    t_abort = ev.header.stamp.sec * 1_000_000_000 + ev.header.stamp.nanosec
+    assert f"> {STALE_S * 1e3:.1f} ms" in ev.reason, ev.reason       # names the configured timeout
+    assert t_abort >= t_stop                                           # silence longer than the timeout
+    # the controller now reports ABORT with the reason, and the mapper ramps the drive to zero
+    wait_for(lambda: any(s.mode == ControllerState.MODE_ABORT and "mocap stale" in s.mode_reason
+                         for s in list(probe.states)), 30, "ControllerState in ABORT", spin=probe.spin)
+    mid = _mapper_params()["v_mid_v"]
+    t_zero = wait_for(lambda: probe.zero_since(t_abort, mid), 60, "the drive at the zero level", spin=probe.spin)
+    assert t_zero > t_abort
+    # nothing flapped after the drive reached zero (the disarmed blocks keep it there)
+    assert all(all(v == mid for v in b[1] + b[2]) for b in list(probe.drive) if b[0] >= t_zero)
+    print(f"mocap stopped -> abort {(t_abort - t_stop) * 1e-6:.0f} ms (timeout {STALE_S * 1e3:.0f} ms); "
+          f"abort -> drive at zero {(t_zero - t_abort) * 1e-6:.0f} ms")
+
+
+def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_node):
+    from bee_msgs.msg import DriveSignal, FlightEvent
+    procs = _start_graph(launch, {"controller": CONTROLLER})
+    probe = Probe(rclpy_node)
+    probe.fly_hover("rt/controller_killed")
+    mp = _mapper_params()
+    mid = mp["v_mid_v"]
+    mapper_node = yaml.safe_load((ROOT / "config" / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]
+    node_p = mapper_node.get("node", {})
+    timeout_s = node_p.get("watchdog_timeout_s", 5e-3)
+    check_s = node_p.get("watchdog_check_s", 5e-4)
+    # the 1 kHz command stream has gaps longer than the 5 ms watchdog timeout on this loaded machine
+    # (spurious trips, each cleared by the next command): kill during 10 ms of commanded flapping
+    wait_for(lambda: probe.commanded_flapping(mid), 30, "a commanded, flapping drive right before the kill",
+             spin=probe.spin)
+    assert probe.event("controller", FlightEvent.ABORTED) is None     # the controller is flying it
+    t_kill = time.time_ns()
+    os.killpg(procs["controller"].proc.pid, signal.SIGKILL)
+    assert procs["controller"].proc.wait(10) == -signal.SIGKILL
+    t_zero = wait_for(lambda: probe.zero_since(t_kill, mid), 60, "the drive at the zero level", spin=probe.spin)
+    blocks = list(probe.drive)
+    # the last block the mapper made from a command, and the watchdog's blocks after it
+    i_cmd = max(i for i, b in enumerate(blocks) if not b[3] & DriveSignal.WATCHDOG)
+    t_cmd = blocks[i_cmd][0]
+    assert t_cmd <= t_kill, "a command block stamped after the controller was killed"
+    ramp = blocks[i_cmd + 1:]
+    assert ramp and all(b[3] & DriveSignal.WATCHDOG for b in ramp)       # nothing else drives any more
+    t_ramp = ramp[0][0]
+    # the watchdog took over a flapping drive (it ramped something down, it did not find it at zero)
+    assert any(abs(v - mid) > 1.0 for v in ramp[0][1] + ramp[0][2]), ramp[0]
+    ramp_s = max(mp["max_amplitude_v"], mp["max_bias_v"]) / mp["ramp_down_rate_vps"]
+    print(f"controller killed {(t_kill - t_cmd) * 1e-6:.1f} ms after its last command got through; "
+          f"watchdog ramp starts {(t_ramp - t_cmd) * 1e-6:.1f} ms after that command (timeout "
+          f"{timeout_s * 1e3:.1f} ms + check {check_s * 1e3:.1f} ms, tolerance {WATCHDOG_TOLERANCE_S * 1e3:.0f} ms); "
+          f"drive at zero {(t_zero - t_ramp) * 1e-6:.1f} ms later (ramp <= {ramp_s * 1e3:.0f} ms)")
+    assert t_ramp - t_cmd <= int((timeout_s + check_s + WATCHDOG_TOLERANCE_S) * 1e9)
+    ev = wait_for(lambda: probe.event("drive_mapper", FlightEvent.ABORTED, "watchdog", after_ns=t_cmd), 30,
+                  "the mapper's watchdog abort event", spin=probe.spin)
+    assert "no command for" in ev.reason and "drive ramped to zero" in ev.reason
+    assert t_zero - t_ramp <= int((ramp_s + WATCHDOG_TOLERANCE_S) * 1e9)

@@ -1,0 +1,148 @@
+"""bee_control.realtime: absolute-deadline scheduler, histogram percentiles, loop statistics."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bee_control.realtime import DeadlineScheduler, Histogram, LoopStats, Wake, sleep_until_ns
+
+P = 100_000   # 100 us in ns
+
+
+class FakeTime:
+    """A monotonic clock that only moves when slept on, worked on, or read (1 us per read while
+    spinning), recording every sleep request."""
+
+    def __init__(self, t0_ns: int = 10_000_000, overshoot_ns: int = 0) -> None:
+        self.now = t0_ns
+        self.overshoot_ns = overshoot_ns
+        self.sleeps: list[float] = []
+
+    def clock(self) -> int:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.sleeps.append(s)
+        if s > 0:
+            self.now += int(round(s * 1e9)) + self.overshoot_ns
+        else:
+            self.now += 1_000      # a turn of the spin (sleep(0) releases the GIL)
+
+    def work(self, ns: int) -> None:
+        self.now += ns
+
+
+def test_deadlines_are_absolute_and_do_not_drift():
+    ft = FakeTime(overshoot_ns=7_000)
+    s = DeadlineScheduler(1e-4, spin_s=20e-6, clock_ns=ft.clock, sleep=ft.sleep)
+    t0 = s.start()
+    for k in range(1, 2001):
+        w = s.wait()
+        assert (w.index, w.deadline_ns) == (k, t0 + k * P)
+        assert w.deadline_ns <= w.now_ns < w.deadline_ns + 2_000     # spun to the deadline, not past it
+        assert w.skipped == 0
+        ft.work(55_000)
+    # every coarse sleep ends spin_s before its deadline: deadline - spin - now at the call
+    coarse = [x for x in ft.sleeps if x > 0]
+    assert len(coarse) == 2000 and max(abs(x - 25e-6) for x in coarse[1:]) < 1e-12
+
+
+def test_spin_phase_yields_with_sleep_zero():
+    ft = FakeTime()
+    s = DeadlineScheduler(1e-4, spin_s=1e-3, clock_ns=ft.clock, sleep=ft.sleep)   # spin > period
+    s.start()
+    s.wait()
+    assert ft.sleeps and all(x == 0 for x in ft.sleeps)    # never a real sleep, 1 us turns of sleep(0)
+    assert len(ft.sleeps) == 100
+
+
+def test_late_by_less_than_a_period_runs_at_once_more_skips_to_latest_deadline():
+    ft = FakeTime()
+    s = DeadlineScheduler(1e-4, spin_s=0.0, clock_ns=ft.clock, sleep=ft.sleep)
+    t0 = s.start()
+    s.wait()                          # deadline 1
+    ft.work(150_000)                  # now = t0 + 250 us: deadline 2 passed by 50 us
+    n_sleeps = len(ft.sleeps)
+    w = s.wait()
+    assert (w.index, w.skipped) == (2, 0) and len(ft.sleeps) == n_sleeps
+    ft.work(370_000)                  # now = t0 + 620 us: deadlines 3..6 passed
+    w = s.wait()
+    assert (w.index, w.deadline_ns, w.skipped) == (6, t0 + 6 * P, 3)
+    w = s.wait()                      # back on the grid
+    assert (w.index, w.deadline_ns, w.skipped) == (7, t0 + 7 * P, 0)
+    assert s.skipped_total == 3
+
+
+def test_scheduler_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="period_s"):
+        DeadlineScheduler(0.0)
+    with pytest.raises(ValueError, match="spin_s"):
+        DeadlineScheduler(1e-4, spin_s=-1e-6)
+    with pytest.raises(ValueError, match="start"):
+        DeadlineScheduler(1e-4).wait()
+
+
+def test_sleep_until_sleeps_coarse_then_spins_to_the_deadline():
+    ft = FakeTime()
+    end = sleep_until_ns(ft.now + 1_000_000, 50_000, clock_ns=ft.clock, sleep=ft.sleep)
+    assert ft.sleeps[0] == pytest.approx(950e-6) and all(x == 0 for x in ft.sleeps[1:])
+    assert end == ft.now >= 10_000_000 + 1_000_000
+    ft2 = FakeTime()
+    assert sleep_until_ns(ft2.now - 5, 50_000, clock_ns=ft2.clock, sleep=ft2.sleep) == ft2.now
+    assert ft2.sleeps == []           # a deadline in the past: no wait at all
+
+
+def test_histogram_percentiles_match_numpy_within_bin_resolution():
+    rng = np.random.default_rng(4)
+    fine = rng.gamma(4.0, 30e3, 20000)                  # ~120 us, all in the 1 us bins
+    h = Histogram()
+    for v in fine:
+        h.add_ns(int(v))
+    p50, p99 = h.percentiles_us((0.5, 0.99))
+    assert abs(p50 - np.percentile(fine, 50) / 1e3) <= 1.0
+    assert abs(p99 - np.percentile(fine, 99) / 1e3) <= 1.0
+    coarse = rng.uniform(10e6, 50e6, 5000)               # 10-50 ms: 100 us bins
+    h.reset()
+    for v in coarse:
+        h.add_ns(int(v))
+    assert abs(h.percentiles_us((0.5,))[0] - np.percentile(coarse, 50) / 1e3) <= 100.0
+    assert h.max_ns == int(coarse.max()) and h.count == 5000
+
+
+def test_histogram_overflow_reports_the_exact_maximum_and_empty_is_nan():
+    h = Histogram(fine_us=10, coarse_us=10, max_us=100)
+    for v in (5_000, 3_000_000, 2_000_000):
+        h.add_ns(v)
+    assert h.percentiles_us((0.99,)) == [3000.0]
+    assert h.percentiles_us((0.3,)) == [5.5]
+    e = Histogram()
+    assert math.isnan(e.percentiles_us((0.5,))[0])
+    with pytest.raises(ValueError, match="quantiles"):
+        e.percentiles_us((0.0,))
+    with pytest.raises(ValueError, match="fine_us"):
+        Histogram(fine_us=10, max_us=5)
+
+
+def test_loop_stats_count_misses_over_the_threshold_and_the_rate():
+    st = LoopStats(1e-4, 150e-6)
+    t = 0
+    periods = [100_000] * 96 + [150_000, 150_001, 400_000, 99_000]
+    st.woke(Wake(0, t, t, 0))
+    for k, p in enumerate(periods, start=1):
+        t += p
+        st.woke(Wake(k, t - 10_000, t, 1 if p == 400_000 else 0))
+        st.done(Wake(k, t - 10_000, t, 0), t + 40_000)
+    s = st.summary("x_")
+    assert st.misses == 2                       # 150.001 us and 400 us; exactly 150 us is not a miss
+    assert s["x_deadline_miss_share"] == pytest.approx(2 / 100)
+    assert s["x_rate_hz"] == pytest.approx(100 / (sum(periods) * 1e-9))
+    # bin centres, never above the exact maximum (all lateness values are 10 us, compute 40 us)
+    assert s["x_period_max_us"] == 400.0 and s["x_late_p50_us"] == 10.0 and s["x_compute_p99_us"] == 40.0
+    assert s["x_period_p50_us"] == 100.5
+    assert s["x_skipped_periods"] == 1
+    st.reset()
+    assert st.summary("x_")["x_periods"] == 0
+    with pytest.raises(ValueError, match="period_s"):
+        LoopStats(2e-4, 150e-6)
