@@ -87,7 +87,9 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
     start = rclpy_node.create_client(StartRecording, "/bee/recorder/start")
     stop = rclpy_node.create_client(Trigger, "/bee/recorder/stop")
     wait_for(lambda: start.service_is_ready() and stop.service_is_ready()
-             and pub.get_subscription_count() >= 2, 30, "mapper and recorder discovery",
+             and pub.get_subscription_count() >= 2                        # mapper + recorder
+             and rclpy_node.count_subscribers("/bee/drive") >= 2          # this probe + recorder
+             and rclpy_node.count_publishers("/bee/drive") >= 1, 30, "mapper and recorder discovery",
              spin=rclpy_node.spin_once)
     fut = start.call_async(StartRecording.Request(name="skeleton/flight_000"))
     wait_for(fut.done, 10, "StartRecording response", spin=rclpy_node.spin_once)
