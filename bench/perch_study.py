@@ -52,7 +52,7 @@ def _group(name: str, node: str, group: str | None = None) -> dict:
 
 
 class Setup:
-    """Everything built from the config YAMLs (as /tmp/smoke/cl.py and the graph do)."""
+    """Everything built from the config YAMLs (as the graph does)."""
 
     def __init__(self) -> None:
         self.robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import pytest
 import yaml
@@ -19,9 +18,8 @@ from std_msgs.msg import String
 
 from bee_ilc.bag import BagWriter, qos_profile_dict
 from bee_ilc.bag_read import BagError, open_bag
+from test_msg_definitions import expected_pose_stamped  # one copy of the rosbag2 schema order
 
-SHARE = Path(sys.prefix) / "share"
-SEP = "\n" + "=" * 80 + "\n"
 T0_NS = 1_700_000_000_000_000_000
 DT_NS = 100_000  # 10 kHz
 N_POSE = 1500
@@ -40,17 +38,8 @@ METADATA_KEYS = ("version", "storage_identifier", "duration", "starting_time", "
                  "relative_file_paths", "files", "custom_data", "ros_distro")
 
 
-def msg_text(pkg: str, name: str) -> str:
-    return (SHARE / pkg / "msg" / f"{name}.msg").read_text()
-
-
 def expected_pose_stamped_schema() -> str:
-    return (msg_text("geometry_msgs", "PoseStamped")
-            + SEP + "MSG: geometry_msgs/Pose\n" + msg_text("geometry_msgs", "Pose")
-            + SEP + "MSG: geometry_msgs/Point\n" + msg_text("geometry_msgs", "Point")
-            + SEP + "MSG: geometry_msgs/Quaternion\n" + msg_text("geometry_msgs", "Quaternion")
-            + SEP + "MSG: std_msgs/Header\n" + msg_text("std_msgs", "Header")
-            + SEP + "MSG: builtin_interfaces/Time\n" + msg_text("builtin_interfaces", "Time"))
+    return expected_pose_stamped()
 
 
 def pose(i: int) -> bytes:
