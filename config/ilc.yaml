@@ -42,8 +42,8 @@ ilc_server:
       closed_loop: true
       # Feedback gains of the closed-loop F: the controller's (config/controller.yaml, group tracking).
       fb_gamma_per_s: 150.0          # thrust constant gamma (eq. 4, 23) [1/s]
-      fb_k_gamma_per_s: 30.0         # K_Gamma (eq. 11) [1/s]
-      fb_big_lambda: [20.0, 100.0]   # Lambda_1 [1/s], Lambda_2 [1/s^2] (eq. 8)
+      fb_k_gamma_per_s: 80.0         # K_Gamma (eq. 11) [1/s]
+      fb_big_lambda: [40.0, 400.0]   # Lambda_1 [1/s], Lambda_2 [1/s^2] (eq. 8)
       fb_lambda: [8.5, 200.0, 1150.0]  # lambda_1..3 (eq. 13, sec. 6.1) [1/s, 1/s^2, 1/s^3]
       fb_inertia_kgm2: 2.0e-9        # J_j, pitch inertia [kg m^2]
       fb_k_tau_kgm2ps: 7.0e-8        # K_tau pitch (eq. 30, sec. 6.1) [kg m^2/s]

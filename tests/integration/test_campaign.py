@@ -23,14 +23,14 @@ def _perch(args, ros_env, timeout_s=900):
 def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     out = tmp_path / "campaign"
     short = ["--set", "campaign.trim_flights_max=1", "--set", "campaign.trim_flights_min=1"]
-    # 1. a campaign allowed only iterations 0 and 1: it learns but has not perched yet -> exit 1
-    first = _perch(["--out", str(out), "--max-iterations", "1", *short], ros_env)
+    # 1. a campaign allowed only iteration 0 (no feedforward): it falls short, learns once -> exit 1
+    first = _perch(["--out", str(out), "--max-iterations", "0", *short], ros_env)
     assert first.returncode == 1, first.stdout[-3000:] + first.stderr[-3000:]
-    assert "no success within 1 iterations" in first.stdout
+    assert "no success within 0 iterations" in first.stdout
     progress = json.loads((out / "progress.json").read_text())
     flown = [(a["iteration"], a["outcome"]) for a in progress["attempts"]]
-    assert [it for it, _ in flown] == [0, 1], flown
-    assert progress["iteration"] == 2                       # the estimate in force after two updates
+    assert flown == [(0, "crashed")], flown                 # iteration 0 falls short of the wall
+    assert progress["iteration"] == 1                       # the estimate in force after one update
     # 2. --resume continues from the saved ILC state (never resets) until it perches
     second = _perch(["--resume", str(out), *short], ros_env)
     assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
@@ -38,8 +38,8 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] is True
     attempts = summary["attempts"]
-    assert attempts[0]["iteration"] == 0 and attempts[1]["iteration"] == 1
-    assert attempts[2]["iteration"] == 2                    # resumed, not restarted
+    assert attempts[0]["iteration"] == 0
+    assert attempts[1]["iteration"] == 1                    # resumed, not restarted
     assert attempts[-1]["outcome"] == "perched"
     assert len(attempts) <= 9
     ilc_index = json.loads((out / "ilc_state" / "index.json").read_text())

@@ -23,14 +23,17 @@ def _env(ros_env):
     return e
 
 
-def test_track_single_loop_beats_cascaded_laterally(ros_env, tmp_path):
+def test_track_single_loop_beats_cascaded(ros_env, tmp_path):
     out = _bee(["track", "--out", str(tmp_path / "track"), "--set", "campaign.track_flights=1"], _env(ros_env))
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     d = json.loads((tmp_path / "track" / "summary.json").read_text())
     single = np.array(d["controllers"]["single"]["rms_error_m"])
     cascaded = np.array(d["controllers"]["cascaded"]["rms_error_m"])
     print("track RMS single", single * 1e3, "mm; cascaded", cascaded * 1e3, "mm")
-    assert single[0] < cascaded[0] and single[1] < cascaded[1]
+    # the trajectory moves in X and Z: there the single loop (jerk/snap feedforward) must be better;
+    # in Y (reference constant) both hold the hover noise level, equal within a few percent
+    assert single[0] < cascaded[0] and single[2] < cascaded[2]
+    assert single[1] <= 1.05 * cascaded[1]
     assert (tmp_path / "track" / "track.png").stat().st_size > 10_000
 
 

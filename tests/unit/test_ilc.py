@@ -268,8 +268,11 @@ def test_closed_loop_f_predicts_a_feedback_plant_far_better_than_open_loop_f():
 
 
 def test_ilc_converges_on_a_mismatched_feedback_plant():
-    """Closed-loop plant unlike the model: xi, gamma, torque gain and bias, controller K_tau 20 % off."""
-    prob = IlcProblem.from_reference(REF, IlcParams())
+    """Closed-loop plant unlike the model: xi, gamma, torque gain and bias, controller K_tau 20 % off.
+
+    A soft altitude loop (K_Gamma 30, Lambda 20/100) leaves the ILC most to learn; with the stiffer
+    default (80, 40/400) the loop tracks Z closely and |delta| only falls 0.98 -> 0.75 in 8 flights."""
+    prob = IlcProblem.from_reference(REF, IlcParams(fb_k_gamma_per_s=30.0, fb_big_lambda=(20.0, 100.0)))
     true = model2d.Model2dParams(xi_per_s=2.6, gamma_per_s=120.0)
     u_d = np.zeros((prob.n, 2))
     norms, x_err = [], []

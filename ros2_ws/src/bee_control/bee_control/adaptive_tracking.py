@@ -71,12 +71,12 @@ class TrackingParams:
     gamma_per_s: float = param(150.0, 1.0, 1e4, "1/s",
                                "thrust constant (eq. 4); nominal 100, the true envelope "
                                "lag is ~6-7 ms so ~150")
-    k_gamma_per_s: float = param(30.0, 0.0, 1e4, "1/s",
-                                 "K_Gamma (eq. 11): S_Gamma decays in 33 ms, 5x slower than "
-                                 "the thrust lag, 3x faster than the altitude poles")
-    big_lambda_1_per_s: float = param(20.0, 0.0, 1e4, "1/s",
-                                      "Lambda_1 (eq. 8): altitude double pole at 10 rad/s")
-    big_lambda_2_per_s2: float = param(100.0, 0.0, 1e6, "1/s^2", "Lambda_2 (eq. 8)")
+    k_gamma_per_s: float = param(80.0, 0.0, 1e4, "1/s",
+                                 "K_Gamma (eq. 11): S_Gamma decays in 12.5 ms, ~2x slower than "
+                                 "the thrust lag, 4x faster than the altitude poles")
+    big_lambda_1_per_s: float = param(40.0, 0.0, 1e4, "1/s",
+                                      "Lambda_1 (eq. 8): altitude double pole at 20 rad/s")
+    big_lambda_2_per_s2: float = param(400.0, 0.0, 1e6, "1/s^2", "Lambda_2 (eq. 8)")
     lambda_1_per_s: float = param(8.5, 0.0, 1e4, "1/s", "lambda_1 (eq. 13, sec. 6.1)")
     lambda_2_per_s2: float = param(200.0, 0.0, 1e6, "1/s^2", "lambda_2 (eq. 13, sec. 6.1)")
     lambda_3_per_s3: float = param(1150.0, 0.0, 1e8, "1/s^3", "lambda_3 (eq. 13, sec. 6.1)")
