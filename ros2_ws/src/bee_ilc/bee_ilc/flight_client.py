@@ -22,6 +22,10 @@ KIND_NAMES = {FlightEvent.ARMED: "armed", FlightEvent.HOVER_READY: "hover_ready"
 
 LOCKSTEP_LINKS = (("/bee/sim/tick", "sub"), ("/bee/sim/mocap_sync", "sub"),
                   ("/bee/control/wrench", "sub"), ("/bee/drive", "sub"))
+# topic -> subscriptions expected with the recorder up (its own + the graph's consumers)
+RECORDED_LINKS = (("/bee/sim/tick", 2), ("/bee/sim/mocap_sync", 2), ("/bee/control/wrench", 2),
+                  ("/bee/drive", 2), ("/bee/mocap/pose", 2), ("/bee/control/state", 1),
+                  ("/bee/truth/odom", 1))
 
 
 class FlightGraphError(RuntimeError):
@@ -96,6 +100,11 @@ class FlightClient:
             self.spin_until(lambda t=topic: self.node.count_subscribers(t) >= 1
                             and self.node.count_publishers(t) >= 1, timeout_s,
                             f"publisher and subscriber on {topic}", alive)
+        if need_recorder:
+            # the recorder must be subscribed too, or the first flight's record misses its start
+            for topic, n in RECORDED_LINKS:
+                self.spin_until(lambda t=topic, k=n: self.node.count_subscribers(t) >= k, timeout_s,
+                                f"the recorder's subscription to {topic}", alive)
 
     # -------------------------------------------------------------- flight steps
     def set_mode(self, mode: str, setpoint=(0.0, 0.0, 0.08), reference_path: str = "",
