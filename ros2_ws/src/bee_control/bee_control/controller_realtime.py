@@ -30,7 +30,7 @@ import time
 from typing import Callable
 
 from bee_control.node_support import RateStats
-from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, tune_process,
+from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
                                   tune_thread)
 from bee_control.trim_store import save_trim
 from bee_control.window_loop import ModeRequest
@@ -69,9 +69,7 @@ class RealtimeRunner:
     # ------------------------------------------------------------------ executor thread side
     def start(self) -> None:
         """Start the loop thread (with ``fifo_priority`` > 0 the node's threads first go SCHED_FIFO one below)."""
-        if self.sched.fifo_priority > 0:
-            self.tuning.append(tune_process(max(1, self.sched.fifo_priority - 1)))
-        self._thread.start()
+        start_loop_thread(self._thread, self.sched.fifo_priority, self.tuning)
 
     def close(self) -> None:
         self._stop.set()

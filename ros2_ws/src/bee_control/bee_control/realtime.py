@@ -155,6 +155,14 @@ def tune_thread(params: SchedulerParams) -> list[str]:
     return notes
 
 
+def start_loop_thread(thread, fifo_priority: int, tuning: list) -> None:
+    """Start a 10 kHz loop thread; with ``fifo_priority`` > 0 the process's other threads first go
+    SCHED_FIFO one below it (the loop thread sets its own priority). Notes go to ``tuning``."""
+    if fifo_priority > 0:
+        tuning.append(tune_process(max(1, fifo_priority - 1)))
+    thread.start()
+
+
 def tune_process(fifo_priority: int) -> str:
     """Put every current thread of this process (executor, DDS threads) under SCHED_FIFO at
     ``fifo_priority`` (threads created later inherit their creator's policy); 0 = leave as is.

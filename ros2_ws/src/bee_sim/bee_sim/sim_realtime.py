@@ -24,7 +24,7 @@ import os
 import threading
 import time
 
-from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, tune_process,
+from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
                                   tune_thread)
 
 EXIT_LOOP_DIED = 70
@@ -52,9 +52,7 @@ class RealtimePlantRunner:
     # ------------------------------------------------------------------ executor thread side
     def start(self) -> None:
         """Start the integrator thread (``fifo_priority`` > 0: the node's threads go SCHED_FIFO one below)."""
-        if self.sched.fifo_priority > 0:
-            self.tuning.append(tune_process(max(1, self.sched.fifo_priority - 1)))
-        self._thread.start()
+        start_loop_thread(self._thread, self.sched.fifo_priority, self.tuning)
 
     def close(self) -> None:
         self._stop.set()
