@@ -5,6 +5,7 @@ import ast
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -91,6 +92,29 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
              and rclpy_node.count_subscribers("/bee/drive") >= 2          # this probe + recorder
              and rclpy_node.count_publishers("/bee/drive") >= 1, 30, "mapper and recorder discovery",
              spin=rclpy_node.spin_once)
+    # Discovery seen from this probe is not the mapper's writer having matched the recorder's
+    # reader (CI once lost the whole burst that way): feed warm-up blocks, before recording, until
+    # the recorder's own diagnostics say drive signals from the mapper reach it.
+    from diagnostic_msgs.msg import DiagnosticArray
+    recorder_drive = []
+
+    def on_diag(arr):
+        for st in arr.status:
+            if st.name == "flight_recorder":
+                recorder_drive.extend(int(kv.value) for kv in st.values if kv.key == "received_bee_drive")
+    rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+
+    last_warm = [0.0]
+
+    def warm_up_reached_recorder():
+        if time.monotonic() - last_warm[0] > 0.05:
+            warm = WrenchBlock(dt_s=1e-4, armed=False)     # one sample: told apart from the flight's 20
+            warm.thrust_n = warm.torque_x_nm = warm.torque_y_nm = warm.torque_z_nm = [0.0]
+            pub.publish(warm)
+            last_warm[0] = time.monotonic()
+        return any(n > 0 for n in recorder_drive)
+    wait_for(warm_up_reached_recorder, 30, "mapper output reaching the recorder",
+             spin=rclpy_node.spin_once)
     fut = start.call_async(StartRecording.Request(name="skeleton/flight_000"))
     wait_for(fut.done, 10, "StartRecording response", spin=rclpy_node.spin_once)
     assert fut.result().success, fut.result().message
@@ -103,9 +127,11 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
         msg.torque_y_nm = [0.0] * 20
         msg.torque_z_nm = [0.0] * 20
         pub.publish(msg)
-    wait_for(lambda: len(got) >= n_blocks, 20, "drive blocks from the mapper", spin=rclpy_node.spin_once)
-    assert all(len(d.voltage_left_v) == 20 for d in got)
-    assert all(0.0 <= v <= 300.0 for d in got for v in d.voltage_left_v + d.voltage_right_v)
+    flight = lambda: [d for d in got if len(d.voltage_left_v) == 20]     # noqa: E731
+    wait_for(lambda: len(flight()) >= n_blocks, 20, "drive blocks from the mapper",
+             spin=rclpy_node.spin_once)
+    assert len(flight()) == n_blocks
+    assert all(0.0 <= v <= 300.0 for d in flight() for v in d.voltage_left_v + d.voltage_right_v)
     result = {}
 
     def stopped():
@@ -115,6 +141,14 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
         return f.result().success
     wait_for(stopped, 20, "the recorder to close the bag", poll_s=0.05)
     bag = open_bag(result["r"].message)
-    counts = bag.counts()
-    assert counts["/bee/control/wrench"] == n_blocks
-    assert counts["/bee/drive"] == n_blocks
+    from rclpy.serialization import deserialize_message
+    sizes = {"/bee/control/wrench": [], "/bee/drive": []}
+    for m in bag.messages():
+        cls = WrenchBlock if m.topic == "/bee/control/wrench" else DriveSignal
+        msg = deserialize_message(m.data, cls)
+        sizes[m.topic].append(len(msg.thrust_n if cls is WrenchBlock else msg.voltage_left_v))
+    # every flight block recorded on both topics; at most a straggling warm-up block besides
+    assert sizes["/bee/control/wrench"].count(20) == n_blocks
+    assert sizes["/bee/drive"].count(20) == n_blocks
+    assert set(sizes["/bee/drive"]) <= {1, 20} and set(sizes["/bee/control/wrench"]) <= {1, 20}
+    assert sum(bag.counts().values()) == sum(len(v) for v in sizes.values())
