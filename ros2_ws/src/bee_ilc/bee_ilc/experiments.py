@@ -77,6 +77,24 @@ def _write_json(path: Path, d: dict) -> None:
     atomic_write_bytes(str(path), json.dumps(d, indent=1, sort_keys=True, default=str).encode())
 
 
+CONTROLLER_ALIASES = {"single": "single_loop", "single_loop": "single_loop", "cascaded": "cascaded"}
+
+
+def parse_controllers(text: str) -> list[str]:
+    """``single|single_loop|cascaded|both`` or a comma-separated list -> controller types, in order;
+    ValueError naming the bad entry."""
+    out: list[str] = []
+    for c in (c.strip() for c in text.split(",")):
+        if not c:
+            continue
+        names = ["single_loop", "cascaded"] if c == "both" else [CONTROLLER_ALIASES.get(c)]
+        if names[0] is None:
+            raise ValueError(f"--controller: unknown controller {c!r} (single, single_loop, cascaded, both)")
+        out += [n for n in names if n not in out]
+    if not out:
+        raise ValueError("--controller: no controller given")
+    return out
+
 class Experiment:
     """Shared machinery: output directory, session, Ctrl-C handling, timing."""
 
@@ -299,7 +317,7 @@ class FlightsExperiment(Experiment):
 
     def run(self) -> int:
         p = self.p
-        controllers = [c.strip() for c in (self.args.controller or p.controllers).split(",") if c.strip()]
+        controllers = parse_controllers(self.args.controller or p.controllers)
         flights, trims = [], []
         ok, messages = True, []
         with self.session() as s:
@@ -369,7 +387,8 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     ap.add_argument("--resume", help="perch: continue the campaign in this directory")
     ap.add_argument("--max-iterations", type=int, dest="max_iterations", help="perch: iterations at most")
     ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
-    ap.add_argument("--controller", help="hover/track: single_loop, cascaded or both (comma-separated)")
+    ap.add_argument("--controller", help="hover/track: single (= single_loop), cascaded, both, "
+                    "or a comma-separated list")
     return ap
 
 
@@ -383,6 +402,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sets = parse_sets(args.set)
         params = _load_campaign_params(sets)
+        if kind in ("hover", "track"):
+            parse_controllers(args.controller or params.controllers)   # refused before the graph starts
     except (GraphError, ValueError, OSError, KeyError) as exc:
         print(f"./bee {kind}: {exc}", file=sys.stderr)
         return 2
