@@ -4,7 +4,9 @@ plant_simulator:
     use_sim_time: false          # the simulator is the clock (it publishes /clock)
     sim:
       dt_s: 1.0e-4               # 10 kHz integration = drive sample period (sec. 5.1)
-      window_steps: 20           # lockstep window 2 ms = one mocap period; must be <= mocap latency + period
+      window_steps: 40           # lockstep window 4 ms: at most mocap latency + period (2 + 2 ms); a multiple of
+                                 # truth_period_steps. Same flight as 20 (2 ms) with half the DDS hops per second
+      truth_period_steps: 20     # true pose sampled every 2 ms for the mocap emulator (its 500 Hz capture grid)
       seed: 0
       stall_timeout_s: 10.0
       body_frame: bee/base_link

@@ -9,8 +9,7 @@ from conftest import ROOT
 
 from bee_ilc.bag_read import open_bag
 
-LOCKSTEP_TOPICS = ("/bee/sim/tick", "/bee/sim/mocap_sync", "/bee/control/wrench", "/bee/drive",
-                   "/bee/control/state")
+LOCKSTEP_TOPICS = ("/bee/sim/tick", "/bee/sim/mocap_sync", "/bee/control/wrench", "/bee/drive")
 
 
 def _perch(args, ros_env, timeout_s=900):
@@ -54,5 +53,6 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
             assert counts.get(topic, 0) > 0, (a["record_path"], topic)
         windows = {counts[t] for t in LOCKSTEP_TOPICS}
         assert len(windows) == 1, (a["record_path"], {t: counts[t] for t in LOCKSTEP_TOPICS})
+        assert counts["/bee/control/state"] == 2 * windows.pop()     # 500 Hz in 4 ms windows
     for name in ("report.md", "perch_xz_paths.png", "perch_time_series.png", "trim_estimates.png"):
         assert (out / name).stat().st_size > 1000, name

@@ -13,7 +13,9 @@ from bee_ilc.bag_read import open_bag
 from bee_ilc.session import Session, SessionParams
 
 SETPOINT = (0.0, 0.0, 0.08)
-WINDOW_S = 0.002
+WINDOW_S = 0.004          # config/sim.yaml: 40 samples
+STATE_PERIOD_S = 0.002    # ControllerState at 500 Hz
+MOCAP_PERIOD_S = 0.002
 
 
 def _hover(out, flight_id, seed, duration_s, scatter_m=0.003, **kw):
@@ -26,16 +28,38 @@ def _payloads(bag_dir, topic):
     return [m.data for m in open_bag(bag_dir).messages([topic])]
 
 
-def test_same_seed_same_bytes_other_seed_differs(ros_env, tmp_path):
+def _samples(bag_dir, topic, cls, field):
+    from rclpy.serialization import deserialize_message
+    out = []
+    for d in _payloads(bag_dir, topic):
+        out += list(getattr(deserialize_message(d, cls), field))
+    return out
+
+
+def test_same_seed_same_bytes_other_seed_differs_window_length_does_not_matter(ros_env, tmp_path):
+    from bee_msgs.msg import DriveSignal, WrenchBlock
     a = _hover(tmp_path / "a", "det/flight", seed=5, duration_s=0.6)
     b = _hover(tmp_path / "b", "det/flight", seed=5, duration_s=0.6)
     c = _hover(tmp_path / "c", "det/flight", seed=6, duration_s=0.6)
-    for topic in ("/bee/truth/odom", "/bee/mocap/pose"):
+    for topic in ("/bee/truth/odom", "/bee/mocap/pose", "/bee/control/wrench", "/bee/drive"):
         pa, pb, pc = (_payloads(x.record_path, topic) for x in (a, b, c))
         assert len(pa) > 100
-        assert pa == pb, f"{topic}: same seed, different payloads"
+        assert pa == pb, (f"{topic}: same seed, different payloads ({len(pa)} vs {len(pb)} messages, "
+                          f"first difference at {next(i for i, (x, y) in enumerate(zip(pa + [b''], pb + [b''])) if x != y)})")
         assert pa != pc, f"{topic}: different seeds, identical payloads"
-    assert _payloads(a.record_path, "/bee/control/wrench") == _payloads(b.record_path, "/bee/control/wrench")
+    # a 2 ms window (one mocap period) flies the same flight as the default 4 ms one: the same
+    # poses, the same 10 kHz command and drive samples, the truth of every 4 ms window start
+    w20 = _hover(tmp_path / "w20", "det/flight", seed=5, duration_s=0.6,
+                 node_overrides={"plant_simulator": {"sim.window_steps": 20}})
+    assert len(_payloads(w20.record_path, "/bee/sim/tick")) == 2 * len(_payloads(a.record_path, "/bee/sim/tick"))
+    assert _payloads(w20.record_path, "/bee/mocap/pose") == _payloads(a.record_path, "/bee/mocap/pose")
+    for topic, cls, field in (("/bee/control/wrench", WrenchBlock, "thrust_n"),
+                              ("/bee/control/wrench", WrenchBlock, "torque_y_nm"),
+                              ("/bee/drive", DriveSignal, "voltage_left_v"),
+                              ("/bee/drive", DriveSignal, "voltage_right_v")):
+        sa, sw = _samples(a.record_path, topic, cls, field), _samples(w20.record_path, topic, cls, field)
+        assert len(sa) == 6000 and sa == sw, f"{topic} {field} differs with a 2 ms window"
+    assert set(_payloads(a.record_path, "/bee/truth/odom")) <= set(_payloads(w20.record_path, "/bee/truth/odom"))
 
 
 def test_hover_10s_rms_and_every_sample_recorded(ros_env, tmp_path):
@@ -53,13 +77,13 @@ def test_hover_10s_rms_and_every_sample_recorded(ros_env, tmp_path):
     # zero loss: every window of the lockstep chain is in the record exactly once
     counts = open_bag(o.record_path).counts()
     windows = int(round(duration / WINDOW_S))
-    for topic in ("/bee/sim/tick", "/bee/sim/mocap_sync", "/bee/control/wrench", "/bee/drive",
-                  "/bee/control/state"):
+    for topic in ("/bee/sim/tick", "/bee/sim/mocap_sync", "/bee/control/wrench", "/bee/drive"):
         assert counts[topic] == windows, (topic, counts[topic], windows)
+    assert counts["/bee/control/state"] == int(round(duration / STATE_PERIOD_S))
     assert counts["/bee/truth/odom"] == windows + 1          # + the final state at the end
     syncs = [deserialize_message(d, MocapSync) for d in _payloads(o.record_path, "/bee/sim/mocap_sync")]
     assert counts["/bee/mocap/pose"] == sum(len(s.capture_stamps) for s in syncs)
-    assert counts["/bee/mocap/pose"] > 0.9 * windows          # ~1 % dropouts at 500 Hz
+    assert counts["/bee/mocap/pose"] > 0.9 * duration / MOCAP_PERIOD_S     # ~1 % dropouts at 500 Hz
 
 
 def test_recorder_killed_mid_flight_leaves_a_recoverable_record(ros_env, tmp_path):
@@ -75,7 +99,7 @@ def test_recorder_killed_mid_flight_leaves_a_recoverable_record(ros_env, tmp_pat
         from bee_msgs.srv import StartFlight
         req = StartFlight.Request(flight_id="crash/flight", seed=1, duration_s=3.0, linger_s=0.0)
         req.start_position_m.z = SETPOINT[2]
-        assert c.call(c.cli_flight, req, alive=s.alive).accepted
+        assert c.start_flight(req, alive=s.alive).accepted
         mcap = os.path.join(bag, os.path.basename(bag) + "_0.mcap")
         # kill once a few flushes have reached the file (flush period 0.25 s of log time)
         c.spin_until(lambda: os.path.getsize(mcap) > 200_000, 60, "record data on disk")

@@ -115,9 +115,15 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
         return any(n > 0 for n in recorder_drive)
     wait_for(warm_up_reached_recorder, 30, "mapper output reaching the recorder",
              spin=rclpy_node.spin_once)
-    fut = start.call_async(StartRecording.Request(name="skeleton/flight_000"))
-    wait_for(fut.done, 10, "StartRecording response", spin=rclpy_node.spin_once)
-    assert fut.result().success, fut.result().message
+    answers = []
+
+    def started():
+        fut = start.call_async(StartRecording.Request(name="skeleton/flight_000"))
+        wait_for(fut.done, 10, "StartRecording response", spin=rclpy_node.spin_once)
+        answers.append(fut.result().message)
+        return fut.result().success or not fut.result().message.startswith("discovering")
+    wait_for(started, 20, "the recorder to accept the recording", poll_s=0.05)
+    assert answers[-1] == "recording", answers
     n_blocks = 25
     for k in range(n_blocks):
         msg = WrenchBlock(dt_s=1e-4, armed=True, sequence=k)

@@ -11,7 +11,7 @@ window's flight events. Nothing depends on arrival timing, so flights are reprod
 
 Real time (``node.realtime: true``): the loop runs on the wall clock in its own thread, one
 100 us step per period, poses applied on arrival, one WrenchBlock (n = 1) per step and a
-ControllerState every ``node.rt_state_every_steps`` steps (see :mod:`bee_control.controller_realtime`;
+ControllerState every ``node.state_every_steps`` steps (see :mod:`bee_control.controller_realtime`;
 scheduler settings in the ``rt.`` group). /diagnostics then carries the achieved rate, deadline
 misses and period jitter.
 
@@ -70,8 +70,8 @@ class ControllerNodeParams:
     realtime: bool = param(False, doc="true: 10 kHz loop on the wall clock in its own thread, poses on "
                            "arrival (VICON bridge or real-time emulator); false: lockstep with the simulator")
     rt_period_s: float = param(1e-4, 2e-5, 1e-2, "s", "real time: control period (10 kHz, sec. 5.1)")
-    rt_state_every_steps: int = param(20, 1, 10000, "", "real time: one ControllerState every this many "
-                                      "steps (20 = 500 Hz)")
+    state_every_steps: int = param(20, 1, 10000, "", "one ControllerState every this many "
+                                   "steps (20 = 500 Hz)")
 
 
 def _vec(v, xyz) -> None:
@@ -113,7 +113,7 @@ class ControllerNode(Node):
         self.rt = None
         if self.p.realtime:
             from bee_control.controller_realtime import RealtimeRunner
-            self.rt = RealtimeRunner(self, self.rt_p, self.p.rt_period_s, self.p.rt_state_every_steps,
+            self.rt = RealtimeRunner(self, self.rt_p, self.p.rt_period_s, self.p.state_every_steps,
                                      self.modes_p.abort_stale_s)
             self._rt_wrench = WrenchBlock()
             self._rt_wrench.header.frame_id = "bee/base_link"
@@ -249,7 +249,11 @@ class ControllerNode(Node):
             deliveries.append((step_idx, cap * 1e-9, pos, quat))
         t0_ns = msg_util.time_to_ns(sync.header.stamp)
         n, dt = sync.steps, sync.dt_s
-        r = self.loop.run(t0_ns * 1e-9, n, dt, deliveries)
+        # ControllerState at every state_every_steps-th sample of sim time (500 Hz whatever the window)
+        every = self.p.state_every_steps
+        k0 = int(round(t0_ns / (dt * 1e9)))
+        first = (every - 1 - k0) % every
+        r = self.loop.run(t0_ns * 1e-9, n, dt, deliveries, keep=range(first, n, every))
         self.stats["windows"] += 1
         self.stats["steps"] += n
         w = WrenchBlock()
@@ -263,7 +267,8 @@ class ControllerNode(Node):
                                                                    r.torque_y_nm, r.torque_z_nm)
         w.armed = r.armed
         self.pub_wrench.publish(w)
-        self._publish_state(r.last, t0_ns + msg_util.s_to_ns((n - 1) * dt))
+        for j, step in r.kept:
+            self._publish_state(step, t0_ns + msg_util.s_to_ns(j * dt))
         for kind, reason, t in r.events:
             self._publish_event(kind, reason, t, r.last)
 

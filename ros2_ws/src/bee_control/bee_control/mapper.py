@@ -33,6 +33,7 @@ import math
 from typing import Sequence
 
 from bee_control.schema import param
+from bee_control.timegrid import block_grid, sample_time
 
 # limit bits of DriveBlock.limit_flags
 LIMIT_RAIL = 1          # waveform would leave [0, V_rail]: amplitude reduced
@@ -322,8 +323,9 @@ class DriveMapper:
         vl_prev, vr_prev = self._v_prev
         vls, vrs, phases = [], [], []
         block_flags = hits = 0
+        k0, r0 = block_grid(t0_s, dt_s)
         for k, ((a_l, a_r, bias, split), fl) in enumerate(zip(drives, flags_list)):
-            ph = math.fmod(w * (t0_s + k * dt_s) + p.carrier_phase0_rad, _TWO_PI)
+            ph = math.fmod(w * sample_time(k0, r0, k, dt_s) + p.carrier_phase0_rad, _TWO_PI)
             if ph < 0.0:
                 ph += _TWO_PI
             s1, s2 = math.sin(ph), 0.5 * split * math.sin(2.0 * ph)

@@ -235,3 +235,26 @@ class Diagnostics:
         arr.header.stamp = self._node.get_clock().now().to_msg()
         arr.status = [st]
         self._pub.publish(arr)
+
+
+def discovery_pending(node, publishers: Sequence[Any] = (), subscriptions: Sequence[Any] = ()) -> list[str]:
+    """Endpoints of ``node`` that have not yet matched every QoS-compatible peer the graph shows:
+    'topic (matched m of n ...)' for each. What another process sees of discovery says nothing
+    about this node's own matching, and a reliable volatile writer drops what it publishes before
+    a reader has matched; nodes refuse to start flights or records while this is not empty."""
+    from rclpy.qos import QoSCompatibility, qos_check_compatible
+    out = []
+    for pub in publishers:
+        known = sum(qos_check_compatible(pub.qos_profile, info.qos_profile)[0] != QoSCompatibility.ERROR
+                    for info in node.get_subscriptions_info_by_topic(pub.topic_name))
+        matched = pub.get_subscription_count()
+        if matched < known:
+            out.append(f"{pub.topic_name} (matched {matched} of {known} subscribers)")
+    for sub in subscriptions:
+        known = sum(qos_check_compatible(info.qos_profile, sub.qos_profile)[0] != QoSCompatibility.ERROR
+                    for info in node.get_publishers_info_by_topic(sub.topic_name))
+        matched = sub.get_publisher_count()
+        if matched < known:
+            out.append(f"{sub.topic_name} (matched {matched} of {known} publishers)")
+    return out
+

@@ -14,9 +14,10 @@ on the controller's model is zero (tau = tau_c - tau_o, Gamma = T_c - T_o).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Container, Sequence
 
 from bee_control.flight_manager import FlightManager, Step
+from bee_control.timegrid import block_grid, sample_time
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +39,7 @@ class WindowResult:
     armed: bool
     last: Step | None
     events: tuple          # (kind, reason, t_s)
+    kept: tuple = ()       # (step index, Step) at the indices asked for with ``keep``
 
 
 class WindowLoop:
@@ -63,8 +65,9 @@ class WindowLoop:
         self.pending = req
 
     def run(self, t0_s: float, n: int, dt_s: float,
-            deliveries: Sequence[tuple[int, float, tuple, tuple]]) -> WindowResult:
-        """``deliveries``: (step index, capture time [s], position, quat xyzw), sorted by step."""
+            deliveries: Sequence[tuple[int, float, tuple, tuple]], keep: Container[int] = ()) -> WindowResult:
+        """``deliveries``: (step index, capture time [s], position, quat xyzw), sorted by step;
+        ``keep``: step indices whose ``Step`` is returned in ``kept`` (e.g. for ControllerState)."""
         if self.manager is None:
             self.new_flight()
         m = self.manager
@@ -73,8 +76,10 @@ class WindowLoop:
         di, nd = 0, len(deliveries)
         step = None
         armed = False
+        kept = []
+        k0, r0 = block_grid(t0_s, dt_s)
         for j in range(n):
-            t = t0_s + j * dt_s
+            t = sample_time(k0, r0, j, dt_s)
             while di < nd and deliveries[di][0] <= j:
                 _, cap, pos, quat = deliveries[di]
                 m.on_mocap(cap, pos, quat)
@@ -103,7 +108,9 @@ class WindowLoop:
                 armed = armed or step.mode not in ("idle", "abort")
             for kind, reason in step.events:
                 events.append((kind, reason, t))
-        return WindowResult(thrust, tx, ty, tz, armed, step, tuple(events))
+            if j in keep:
+                kept.append((j, step))
+        return WindowResult(thrust, tx, ty, tz, armed, step, tuple(events), tuple(kept))
 
     def _arm(self, pm: ModeRequest, t: float, events: list) -> None:
         try:

@@ -123,11 +123,16 @@ class FlightClient:
                 raise FlightGraphError(f"controller refused mode '{mode}': {r.reason}")
             self.pause(0.2, alive)
 
-    def start_recording(self, name: str, alive=None) -> str:
-        r = self.call(self.cli_rec_start, StartRecording.Request(name=name), alive=alive)
-        if not r.success:
-            raise FlightGraphError(f"recorder refused '{name}': {r.message}")
-        return r.path
+    def start_recording(self, name: str, alive=None, timeout_s: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.call(self.cli_rec_start, StartRecording.Request(name=name), alive=alive)
+            if r.success:
+                return r.path
+            # 'discovering': a publisher is not matched yet; the record would miss its first messages
+            if not r.message.startswith("discovering") or time.monotonic() > deadline:
+                raise FlightGraphError(f"recorder refused '{name}': {r.message}")
+            self.pause(0.05, alive)
 
     def stop_recording(self, timeout_s: float = 30.0, alive=None) -> str:
         deadline = time.monotonic() + timeout_s
@@ -146,13 +151,26 @@ class FlightClient:
         req = StartFlight.Request(flight_id=flight_id, scatter_m=float(scatter_m), seed=int(seed),
                                   duration_s=float(duration_s), linger_s=float(linger_s))
         req.start_position_m.x, req.start_position_m.y, req.start_position_m.z = (float(c) for c in start_m)
-        r = self.call(self.cli_flight, req, alive=alive)
-        if not r.accepted:
-            raise FlightGraphError(f"simulator refused flight '{flight_id}': {r.reason}")
+        self.start_flight(req, alive)
         ended = lambda: any(e.kind == FlightEvent.ENDED and e.flight_id == flight_id  # noqa: E731
                             for e in self.events[first:])
         self.spin_until(ended, timeout_s, f"end of flight '{flight_id}'", alive)
         return [e for e in self.events[first:] if e.flight_id in (flight_id, "")]
+
+    def start_flight(self, req: StartFlight.Request, alive=None, timeout_s: float = 30.0) -> StartFlight.Response:
+        """Ask the simulator to start a flight; FlightGraphError if it refuses."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.call(self.cli_flight, req, alive=alive)
+            # 'not connected': the simulator's own endpoints have not matched the graph's yet
+            # (this client's view of discovery is not the simulator's); anything else is final
+            if r.accepted or not r.reason.startswith("lockstep graph not connected") \
+                    or time.monotonic() > deadline:
+                break
+            self.pause(0.05, alive)
+        if not r.accepted:
+            raise FlightGraphError(f"simulator refused flight '{req.flight_id}': {r.reason}")
+        return r
 
     def compute_feedforward(self, record_path: str, alive=None) -> ComputeFeedforward.Response:
         return self.call(self.cli_ilc, ComputeFeedforward.Request(record_path=record_path),

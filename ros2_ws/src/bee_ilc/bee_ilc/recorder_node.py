@@ -5,7 +5,10 @@ receive time (``log_time``) and source time (``publish_time``), nothing is deser
 
 Start / stop:
 * ``/bee/recorder/start`` (bee_msgs/StartRecording, name relative to ``recorder.root``) opens a
-  new bag (never overwrites: an existing directory is refused);
+  new bag (never overwrites: an existing directory is refused). While one of its subscriptions has
+  not yet matched every QoS-compatible publisher the graph shows on that topic it answers
+  ``success=false, message='discovering: ...'`` (the caller retries): a record opened then would
+  miss that publisher's first messages;
 * ``/bee/recorder/stop`` (std_srvs/Trigger) closes it once the graph is quiet (no message for
   ``recorder.quiet_s``): until then it answers ``success=false, message='draining'``, so the caller
   retries and every message of the flight is in the file when it says ``success=true``
@@ -26,7 +29,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_control.node_support import (Diagnostics, Group, declare_group, discovery_pending,
+                                      reject_unknown_parameters, run_node)
 from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_control.schema import param
 from bee_msgs.msg import FlightEvent
@@ -91,12 +95,12 @@ class RecorderNode(Node):
         self.last_path = ""
         self.topics = wanted
         self.latched: dict[str, tuple[bytes, int]] = {}   # last message of latched topics
-        self._subs = []
+        self._subs = {}
         for topic in wanted:
             type_name, qos = TOPICS[topic]
             qos = qos if qos is not None else 100
-            self._subs.append(self.create_subscription(
-                _msg_class(type_name), topic, self._make_cb(topic), qos, raw=True))
+            self._subs[topic] = self.create_subscription(
+                _msg_class(type_name), topic, self._make_cb(topic), qos, raw=True)
         self.create_service(StartRecording, "/bee/recorder/start", self.on_start)
         self.create_service(Trigger, "/bee/recorder/stop", self.on_stop)
         if self.p.auto_from_events:
@@ -143,6 +147,10 @@ class RecorderNode(Node):
         return True, str(w.path)
 
     def on_start(self, req: StartRecording.Request, resp: StartRecording.Response):
+        pending = discovery_pending(self, subscriptions=list(self._subs.values())) if self.writer is None else []
+        if pending:
+            resp.success, resp.message, resp.path = False, "discovering: " + ", ".join(pending), ""
+            return resp
         ok, msg = self._open(req.name)
         resp.success, resp.message, resp.path = ok, ("recording" if ok else msg), (msg if ok else "")
         return resp

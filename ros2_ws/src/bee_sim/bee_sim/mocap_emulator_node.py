@@ -4,8 +4,9 @@ Same topic and type as the VICON bridge (geometry_msgs/PoseStamped, stamp = capt
 seeded noise, latency, dropouts, tracking losses near the wall and rare outliers (the
 :class:`bee_sim.mocap_emulator.MocapEmulator` core).
 
-Lockstep: on every ``/bee/sim/tick`` at a capture instant it captures the true pose carried by the
-tick, then publishes the poses whose delivery time falls inside the window and a
+Lockstep: on every ``/bee/sim/tick`` it captures the true poses the tick carries at this flight's
+capture instants since the previous tick (``truth_stamps``: the simulator's truth grid must hold
+them), then publishes the poses whose delivery time falls inside the window and a
 ``/bee/sim/mocap_sync`` naming them and their delivery step, which is what the controller waits for.
 Each flight reseeds the emulator from the flight seed, so a flight is reproducible.
 
@@ -59,6 +60,8 @@ class MocapEmulatorNode(Node):
         self.period_ns = msg_util.s_to_ns(self.mp.period_s)
         self.flight_id = None
         self.queue = []  # MocapSample waiting for delivery, in capture order
+        self._last_tick_ns: int | None = None   # lockstep: stamp of this flight's previous tick
+        self._refused = ""
         self.stats = {"captured": 0, "dropped": 0, "published": 0, "windows": 0}
         self.pub_pose = self.create_publisher(PoseStamped, "/bee/mocap/pose", STREAM_QOS)
         self.pub_sync = None
@@ -84,6 +87,24 @@ class MocapEmulatorNode(Node):
             d.update(self.delivery_error.summary("delivery_error"))
         return d
 
+    def _sync(self, tick: SimTick) -> MocapSync:
+        sync = MocapSync()
+        sync.header.stamp = tick.header.stamp
+        sync.header.frame_id = self.p.frame_id
+        sync.window = tick.window
+        sync.steps = tick.steps
+        sync.dt_s = tick.dt_s
+        sync.flight_id = tick.flight_id
+        return sync
+
+    def _refuse(self, why: str, tick: SimTick) -> None:
+        """A window without poses (the lockstep goes on; the controller aborts once mocap is stale)."""
+        self.stats["refused_windows"] = self.stats.get("refused_windows", 0) + 1
+        if why != self._refused:
+            self._refused = why
+            self.get_logger().error(f"no poses published: {why}")
+        self.pub_sync.publish(self._sync(tick))
+
     def near_wall(self, x_m: float) -> bool:
         return (self.p.wall_x_m - x_m) < self.mp.near_wall_distance_m
 
@@ -97,28 +118,34 @@ class MocapEmulatorNode(Node):
             self.flight_id = tick.flight_id
             self.core.reseed(int(tick.flight_seed))
             self.queue.clear()
-        if self.period_ns % window_ns != 0:
-            self.get_logger().error(
-                f"mocap period {self.mp.period_s} s is not a multiple of the lockstep window "
-                f"{tick.steps * tick.dt_s} s; no poses published")
+            self._last_tick_ns = None
+        # every pose delivered in this window must have been captured by its start
+        latency_ns = msg_util.s_to_ns(self.mp.latency_s)
+        if window_ns > latency_ns + self.period_ns:
+            self._refuse(f"lockstep window {window_ns * 1e-6:g} ms exceeds mocap latency + period "
+                         f"({(latency_ns + self.period_ns) * 1e-6:g} ms): poses due in it are not yet captured",
+                         tick)
             return
-        if t_ns % self.period_ns == 0:
-            p = tick.true_pose.position
-            q = tick.true_pose.orientation
-            sample = self.core.capture(t_ns * 1e-9, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w),
+        truth = {msg_util.time_to_ns(st): pose for st, pose in zip(tick.truth_stamps, tick.truth_poses)}
+        first = t_ns if self._last_tick_ns is None else self._last_tick_ns + 1
+        self._last_tick_ns = t_ns
+        c_ns = -(-first // self.period_ns) * self.period_ns      # capture instants in (last tick, t_k]
+        while c_ns <= t_ns:
+            pose = truth.get(c_ns)
+            if pose is None:
+                self._refuse(f"capture instant {c_ns * 1e-9:.4f} s is not on the simulator's truth grid "
+                             f"(mocap period {self.mp.period_s} s vs sim.truth_period_steps)", tick)
+                return
+            p, q = pose.position, pose.orientation
+            sample = self.core.capture(c_ns * 1e-9, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w),
                                        self.near_wall(p.x))
             if sample is None:
                 self.stats["dropped"] += 1
             else:
                 self.stats["captured"] += 1
                 self.queue.append(sample)
-        sync = MocapSync()
-        sync.header.stamp = tick.header.stamp
-        sync.header.frame_id = self.p.frame_id
-        sync.window = tick.window
-        sync.steps = tick.steps
-        sync.dt_s = tick.dt_s
-        sync.flight_id = tick.flight_id
+            c_ns += self.period_ns
+        sync = self._sync(tick)
         end_ns = t_ns + window_ns
         keep = []
         for s in self.queue:

@@ -3,19 +3,23 @@
 Lockstep protocol (one window = ``sim.window_steps`` samples of ``sim.dt_s``):
 
 1. the simulator publishes ``/clock`` and ``/bee/truth/odom`` at the window start ``t_k`` and a
-   ``/bee/sim/tick`` (window index, true pose at ``t_k``);
-2. the mocap emulator answers with the poses delivered in the window and a ``MocapSync``;
+   ``/bee/sim/tick`` (window index, the true poses on the truth grid in ``(t_{k-1}, t_k]``);
+2. the mocap emulator captures those it samples and answers with the poses delivered in the
+   window and a ``MocapSync``;
 3. the controller computes every 10 kHz sample of the window and publishes one ``WrenchBlock``;
 4. the mapper turns it into one ``DriveSignal`` block;
 5. the simulator integrates the window sample by sample with that drive and goes to 1.
 
 So the simulator never advances past what the controller and mapper have answered, and a flight is
-a function of config + seed only. Flights are started by the ``/bee/sim/start_flight`` service and
+a function of config + seed only. The window may span several mocap periods as long as every pose
+delivered in it was captured by its start (window <= mocap latency + period): the default 4 ms
+window with 2 ms latency at 500 Hz halves the DDS hops per simulated second against a 2 ms window
+and gives the same flight (the truth grid keeps the capture instants). Flights are started by the ``/bee/sim/start_flight`` service and
 end on a terminal event (perched, crashed, landed) after ``linger_s``, or at ``duration_s``.
 
 Real time (``sim.realtime: true``): no lockstep and no ``/clock``; a thread integrates at 10 kHz on
 the wall clock (system clock stamps) applying each drive sample at its stamp, and publishes the
-truth and the SimTick every ``window_steps`` steps (:mod:`bee_sim.sim_realtime`; scheduler settings
+truth and the SimTick every ``truth_period_steps`` steps (:mod:`bee_sim.sim_realtime`; scheduler settings
 in the ``rt.`` group). Flights start and end as in lockstep.
 """
 from __future__ import annotations
@@ -31,11 +35,13 @@ from rclpy.node import Node
 
 from bee_control import msg_util
 from bee_control.qos import EVENT_QOS, STREAM_QOS
-from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_control.node_support import (Diagnostics, Group, declare_group, discovery_pending,
+                                      reject_unknown_parameters, run_node)
 from bee_control.realtime import SchedulerParams
 from bee_control.schema import param
 from bee_msgs.msg import DriveSignal, FlightEvent, SimTick
 from bee_msgs.srv import StartFlight
+from geometry_msgs.msg import Pose
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
 
@@ -53,7 +59,10 @@ TERMINAL = {"perched", "crashed", "landed"}
 @dataclasses.dataclass(frozen=True)
 class SimParams:
     dt_s: float = param(1e-4, 1e-6, 1e-2, "s", "integration and drive sample period (10 kHz)")
-    window_steps: int = param(20, 1, 1000, "", "samples per lockstep window; window <= mocap latency")
+    window_steps: int = param(40, 1, 1000, "", "samples per lockstep window; a multiple of truth_period_steps, "
+                              "window <= mocap latency + mocap period")
+    truth_period_steps: int = param(20, 1, 1000, "", "true pose sampled for the mocap emulator every this many "
+                                    "steps (its capture grid: 20 = 2 ms = 500 Hz); real time: the tick period")
     seed: int = param(0, 0, 2**31 - 1, "", "seed of the simulator's own randomness (yaw noise, scatter)")
     stall_timeout_s: float = param(10.0, 0.1, 600.0, "s", "wall time without a drive block before the flight is ended as stalled")
     body_frame: str = param("bee/base_link", doc="child frame id of /bee/truth/odom")
@@ -86,9 +95,15 @@ class PlantSimulatorNode(Node):
         self.p = declare_group(self, "sim.", SimParams)
         self.rt_p = declare_group(self, "rt.", SchedulerParams)
         reject_unknown_parameters(self)
+        if self.p.window_steps % self.p.truth_period_steps:
+            from bee_control.node_support import ParameterError
+            raise ParameterError(f"{self.get_name()}: parameter 'sim.window_steps' ({self.p.window_steps}) must "
+                                 f"be a multiple of 'sim.truth_period_steps' ({self.p.truth_period_steps})")
         self.plant = Plant(self.robot, self.wall, self.floor, dt_s=self.p.dt_s,
                            rng=np.random.default_rng(self.p.seed))
         self.window_ns = msg_util.s_to_ns(self.p.dt_s * self.p.window_steps)
+        self.truth_ns = msg_util.s_to_ns(self.p.dt_s * self.p.truth_period_steps)
+        self._truth: list[tuple[int, tuple, tuple]] = []   # (t_ns, position, quat xyzw) for the next tick
         self.t_ns = 0
         self.window = 0
         self.flight: _Flight | None = None
@@ -126,11 +141,12 @@ class PlantSimulatorNode(Node):
         if self.flight is not None:
             resp.accepted, resp.reason = False, f"flight '{self.flight.flight_id}' is still running"
             return resp
-        if self.pub_tick.get_subscription_count() < 1 or self.sub_drive.get_publisher_count() < 1:
+        pending = discovery_pending(self, [self.pub_tick, self.pub_odom, self.pub_event], [self.sub_drive])
+        if self.pub_tick.get_subscription_count() < 1 or self.sub_drive.get_publisher_count() < 1 or pending:
             resp.accepted = False
             resp.reason = (f"lockstep graph not connected (tick subscribers "
                            f"{self.pub_tick.get_subscription_count()}, drive publishers "
-                           f"{self.sub_drive.get_publisher_count()})")
+                           f"{self.sub_drive.get_publisher_count()}; still discovering: {', '.join(pending) or '-'})")
             return resp
         if not (req.duration_s > 0.0 and math.isfinite(req.duration_s)):
             resp.accepted, resp.reason = False, f"duration_s must be > 0, got {req.duration_s}"
@@ -153,6 +169,7 @@ class PlantSimulatorNode(Node):
         self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m")
         self._last_progress = time.monotonic()
         self._rtf_wall0, self._rtf_sim0 = time.perf_counter(), self.t_ns
+        self._truth = [self._truth_sample()]
         self._send_tick()
         if self.rt is not None:
             self.rt.flight_started()
@@ -177,8 +194,14 @@ class PlantSimulatorNode(Node):
             self.get_logger().error(f"drive block with {n} samples, expected {self.p.window_steps}")
             self._end_flight("aborted: malformed drive block")
             return
-        events = self.plant.step_block(msg.voltage_left_v, msg.voltage_right_v)
-        self.t_ns += self.window_ns
+        # integrate in truth periods, sampling the true pose at each grid instant for the next tick
+        events = []
+        m = self.p.truth_period_steps
+        vl, vr = msg.voltage_left_v, msg.voltage_right_v
+        for i in range(0, n, m):
+            events += self.plant.step_block(vl[i:i + m], vr[i:i + m])
+            self.t_ns += self.truth_ns
+            self._truth.append(self._truth_sample())
         self.window += 1
         self.stats["windows_total"] += 1
         self._last_progress = time.monotonic()
@@ -198,6 +221,7 @@ class PlantSimulatorNode(Node):
         if window_end:
             self.window += 1
             self.stats["windows_total"] += 1
+            self._truth = [self._truth_sample()]
             self._send_tick()
         return True
 
@@ -270,6 +294,10 @@ class PlantSimulatorNode(Node):
         od.twist.twist.angular.x, od.twist.twist.angular.y, od.twist.twist.angular.z = w
         self.pub_odom.publish(od)
 
+    def _truth_sample(self) -> tuple[int, tuple, tuple]:
+        st = self.plant.state
+        return self.t_ns, tuple(st.position_m), tuple(st.quat_xyzw)
+
     def _send_tick(self) -> None:
         f = self.flight
         st = self.plant.state
@@ -285,6 +313,13 @@ class PlantSimulatorNode(Node):
         tick.flight_seed = f.seed
         msg_util.set_point(tick.true_pose.position, st.position_m)
         msg_util.set_quat(tick.true_pose.orientation, st.quat_xyzw)
+        for t_ns, pos, quat in self._truth:
+            tick.truth_stamps.append(msg_util.ns_to_time(t_ns))
+            pose = Pose()
+            msg_util.set_point(pose.position, pos)
+            msg_util.set_quat(pose.orientation, quat)
+            tick.truth_poses.append(pose)
+        self._truth = []
         tick.flying = st.status not in ("perched", "crashed", "landed", "on_floor")
         self.pub_tick.publish(tick)
 

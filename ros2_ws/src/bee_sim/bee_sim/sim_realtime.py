@@ -14,7 +14,7 @@ next step (real hardware also acts on a command only once it arrives); the count
 * ``late``: samples applied more than ``late_after_s`` after their stamp;
 * drive age: step time - sample stamp when a sample takes effect (percentiles).
 
-Every ``window_steps`` steps (500 Hz) the state is published on ``/bee/truth/odom`` and in a
+Every ``sim.truth_period_steps`` steps (500 Hz) the state is published on ``/bee/truth/odom`` and in a
 ``SimTick`` (the mocap emulator captures it); flights end as in lockstep. No ``/clock``.
 """
 from __future__ import annotations
@@ -38,7 +38,7 @@ class RealtimePlantRunner:
         self.node = node
         self.sched = sched
         self.dt_ns = int(round(node.p.dt_s * 1e9))
-        self.window_steps = node.p.window_steps
+        self.window_steps = node.p.truth_period_steps   # one tick per mocap capture
         self.late_after_ns = int(round(late_after_s * 1e9))
         self._drive: collections.deque[tuple] = collections.deque()
         self._go = threading.Event()
