@@ -4,7 +4,7 @@ Usage (from the repo root):
     PYTHONPATH=ros2_ws/src/bee_control:ros2_ws/src/bee_sim python bench/bench_plant.py [--seconds 5]
 
 Flies the default (noisy) robot open loop on its hover trim in 20-sample blocks, as the
-lockstep simulator node does (one ``step_block`` and one ``state`` read per 2 ms window), and
+lockstep simulator node does (one ``step_block`` and one ``state`` read per 2 ms truth period), and
 also times the actuator model alone.
 """
 from __future__ import annotations
