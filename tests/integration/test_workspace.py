@@ -60,6 +60,15 @@ def test_out_of_range_parameter_is_refused_with_its_name(launch):
     assert "range" in node.output()
 
 
+def test_window_off_the_truth_grid_is_refused_with_its_name(launch):
+    node = launch("bee_sim", "plant_simulator_node", "--ros-args",
+                  "--params-file", str(ROOT / "config" / "robot.yaml"),
+                  "--params-file", str(ROOT / "config" / "sim.yaml"),
+                  "-p", "sim.window_steps:=30")
+    assert node.wait_exit(60) == 2
+    assert "sim.window_steps" in node.output() and "sim.truth_period_steps" in node.output()
+
+
 def test_unknown_parameter_is_refused_with_its_name(launch):
     node = launch("bee_control", "drive_mapper_node", "--ros-args",
                   "--params-file", str(ROOT / "config" / "mapper.yaml"),
