@@ -36,7 +36,8 @@ from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingCon
 from bee_control.cascaded import CascadedController, CascadedParams
 from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
-from bee_control.node_support import Diagnostics, Group, RateStats, declare_group, reject_unknown_parameters, run_node
+from bee_control.node_support import (Diagnostics, Group, RateStats, declare_group, discovery_pending,
+                                      reject_unknown_parameters, run_node)
 from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_control.realtime import SchedulerParams
 from bee_control.reference import FeedforwardTable, PolynomialTrajectory, SampledTrajectory
@@ -109,7 +110,8 @@ class ControllerNode(Node):
         self.pub_wrench = self.create_publisher(WrenchBlock, "/bee/control/wrench", STREAM_QOS)
         self.pub_state = self.create_publisher(ControllerState, "/bee/control/state", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
-        self.create_subscription(PoseStamped, "/bee/mocap/pose", self.on_pose, STREAM_QOS)
+        self.sub_pose = self.create_subscription(PoseStamped, "/bee/mocap/pose", self.on_pose, STREAM_QOS)
+        self.sub_sync = None
         self.rt = None
         if self.p.realtime:
             from bee_control.controller_realtime import RealtimeRunner
@@ -118,7 +120,7 @@ class ControllerNode(Node):
             self._rt_wrench = WrenchBlock()
             self._rt_wrench.header.frame_id = "bee/base_link"
         else:
-            self.create_subscription(MocapSync, "/bee/sim/mocap_sync", self.on_sync, STREAM_QOS)
+            self.sub_sync = self.create_subscription(MocapSync, "/bee/sim/mocap_sync", self.on_sync, STREAM_QOS)
         self.create_subscription(Feedforward, "/bee/ilc/feedforward", self.on_feedforward, LATCHED_QOS)
         self.create_subscription(FlightEvent, "/bee/flight/event", self.on_event, EVENT_QOS)
         self.create_service(SetMode, "/bee/control/set_mode", self.on_set_mode)
@@ -151,6 +153,13 @@ class ControllerNode(Node):
         if ctype not in ("single_loop", "cascaded"):
             resp.accepted, resp.reason = False, f"unknown controller_type {ctype!r}"
             return resp
+        if self.rt is None and mode != "idle":
+            # lockstep: a window message dropped before matching would stall the chain
+            pending = discovery_pending(self, [self.pub_wrench, self.pub_state, self.pub_event],
+                                        [self.sub_pose, self.sub_sync])
+            if pending:
+                resp.accepted, resp.reason = False, "discovering: " + ", ".join(pending)
+                return resp
         sp = (req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z)
         reference, ff = None, None
         try:

@@ -118,8 +118,10 @@ class FlightClient:
             r = self.call(self.cli_mode, req, alive=alive)
             if r.accepted:
                 return
-            # The latched feedforward of a new iteration may still be on its way to the controller.
-            if "feedforward" not in r.reason or time.monotonic() > deadline:
+            # The latched feedforward of a new iteration may still be on its way to the controller,
+            # or (lockstep) the controller's own endpoints are still matching the graph's.
+            retry = "feedforward" in r.reason or r.reason.startswith("discovering")
+            if not retry or time.monotonic() > deadline:
                 raise FlightGraphError(f"controller refused mode '{mode}': {r.reason}")
             self.pause(0.2, alive)
 
