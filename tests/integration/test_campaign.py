@@ -27,6 +27,7 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     assert first.returncode == 1, first.stdout[-3000:] + first.stderr[-3000:]
     assert "no success within 0 iterations" in first.stdout
     progress = json.loads((out / "progress.json").read_text())
+    print("iteration 0:", [(a.get("closest_x_m"), a.get("delta_norm")) for a in progress["attempts"]])
     flown = [(a["iteration"], a["outcome"]) for a in progress["attempts"]]
     assert flown == [(0, "crashed")], flown                 # iteration 0 falls short of the wall
     assert progress["iteration"] == 1                       # the estimate in force after one update
