@@ -111,3 +111,16 @@ def test_recorder_killed_mid_flight_leaves_a_recoverable_record(ros_env, tmp_pat
     with Reader(bag) as r:
         n = sum(1 for _ in r.messages())
     assert n == sum(report.messages_recovered.values())
+
+
+def test_a_second_graph_on_the_domain_is_refused_by_name(launch, ros_env, tmp_path):
+    """Another graph's controller on our ROS_DOMAIN_ID would answer our ticks too: refuse the domain."""
+    from bee_ilc.flight_client import FlightGraphError
+    stray = launch("bee_control", "controller_node", "--ros-args",
+                   "--params-file", str(ROOT / "config" / "controller.yaml"), "-p", "use_sim_time:=true",
+                   "-r", "__node:=controller")
+    with pytest.raises(FlightGraphError, match=r"/controller appear more than once on ROS_DOMAIN_ID "
+                                               + ros_env["ROS_DOMAIN_ID"]):
+        with Session(ROOT, tmp_path, SessionParams(duplicate_wait_s=3.0), log=lambda *_: None):
+            pass
+    assert stray.proc.poll() is None            # the stray node was only detected, not touched

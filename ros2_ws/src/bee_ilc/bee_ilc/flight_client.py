@@ -5,8 +5,9 @@ deadline passes (then :class:`FlightGraphError` says which service or event was 
 """
 from __future__ import annotations
 
+import os
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 from bee_control.qos import EVENT_QOS, LATCHED_QOS
 from bee_msgs.msg import Feedforward, FlightEvent
@@ -85,6 +86,31 @@ class FlightClient:
         if fut.exception() is not None:
             raise FlightGraphError(f"{client.srv_name} failed: {fut.exception()}")
         return fut.result()
+
+    def duplicate_nodes(self) -> list[str]:
+        """Fully qualified node names that appear more than once on this ROS domain."""
+        names = [(ns.rstrip("/") + "/" + n) for n, ns in self.node.get_node_names_and_namespaces()]
+        return sorted({x for x in names if names.count(x) > 1})
+
+    def check_domain_is_ours(self, node_names: Sequence[str], timeout_s: float = 25.0,
+                             alive=None, connect_timeout_s: float = 60.0) -> None:
+        """Refuse a domain another flight graph also uses: its controller, mapper or simulator would
+        answer our messages too (two drive blocks per window, a foreign feedforward). Once every node
+        of ours (``node_names``, without namespace) is listed, waits up to ``timeout_s`` for stale
+        entries (a graph killed with SIGKILL stays listed until DDS expires its participants, ~20 s)."""
+        listed = lambda: {n for n, _ in self.node.get_node_names_and_namespaces()}  # noqa: E731
+        self.spin_until(lambda: set(node_names) <= listed(), connect_timeout_s,
+                        f"nodes {sorted(set(node_names) - listed())} in the graph", alive)
+        try:
+            self.spin_until(lambda: not self.duplicate_nodes(), timeout_s, "unique node names", alive)
+        except FlightGraphError:
+            dup = self.duplicate_nodes()
+            if not dup:
+                return
+            domain = os.environ.get("ROS_DOMAIN_ID", "0")
+            raise FlightGraphError(f"node(s) {', '.join(dup)} appear more than once on ROS_DOMAIN_ID {domain}: "
+                                   f"another flight graph shares this domain; stop it or set another "
+                                   f"ROS_DOMAIN_ID") from None
 
     def wait_graph(self, timeout_s: float = 60.0, need_recorder: bool = True, need_ilc: bool = True,
                    alive=None) -> None:

@@ -43,6 +43,8 @@ class SessionParams:
     graph: str = param("config/graphs/sim_lockstep.yaml", doc="graph description to bring up")
     robot_file: str = param("config/robot.yaml", doc="true robot of the simulator (--robot FILE)")
     connect_timeout_s: float = param(90.0, 1.0, 600.0, "s", "time allowed for the graph to come up")
+    duplicate_wait_s: float = param(25.0, 0.0, 600.0, "s", "time allowed for node names to become unique on "
+                                    "the domain before refusing it (stale entries of a killed graph expire)")
 
 
 class Session:
@@ -87,6 +89,9 @@ class Session:
         try:
             self.client = FlightClient()
             self.client.wait_graph(self.params.connect_timeout_s, self.has_recorder, self.has_ilc, self.alive)
+            self.client.check_domain_is_ours([spec.name for spec in self.graph.specs],
+                                             self.params.duplicate_wait_s, self.alive,
+                                             self.params.connect_timeout_s)
         except BaseException:
             self.close()
             raise
