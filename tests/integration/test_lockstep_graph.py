@@ -113,14 +113,23 @@ def test_recorder_killed_mid_flight_leaves_a_recoverable_record(ros_env, tmp_pat
     assert n == sum(report.messages_recovered.values())
 
 
-def test_a_second_graph_on_the_domain_is_refused_by_name(launch, ros_env, tmp_path):
+def test_a_second_graph_on_the_domain_is_refused_by_name(launch, rclpy_node, ros_env):
     """Another graph's controller on our ROS_DOMAIN_ID would answer our ticks too: refuse the domain."""
-    from bee_ilc.flight_client import FlightGraphError
-    stray = launch("bee_control", "controller_node", "--ros-args",
-                   "--params-file", str(ROOT / "config" / "controller.yaml"), "-p", "use_sim_time:=true",
-                   "-r", "__node:=controller")
-    with pytest.raises(FlightGraphError, match=r"/controller appear more than once on ROS_DOMAIN_ID "
-                                               + ros_env["ROS_DOMAIN_ID"]):
-        with Session(ROOT, tmp_path, SessionParams(duplicate_wait_s=3.0), log=lambda *_: None):
-            pass
-    assert stray.proc.poll() is None            # the stray node was only detected, not touched
+    from bee_ilc.flight_client import FlightClient, FlightGraphError
+    strays = [launch("bee_control", "controller_node", "--ros-args",
+                     "--params-file", str(ROOT / "config" / "controller.yaml"), "-p", "use_sim_time:=true",
+                     "-r", "__node:=controller") for _ in range(2)]
+    wait_for(lambda: [n for n, _ in rclpy_node.get_node_names_and_namespaces()].count("controller") == 2,
+             30, "both controllers listed", spin=rclpy_node.spin_once)
+    client = FlightClient(context=rclpy_node.context)
+    try:
+        with pytest.raises(FlightGraphError, match=r"/controller appear more than once on ROS_DOMAIN_ID "
+                                                   + ros_env["ROS_DOMAIN_ID"]):
+            client.check_domain_is_ours(["controller"], timeout_s=2.0, connect_timeout_s=30.0, settle_s=5.0)
+        strays[1].proc.terminate()
+        strays[1].proc.wait(30)
+        # once the second one has left the graph, the domain is accepted
+        client.check_domain_is_ours(["controller"], timeout_s=30.0, connect_timeout_s=30.0, settle_s=0.5)
+    finally:
+        client.close()
+    assert strays[0].proc.poll() is None            # detected, not touched

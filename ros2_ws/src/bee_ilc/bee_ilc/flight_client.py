@@ -93,20 +93,30 @@ class FlightClient:
         return sorted({x for x in names if names.count(x) > 1})
 
     def check_domain_is_ours(self, node_names: Sequence[str], timeout_s: float = 25.0,
-                             alive=None, connect_timeout_s: float = 60.0) -> None:
+                             alive=None, connect_timeout_s: float = 60.0, settle_s: float = 1.0) -> None:
         """Refuse a domain another flight graph also uses: its controller, mapper or simulator would
-        answer our messages too (two drive blocks per window, a foreign feedforward). Once every node
-        of ours (``node_names``, without namespace) is listed, waits up to ``timeout_s`` for stale
-        entries (a graph killed with SIGKILL stays listed until DDS expires its participants, ~20 s)."""
+        answer our messages too (two drive blocks per window, a foreign feedforward).
+
+        Once every node of ours (``node_names``, without namespace) is listed, watches the node list
+        for ``settle_s``; a name listed twice must disappear within ``timeout_s`` (a graph killed with
+        SIGKILL stays listed until DDS expires its participants, ~20 s), else FlightGraphError naming
+        the nodes and the domain. A graph that joins later than that is not detected here."""
         listed = lambda: {n for n, _ in self.node.get_node_names_and_namespaces()}  # noqa: E731
         self.spin_until(lambda: set(node_names) <= listed(), connect_timeout_s,
                         f"nodes {sorted(set(node_names) - listed())} in the graph", alive)
+        seen: list[str] = []
+        until = time.monotonic() + settle_s
+        while time.monotonic() < until and not seen:
+            seen = self.duplicate_nodes()
+            self.executor.spin_once(timeout_sec=0.02)
+            if alive is not None:
+                alive()
+        if not seen:
+            return
         try:
             self.spin_until(lambda: not self.duplicate_nodes(), timeout_s, "unique node names", alive)
         except FlightGraphError:
-            dup = self.duplicate_nodes()
-            if not dup:
-                return
+            dup = self.duplicate_nodes() or seen
             domain = os.environ.get("ROS_DOMAIN_ID", "0")
             raise FlightGraphError(f"node(s) {', '.join(dup)} appear more than once on ROS_DOMAIN_ID {domain}: "
                                    f"another flight graph shares this domain; stop it or set another "
