@@ -1,6 +1,6 @@
 # Controller node parameters (bee_control): one group per core dataclass. Values are the
 # paper's where it gives them (Chirarattananon, Ma, Wood: sec. 6.1 K_tau, lambda_1..3), else
-# chosen and justified in the comment; physical values cite /work/shared/robot-parameters.md
+# chosen and justified in the comment; physical values cite ../shared/robot-parameters.md (outside the repo)
 # (P paper, C public RoboBee-lineage code, E estimate). Unknown keys are rejected.
 controller:
   ros__parameters:
