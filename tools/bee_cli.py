@@ -32,6 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     p_up.add_argument("graph")
     p_up.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                       help="override a node parameter (repeatable)")
+    p_up.add_argument("--domain-check-s", type=float, default=2.0, metavar="S",
+                      help="listen this long for nodes with the graph's names already on ROS_DOMAIN_ID "
+                           "and refuse to start if there are (0 = no check; default 2)")
     for name, help_text in FLIGHT_COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)
     args = parser.parse_args(argv)
@@ -40,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         graph = Path(args.graph)
         if not graph.exists() and (ROOT / "config" / "graphs" / args.graph).exists():
             graph = ROOT / "config" / "graphs" / args.graph
-        return run_graph(graph, ROOT, args.set)
+        return run_graph(graph, ROOT, args.set, args.domain_check_s)
     return 2
 
 

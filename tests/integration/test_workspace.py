@@ -167,3 +167,48 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
     assert sizes["/bee/drive"].count(20) == n_blocks
     assert set(sizes["/bee/drive"]) <= {1, 20} and set(sizes["/bee/control/wrench"]) <= {1, 20}
     assert sum(bag.counts().values()) == sum(len(v) for v in sizes.values())
+
+
+def _bee_up(ros_env, *args):
+    env = dict(os.environ)
+    env.update(ros_env)
+    return subprocess.Popen([str(ROOT / "bee"), "up", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, cwd=ROOT, start_new_session=True)
+
+
+def _listed(node):
+    return [n for n, _ in node.get_node_names_and_namespaces()]
+
+
+GRAPH_NODES = ["plant_simulator", "mocap_emulator", "controller", "drive_mapper", "flight_recorder", "ilc_server"]
+
+
+def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node):
+    import signal
+    proc = _bee_up(ros_env, "sim_lockstep.yaml")
+    try:
+        wait_for(lambda: set(GRAPH_NODES) <= set(_listed(rclpy_node)), 90, "the six nodes of the graph",
+                 spin=rclpy_node.spin_once)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, out + err
+        assert "Ctrl-C stops all" in out and "stopping" in out
+        # every node left the graph (clean shutdown: no stale entries to wait out)
+        wait_for(lambda: not set(GRAPH_NODES) & set(_listed(rclpy_node)), 30, "the nodes to leave",
+                 spin=rclpy_node.spin_once)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+
+
+def test_bee_up_refuses_a_domain_with_a_graph_on_it(launch, ros_env, rclpy_node):
+    launch("bee_control", "drive_mapper_node", "--ros-args", "--params-file", str(ROOT / "config" / "mapper.yaml"),
+           "-r", "__node:=drive_mapper")
+    wait_for(lambda: "drive_mapper" in _listed(rclpy_node), 30, "the stray mapper", spin=rclpy_node.spin_once)
+    proc = _bee_up(ros_env, "sim_lockstep.yaml")
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, out + err
+    assert f"drive_mapper already run on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}" in err
+    assert "nothing started" in err and "Ctrl-C stops all" not in out
+    assert _listed(rclpy_node).count("drive_mapper") == 1

@@ -232,10 +232,38 @@ def parse_sets(items: Sequence[str]) -> dict[str, dict[str, object]]:
     return out
 
 
-def run_graph(graph_file: str | Path, root: Path, sets: Sequence[str] = ()) -> int:
-    """``./bee up``: run a graph until Ctrl-C or until a required node dies."""
+def nodes_on_domain(names: Sequence[str], listen_s: float = 2.0) -> list[str]:
+    """Which of ``names`` nodes on this ROS domain already use; listens up to ``listen_s`` for discovery
+    (stops at the first hit)."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, args=[])
+    found: set[str] = set()
+    try:
+        node = rclpy.create_node(f"bee_up_probe_{os.getpid()}", context=ctx)
+        deadline = time.monotonic() + listen_s
+        while not found and time.monotonic() < deadline:
+            found = {n for n, _ in node.get_node_names_and_namespaces()} & set(names)
+            time.sleep(0.05)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    return sorted(found)
+
+
+def run_graph(graph_file: str | Path, root: Path, sets: Sequence[str] = (), domain_check_s: float = 2.0) -> int:
+    """``./bee up``: run a graph until Ctrl-C or until a required node dies. Refuses (exit 1) a ROS domain
+    on which nodes with the graph's names already run: two controllers would both drive the robot."""
     name, specs = load_graph(graph_file)
     graph = Graph(specs, root, overrides=parse_sets(sets))
+    if domain_check_s > 0:
+        taken = nodes_on_domain([s.name for s in specs], domain_check_s)
+        if taken:
+            print(f"bee up: node(s) {', '.join(taken)} already run on ROS_DOMAIN_ID "
+                  f"{os.environ.get('ROS_DOMAIN_ID', '0')}: another graph uses this domain; stop it or set "
+                  f"another ROS_DOMAIN_ID (nothing started)", file=sys.stderr, flush=True)
+            return 1
     print(f"bee up: graph '{name}' with {len(specs)} nodes; Ctrl-C stops all", flush=True)
     code = 0
     try:
