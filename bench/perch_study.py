@@ -91,17 +91,23 @@ class _TrimKeeper:
         return r
 
 
-def trim_flight(s: Setup, seed: int, duration_s: float) -> AdaptiveEstimates:
-    """Closed-loop trimming hover before the campaign (sec. 5.2, 5.6): its final estimates."""
-    rng_seed = 1000 * seed + 999
+def _flight_parts(s: Setup, rng_seed: int, trim: AdaptiveEstimates):
+    """Plant hovering at the setpoint (spun up), seeded mocap emulator, controller loop from ``trim``."""
     plant = Plant(s.robot, s.wall, s.floor, DT_S, np.random.default_rng(rng_seed))
     plant.reset(s.setpoint)
     spin_up_hover(plant, 0.0, DT_S)
     emu = MocapEmulator(s.mocap, np.random.default_rng(rng_seed + 1))
     emu.reseed(rng_seed + 1)
     factory = lambda: FlightManager(s.modes_p, lambda i: AdaptiveTrackingController(s.track_p, i),  # noqa: E731
-                                    StateEstimator(s.est_p), s.trim0)
+                                    StateEstimator(s.est_p), trim)
     loop = WindowLoop(factory, s.track_p.mass_kg, s.track_p.gravity_mps2)
+    return plant, emu, loop
+
+
+def trim_flight(s: Setup, seed: int, duration_s: float) -> AdaptiveEstimates:
+    """Closed-loop trimming hover before the campaign (sec. 5.2, 5.6): its final estimates."""
+    rng_seed = 1000 * seed + 999
+    plant, emu, loop = _flight_parts(s, rng_seed, s.trim0)
     loop.request(ModeRequest("hover", s.setpoint))
     run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s,
                window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m)
@@ -111,14 +117,7 @@ def trim_flight(s: Setup, seed: int, duration_s: float) -> AdaptiveEstimates:
 def fly(s: Setup, trim: AdaptiveEstimates, u_d: np.ndarray | None, seed: int, attempt: int,
         duration_s: float) -> tuple[Trace, AdaptiveEstimates | None]:
     rng_seed = 1000 * seed + attempt
-    plant = Plant(s.robot, s.wall, s.floor, DT_S, np.random.default_rng(rng_seed))
-    plant.reset(s.setpoint)
-    spin_up_hover(plant, 0.0, DT_S)
-    emu = MocapEmulator(s.mocap, np.random.default_rng(rng_seed + 1))
-    emu.reseed(rng_seed + 1)
-    factory = lambda: FlightManager(s.modes_p, lambda i: AdaptiveTrackingController(s.track_p, i),  # noqa: E731
-                                    StateEstimator(s.est_p), trim)
-    loop = WindowLoop(factory, s.track_p.mass_kg, s.track_p.gravity_mps2)
+    plant, emu, loop = _flight_parts(s, rng_seed, trim)
     ff = None if u_d is None else FeedforwardTable(float(s.problem.t_s[0]), s.problem.dt_s,
                                                   u_d[:, 0].tolist(), u_d[:, 1].tolist())
     loop.request(ModeRequest("perch", s.setpoint, s.perch_ref, ff))

@@ -152,19 +152,24 @@ def _fly_mismatched(prob: IlcProblem, u_d: np.ndarray):
     return ts, xs, xdot
 
 
-def test_open_loop_ilc_converges_on_a_mismatched_open_loop_plant():
-    prob = IlcProblem.from_reference(REF, IlcParams(closed_loop=False, step_method="gradient",
-                                                    delta_scale=(0.05, 0.5, 0.05, 0.5, 1.0, 10.0, 150.0)))
+def _iterate(prob, fly, n: int):
+    """n ILC iterations from U_d = 0, each flight accepted whole: (|delta| per iteration, |X error| at the end)."""
     u_d = np.zeros((prob.n, 2))
     norms, x_err = [], []
-    for _ in range(9):
-        ts, xs, xdot = _fly_mismatched(prob, u_d)
+    for _ in range(n):
+        ts, xs, xdot = fly(u_d)
         upd = prob.update(u_d, ts, xs, xdot, GOOD_START)
         assert upd.accepted and not upd.truncated
         norms.append(upd.delta_norm)
         x_err.append(abs(xs[-1, 0] - REF.state2d[-1, 0]))
         u_d = upd.u_d_new
-    norms = np.array(norms)
+    return np.array(norms), x_err
+
+
+def test_open_loop_ilc_converges_on_a_mismatched_open_loop_plant():
+    prob = IlcProblem.from_reference(REF, IlcParams(closed_loop=False, step_method="gradient",
+                                                    delta_scale=(0.05, 0.5, 0.05, 0.5, 1.0, 10.0, 150.0)))
+    norms, x_err = _iterate(prob, lambda u_d: _fly_mismatched(prob, u_d), 9)
     assert np.all(np.diff(norms) < 0.0)                      # eq. 59, every iteration
     assert norms[-1] < 0.35 * norms[0]
     assert np.all(norms[1:] / norms[:-1] < 0.95)
@@ -274,16 +279,8 @@ def test_ilc_converges_on_a_mismatched_feedback_plant():
     default (80, 40/400) the loop tracks Z closely and |delta| only falls 0.98 -> 0.75 in 8 flights."""
     prob = IlcProblem.from_reference(REF, IlcParams(fb_k_gamma_per_s=30.0, fb_big_lambda=(20.0, 100.0)))
     true = model2d.Model2dParams(xi_per_s=2.6, gamma_per_s=120.0)
-    u_d = np.zeros((prob.n, 2))
-    norms, x_err = [], []
-    for _ in range(8):
-        ts, xs, xdot = _fly_with_feedback(prob, u_d, true, gain_tau=0.9, bias=3.0, k_tau_scale=1.2)
-        upd = prob.update(u_d, ts, xs, xdot, GOOD_START)
-        assert upd.accepted and not upd.truncated
-        norms.append(upd.delta_norm)
-        x_err.append(abs(xs[-1, 0] - REF.state2d[-1, 0]))
-        u_d = upd.u_d_new
-    norms = np.array(norms)
+    norms, x_err = _iterate(prob, lambda u_d: _fly_with_feedback(prob, u_d, true, gain_tau=0.9, bias=3.0,
+                                                                 k_tau_scale=1.2), 8)
     assert np.all(np.diff(norms) < 0.0)                      # every iteration
     assert norms[-1] < 0.5 * norms[0]
     assert x_err[-1] < 0.6 * x_err[0]                        # terminal X approaches the reference

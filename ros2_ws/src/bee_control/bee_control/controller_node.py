@@ -42,6 +42,7 @@ from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_control.realtime import SchedulerParams
 from bee_control.reference import FeedforwardTable, PolynomialTrajectory, SampledTrajectory
 from bee_control.schema import param
+from bee_control.timegrid import block_grid
 from bee_control.trim_store import TrimStoreError, load_trim, save_trim
 from bee_control.window_loop import ModeRequest, WindowLoop
 from bee_msgs.msg import ControllerState, Feedforward, FlightEvent, MocapSync, WrenchBlock
@@ -260,7 +261,7 @@ class ControllerNode(Node):
         n, dt = sync.steps, sync.dt_s
         # ControllerState at every state_every_steps-th sample of sim time (500 Hz whatever the window)
         every = self.p.state_every_steps
-        k0 = int(round(t0_ns / (dt * 1e9)))
+        k0, _ = block_grid(t0_ns * 1e-9, dt)
         first = (every - 1 - k0) % every
         r = self.loop.run(t0_ns * 1e-9, n, dt, deliveries, keep=range(first, n, every))
         self.stats["windows"] += 1

@@ -237,15 +237,19 @@ def nodes_on_domain(names: Sequence[str], listen_s: float = 2.0) -> list[str]:
     (stops at the first hit)."""
     import rclpy
     from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
     ctx = Context()
     rclpy.init(context=ctx, args=[])
     found: set[str] = set()
     try:
         node = rclpy.create_node(f"bee_up_probe_{os.getpid()}", context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
         deadline = time.monotonic() + listen_s
         while not found and time.monotonic() < deadline:
             found = {n for n, _ in node.get_node_names_and_namespaces()} & set(names)
-            time.sleep(0.05)
+            executor.spin_once(timeout_sec=0.05)      # graph events wake it; else the poll period
+        executor.shutdown()
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)

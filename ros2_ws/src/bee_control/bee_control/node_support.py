@@ -243,18 +243,14 @@ def discovery_pending(node, publishers: Sequence[Any] = (), subscriptions: Seque
     about this node's own matching, and a reliable volatile writer drops what it publishes before
     a reader has matched; nodes refuse to start flights or records while this is not empty."""
     from rclpy.qos import QoSCompatibility, qos_check_compatible
-    out = []
-    for pub in publishers:
-        known = sum(qos_check_compatible(pub.qos_profile, info.qos_profile)[0] != QoSCompatibility.ERROR
-                    for info in node.get_subscriptions_info_by_topic(pub.topic_name))
-        matched = pub.get_subscription_count()
-        if matched < known:
-            out.append(f"{pub.topic_name} (matched {matched} of {known} subscribers)")
-    for sub in subscriptions:
-        known = sum(qos_check_compatible(info.qos_profile, sub.qos_profile)[0] != QoSCompatibility.ERROR
-                    for info in node.get_publishers_info_by_topic(sub.topic_name))
-        matched = sub.get_publisher_count()
-        if matched < known:
-            out.append(f"{sub.topic_name} (matched {matched} of {known} publishers)")
-    return out
+
+    def compatible(pub_qos, sub_qos) -> bool:
+        return qos_check_compatible(pub_qos, sub_qos)[0] != QoSCompatibility.ERROR
+    rows = [(p.topic_name, p.get_subscription_count(), "subscribers",
+             sum(compatible(p.qos_profile, i.qos_profile) for i in node.get_subscriptions_info_by_topic(p.topic_name)))
+            for p in publishers]
+    rows += [(s.topic_name, s.get_publisher_count(), "publishers",
+              sum(compatible(i.qos_profile, s.qos_profile) for i in node.get_publishers_info_by_topic(s.topic_name)))
+             for s in subscriptions]
+    return [f"{topic} (matched {matched} of {known} {kind})" for topic, matched, kind, known in rows if matched < known]
 

@@ -104,14 +104,9 @@ class FlightClient:
         listed = lambda: {n for n, _ in self.node.get_node_names_and_namespaces()}  # noqa: E731
         self.spin_until(lambda: set(node_names) <= listed(), connect_timeout_s,
                         f"nodes {sorted(set(node_names) - listed())} in the graph", alive)
-        seen: list[str] = []
-        until = time.monotonic() + settle_s
-        while time.monotonic() < until and not seen:
-            seen = self.duplicate_nodes()
-            self.executor.spin_once(timeout_sec=0.02)
-            if alive is not None:
-                alive()
-        if not seen:
+        try:   # watch for a second graph's nodes; none within settle_s: the domain is ours
+            seen = self.spin_until(self.duplicate_nodes, settle_s, "duplicate node names", alive)
+        except FlightGraphError:
             return
         try:
             self.spin_until(lambda: not self.duplicate_nodes(), timeout_s, "unique node names", alive)
@@ -121,6 +116,21 @@ class FlightClient:
             raise FlightGraphError(f"node(s) {', '.join(dup)} appear more than once on ROS_DOMAIN_ID {domain}: "
                                    f"another flight graph shares this domain; stop it or set another "
                                    f"ROS_DOMAIN_ID") from None
+
+    def call_until(self, client, request, ok: Callable, retry: Callable, refused: str,
+                   timeout_s: float = 30.0, poll_s: float = 0.05, alive=None):
+        """Call a service until ``ok(response)``; while ``retry(response)`` (a transient refusal:
+        discovery, draining, a feedforward on its way) call again every ``poll_s`` until ``timeout_s``;
+        anything else raises FlightGraphError('<refused>: <why>')."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.call(client, request, alive=alive)
+            if ok(r):
+                return r
+            why = getattr(r, "reason", None) or getattr(r, "message", "")
+            if not retry(r) or time.monotonic() > deadline:
+                raise FlightGraphError(f"{refused}: {why}")
+            self.pause(poll_s, alive)
 
     def wait_graph(self, timeout_s: float = 60.0, need_recorder: bool = True, need_ilc: bool = True,
                    alive=None) -> None:
@@ -149,38 +159,22 @@ class FlightClient:
         req = SetMode.Request(mode=mode, reference_path=reference_path, ff_iteration=ff_iteration,
                               controller_type=controller_type, start_delay_s=start_delay_s)
         req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = (float(c) for c in setpoint)
-        deadline = time.monotonic() + timeout_s
-        while True:
-            r = self.call(self.cli_mode, req, alive=alive)
-            if r.accepted:
-                return
-            # The latched feedforward of a new iteration may still be on its way to the controller,
-            # or (lockstep) the controller's own endpoints are still matching the graph's.
-            retry = "feedforward" in r.reason or r.reason.startswith("discovering")
-            if not retry or time.monotonic() > deadline:
-                raise FlightGraphError(f"controller refused mode '{mode}': {r.reason}")
-            self.pause(0.2, alive)
+        # The latched feedforward of a new iteration may still be on its way to the controller, or
+        # (lockstep) the controller's own endpoints are still matching the graph's.
+        self.call_until(self.cli_mode, req, lambda r: r.accepted,
+                        lambda r: "feedforward" in r.reason or r.reason.startswith("discovering"),
+                        f"controller refused mode '{mode}'", timeout_s, 0.2, alive)
 
     def start_recording(self, name: str, alive=None, timeout_s: float = 30.0) -> str:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            r = self.call(self.cli_rec_start, StartRecording.Request(name=name), alive=alive)
-            if r.success:
-                return r.path
-            # 'discovering': a publisher is not matched yet; the record would miss its first messages
-            if not r.message.startswith("discovering") or time.monotonic() > deadline:
-                raise FlightGraphError(f"recorder refused '{name}': {r.message}")
-            self.pause(0.05, alive)
+        # 'discovering': a publisher is not matched yet; the record would miss its first messages
+        return self.call_until(self.cli_rec_start, StartRecording.Request(name=name), lambda r: r.success,
+                               lambda r: r.message.startswith("discovering"), f"recorder refused '{name}'",
+                               timeout_s, alive=alive).path
 
     def stop_recording(self, timeout_s: float = 30.0, alive=None) -> str:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            r = self.call(self.cli_rec_stop, Trigger.Request(), alive=alive)
-            if r.success:
-                return r.message
-            if r.message != "draining" or time.monotonic() > deadline:
-                raise FlightGraphError(f"recorder did not close the bag: {r.message}")
-            self.pause(0.05, alive)
+        return self.call_until(self.cli_rec_stop, Trigger.Request(), lambda r: r.success,
+                               lambda r: r.message == "draining", "recorder did not close the bag",
+                               timeout_s, alive=alive).message
 
     def fly(self, flight_id: str, start_m, scatter_m: float, seed: int, duration_s: float,
             linger_s: float, alive=None, timeout_s: float = 600.0) -> list[FlightEvent]:
@@ -197,18 +191,11 @@ class FlightClient:
 
     def start_flight(self, req: StartFlight.Request, alive=None, timeout_s: float = 30.0) -> StartFlight.Response:
         """Ask the simulator to start a flight; FlightGraphError if it refuses."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            r = self.call(self.cli_flight, req, alive=alive)
-            # 'not connected': the simulator's own endpoints have not matched the graph's yet
-            # (this client's view of discovery is not the simulator's); anything else is final
-            if r.accepted or not r.reason.startswith("lockstep graph not connected") \
-                    or time.monotonic() > deadline:
-                break
-            self.pause(0.05, alive)
-        if not r.accepted:
-            raise FlightGraphError(f"simulator refused flight '{req.flight_id}': {r.reason}")
-        return r
+        # 'not connected': the simulator's own endpoints have not matched the graph's yet (this
+        # client's view of discovery is not the simulator's); anything else is final
+        return self.call_until(self.cli_flight, req, lambda r: r.accepted,
+                               lambda r: r.reason.startswith("lockstep graph not connected"),
+                               f"simulator refused flight '{req.flight_id}'", timeout_s, alive=alive)
 
     def compute_feedforward(self, record_path: str, alive=None) -> ComputeFeedforward.Response:
         return self.call(self.cli_ilc, ComputeFeedforward.Request(record_path=record_path),

@@ -62,7 +62,7 @@ class MocapEmulatorNode(Node):
         self.queue = []  # MocapSample waiting for delivery, in capture order
         self._last_tick_ns: int | None = None   # lockstep: stamp of this flight's previous tick
         self._refused = ""
-        self.stats = {"captured": 0, "dropped": 0, "published": 0, "windows": 0}
+        self.stats = {"captured": 0, "dropped": 0, "published": 0, "windows": 0, "refused_windows": 0}
         self.pub_pose = self.create_publisher(PoseStamped, "/bee/mocap/pose", STREAM_QOS)
         self.pub_sync = None
         if self.p.realtime:
@@ -99,7 +99,7 @@ class MocapEmulatorNode(Node):
 
     def _refuse(self, why: str, tick: SimTick) -> None:
         """A window without poses (the lockstep goes on; the controller aborts once mocap is stale)."""
-        self.stats["refused_windows"] = self.stats.get("refused_windows", 0) + 1
+        self.stats["refused_windows"] += 1
         if why != self._refused:
             self._refused = why
             self.get_logger().error(f"no poses published: {why}")

@@ -14,8 +14,9 @@ So the simulator never advances past what the controller and mapper have answere
 a function of config + seed only. The window may span several mocap periods as long as every pose
 delivered in it was captured by its start (window <= mocap latency + period): the default 4 ms
 window with 2 ms latency at 500 Hz halves the DDS hops per simulated second against a 2 ms window
-and gives the same flight (the truth grid keeps the capture instants). Flights are started by the ``/bee/sim/start_flight`` service and
-end on a terminal event (perched, crashed, landed) after ``linger_s``, or at ``duration_s``.
+and gives the same flight (the truth grid keeps the capture instants). Flights are started by the
+``/bee/sim/start_flight`` service and end on a terminal event (perched, crashed, landed) after
+``linger_s``, or at ``duration_s``.
 
 Real time (``sim.realtime: true``): no lockstep and no ``/clock``; a thread integrates at 10 kHz on
 the wall clock (system clock stamps) applying each drive sample at its stamp, and publishes the
@@ -101,7 +102,6 @@ class PlantSimulatorNode(Node):
                                  f"be a multiple of 'sim.truth_period_steps' ({self.p.truth_period_steps})")
         self.plant = Plant(self.robot, self.wall, self.floor, dt_s=self.p.dt_s,
                            rng=np.random.default_rng(self.p.seed))
-        self.window_ns = msg_util.s_to_ns(self.p.dt_s * self.p.window_steps)
         self.truth_ns = msg_util.s_to_ns(self.p.dt_s * self.p.truth_period_steps)
         self._truth: list[tuple[int, tuple, tuple]] = []   # (t_ns, position, quat xyzw) for the next tick
         self.t_ns = 0
