@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ast
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -184,7 +185,6 @@ GRAPH_NODES = ["plant_simulator", "mocap_emulator", "controller", "drive_mapper"
 
 
 def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node):
-    import signal
     proc = _bee_up(ros_env, "sim_lockstep.yaml")
     try:
         wait_for(lambda: set(GRAPH_NODES) <= set(_listed(rclpy_node)), 90, "the six nodes of the graph",
@@ -202,13 +202,41 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
             proc.wait(10)
 
 
-def test_bee_up_refuses_a_domain_with_a_graph_on_it(launch, ros_env, rclpy_node):
+def _stray_mapper(launch):
     launch("bee_control", "drive_mapper_node", "--ros-args", "--params-file", str(ROOT / "config" / "mapper.yaml"),
            "-r", "__node:=drive_mapper")
+
+
+def test_bee_up_refuses_a_domain_with_a_graph_on_it(launch, ros_env, rclpy_node):
+    _stray_mapper(launch)
     wait_for(lambda: "drive_mapper" in _listed(rclpy_node), 30, "the stray mapper", spin=rclpy_node.spin_once)
-    proc = _bee_up(ros_env, "sim_lockstep.yaml")
+    # the probe stops at its first hit; a long listen makes the outcome independent of discovery speed
+    proc = _bee_up(ros_env, "sim_lockstep.yaml", "--domain-check-s", "60")
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 1, out + err
     assert f"drive_mapper already run on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}" in err
     assert "nothing started" in err and "Ctrl-C stops all" not in out
     assert _listed(rclpy_node).count("drive_mapper") == 1
+
+
+def test_bee_up_stops_its_graph_when_another_appears_on_the_domain(launch, ros_env, rclpy_node):
+    """Discovery can miss a running graph for seconds (or it starts later): the watch during the run
+    stops this graph instead of letting two mappers drive one robot."""
+    proc = _bee_up(ros_env, "sim_lockstep.yaml")
+    try:
+        wait_for(lambda: set(GRAPH_NODES) <= set(_listed(rclpy_node)), 90, "the six nodes of the graph",
+                 spin=rclpy_node.spin_once)
+        _stray_mapper(launch)
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 1, out + err
+        assert "Ctrl-C stops all" in out
+        assert f"drive_mapper already run on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}" in err
+        assert "stopping this graph" in err
+        # the graph's nodes left; the stray one (not ours to stop) is still there
+        wait_for(lambda: _listed(rclpy_node).count("drive_mapper") == 1
+                 and not (set(GRAPH_NODES) - {"drive_mapper"}) & set(_listed(rclpy_node)), 30,
+                 "the graph's nodes to leave", spin=rclpy_node.spin_once)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)

@@ -232,47 +232,97 @@ def parse_sets(items: Sequence[str]) -> dict[str, dict[str, object]]:
     return out
 
 
-def nodes_on_domain(names: Sequence[str], listen_s: float = 2.0) -> list[str]:
-    """Which of ``names`` nodes on this ROS domain already use; listens up to ``listen_s`` for discovery
-    (stops at the first hit)."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    ctx = Context()
-    rclpy.init(context=ctx, args=[])
-    found: set[str] = set()
-    try:
-        node = rclpy.create_node(f"bee_up_probe_{os.getpid()}", context=ctx)
-        executor = SingleThreadedExecutor(context=ctx)
-        executor.add_node(node)
+class DomainWatch:
+    """Watches the ROS domain for nodes with the graph's names (``./bee up``). Discovery has no "done":
+    a participant whose first announcements were missed shows up only at its next periodic one (Fast DDS:
+    every few seconds), so a probe before start can miss a running graph. Hence two checks: ``probe``
+    before anything starts, and ``duplicates`` polled for as long as the graph runs (a name seen twice)."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        self.names = set(names)
+        self._ctx = Context()
+        # Ctrl-C must stay Python's KeyboardInterrupt: it stops the graph
+        rclpy.init(context=self._ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
+        self._node = rclpy.create_node(f"bee_up_watch_{os.getpid()}", context=self._ctx)
+
+    def _listed(self) -> list[str]:
+        return [n for n, _ in self._node.get_node_names_and_namespaces()]
+
+    def probe(self, listen_s: float) -> list[str]:
+        """Graph names already in use; listens up to ``listen_s`` (stops at the first hit)."""
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor(context=self._ctx)
+        executor.add_node(self._node)
+        found: set[str] = set()
         deadline = time.monotonic() + listen_s
-        while not found and time.monotonic() < deadline:
-            found = {n for n, _ in node.get_node_names_and_namespaces()} & set(names)
-            executor.spin_once(timeout_sec=0.05)      # graph events wake it; else the poll period
-        executor.shutdown()
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=ctx)
-    return sorted(found)
+        try:
+            while not found and time.monotonic() < deadline:
+                found = set(self._listed()) & self.names
+                executor.spin_once(timeout_sec=0.05)      # graph events wake it; else the poll period
+        finally:
+            executor.remove_node(self._node)
+            executor.shutdown()
+        return sorted(found)
+
+    def duplicates(self) -> list[str]:
+        """Graph names that more than one node uses (ours plus another graph's); the rmw's graph cache is
+        updated by its own discovery thread, so no spinning is needed."""
+        listed = self._listed()
+        return sorted(n for n in self.names if listed.count(n) > 1)
+
+    def close(self) -> None:
+        import rclpy
+        self._node.destroy_node()
+        rclpy.try_shutdown(context=self._ctx)
+
+
+def _domain_message(names: Sequence[str], tail: str) -> str:
+    return (f"bee up: node(s) {', '.join(names)} already run on ROS_DOMAIN_ID "
+            f"{os.environ.get('ROS_DOMAIN_ID', '0')}: another graph uses this domain; stop it or set "
+            f"another ROS_DOMAIN_ID ({tail})")
 
 
 def run_graph(graph_file: str | Path, root: Path, sets: Sequence[str] = (), domain_check_s: float = 2.0) -> int:
     """``./bee up``: run a graph until Ctrl-C or until a required node dies. Refuses (exit 1) a ROS domain
-    on which nodes with the graph's names already run: two controllers would both drive the robot."""
+    on which nodes with the graph's names already run: two controllers would both drive the robot. The
+    check before start listens ``domain_check_s``; one found later (slow discovery, or a graph started
+    afterwards) stops this graph (exit 1). ``domain_check_s`` 0 skips both."""
     name, specs = load_graph(graph_file)
     graph = Graph(specs, root, overrides=parse_sets(sets))
-    if domain_check_s > 0:
-        taken = nodes_on_domain([s.name for s in specs], domain_check_s)
+    watch = DomainWatch([s.name for s in specs]) if domain_check_s > 0 else None
+    try:
+        return _run_watched(graph, name, len(specs), watch, domain_check_s)
+    finally:
+        if watch is not None:
+            watch.close()
+
+
+def _run_watched(graph: Graph, name: str, count: int, watch: DomainWatch | None, domain_check_s: float) -> int:
+    if watch is not None:
+        taken = watch.probe(domain_check_s)
         if taken:
-            print(f"bee up: node(s) {', '.join(taken)} already run on ROS_DOMAIN_ID "
-                  f"{os.environ.get('ROS_DOMAIN_ID', '0')}: another graph uses this domain; stop it or set "
-                  f"another ROS_DOMAIN_ID (nothing started)", file=sys.stderr, flush=True)
+            print(_domain_message(taken, "nothing started"), file=sys.stderr, flush=True)
             return 1
-    print(f"bee up: graph '{name}' with {len(specs)} nodes; Ctrl-C stops all", flush=True)
+    clash: list[str] = []
+    next_check = [0.0]
+
+    def domain_clash() -> bool:
+        if watch is None or time.monotonic() < next_check[0]:
+            return False
+        next_check[0] = time.monotonic() + 0.5
+        clash[:] = watch.duplicates()
+        return bool(clash)
+
+    print(f"bee up: graph '{name}' with {count} nodes; Ctrl-C stops all", flush=True)
     code = 0
     try:
         graph.start()
-        graph.wait()
+        graph.wait(until=domain_clash)
+        print(_domain_message(clash, "stopping this graph"), file=sys.stderr, flush=True)
+        code = 1
     except KeyboardInterrupt:
         print("bee up: stopping", flush=True)
     except GraphError as exc:
