@@ -8,7 +8,7 @@ mocap samples and controller states, then ``measured_2d`` / ``start_conditions``
 ``IlcProblem.update``.  The adaptive estimates of the hover before each perch start are carried
 into the next attempt (sec. 5.6: the robot is trimmed in hover between attempts).
 
-    python bench/perch_study.py [--seeds 0 1] [--iterations 8] [--attempt-s 3.0]
+    python bench/perch_study.py [--seeds 0 1] [--iterations 8] [--attempt-s 3.0] [--ilc KEY=VALUE]
 
 Prints one row per attempt and the in-process wall time.  Deterministic for a seed.
 """
@@ -54,7 +54,7 @@ def _group(name: str, node: str, group: str | None = None) -> dict:
 class Setup:
     """Everything built from the config YAMLs (as the graph does)."""
 
-    def __init__(self) -> None:
+    def __init__(self, ilc_overrides: dict | None = None) -> None:
         self.robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))
         self.wall = from_mapping(WallParams, _group("robot.yaml", "plant_simulator", "wall"))
         self.floor = from_mapping(FloorParams, _group("robot.yaml", "plant_simulator", "floor"))
@@ -68,7 +68,7 @@ class Setup:
         self.origin = tuple(nd["perch_origin_m"])
         self.setpoint = (0.0, 0.0, self.origin[2])
         self.mapper_p = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
-        self.ilc_p = from_mapping(IlcParams, _group("ilc.yaml", "ilc_server", "ilc"))
+        self.ilc_p = from_mapping(IlcParams, {**_group("ilc.yaml", "ilc_server", "ilc"), **(ilc_overrides or {})})
         self.reference = load_reference(str(REF_PATH))
         self.perch_ref = SampledTrajectory.from_npz(REF_PATH, origin_m=self.origin)
         self.problem = IlcProblem.from_reference(self.reference, self.ilc_p)
@@ -213,8 +213,16 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=8, help="attempts per seed (stops at the first perch)")
     ap.add_argument("--attempt-s", type=float, default=3.0, help="simulated time cap per attempt [s]")
     ap.add_argument("--trim-s", type=float, default=4.0, help="trimming hover before the campaign [s] (0: none)")
+    ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE",
+                    help="override an ILC parameter of config/ilc.yaml (repeatable), e.g. cg_iterations=3")
     args = ap.parse_args()
-    s = Setup()
+    overrides = {}
+    for item in args.ilc:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--ilc expects KEY=VALUE, got {item!r}")
+        overrides[key] = yaml.safe_load(value)
+    s = Setup(overrides)
     print(f"ILC grid {s.problem.n} x {s.problem.dt_s * 1e3:.1f} ms, lambda_max {s.problem.lambda_max:.4g}")
     print("seed att  maxX_cm tilt@max contact_deg vn_mps  outcome   start   end  |delta| acc   "
           "wall_s ilc_s reason")

@@ -193,9 +193,10 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, out + err
         assert "Ctrl-C stops all" in out and "stopping" in out
-        # every node left the graph (clean shutdown: no stale entries to wait out)
-        wait_for(lambda: not set(GRAPH_NODES) & set(_listed(rclpy_node)), 30, "the nodes to leave",
-                 spin=rclpy_node.spin_once)
+        # every node left the graph: at once after a clean shutdown; a node that had to be killed
+        # (said on stderr) stays listed until its DDS lease expires (20 s), hence the deadline
+        wait_for(lambda: not set(GRAPH_NODES) & set(_listed(rclpy_node)), 60,
+                 f"the nodes to leave (bee up said: {err.strip()!r})", spin=rclpy_node.spin_once)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

@@ -138,6 +138,7 @@ class Graph:
         self.out = out if out is not None else sys.stdout
         self.log_dir = log_dir
         self.procs: dict[str, subprocess.Popen] = {}
+        self.killed: list[str] = []
         self._threads: list[threading.Thread] = []
         self._lock = threading.Lock()
 
@@ -190,8 +191,9 @@ class Graph:
                 return
             time.sleep(poll_s)
 
-    def stop(self, timeout_s: float = 5.0) -> dict[str, int | None]:
-        """SIGINT every node, then SIGKILL what is still running after ``timeout_s``."""
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int | None]:
+        """SIGINT every node, then SIGKILL what is still running after ``timeout_s`` (named in
+        ``self.killed``: a killed node stays listed on the ROS graph until its DDS lease expires)."""
         for p in self.procs.values():
             if p.poll() is None:
                 try:
@@ -203,6 +205,7 @@ class Graph:
             try:
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                self.killed.append(next(n for n, q in self.procs.items() if q is p))
                 try:
                     os.killpg(p.pid, signal.SIGKILL)
                 except ProcessLookupError:
@@ -330,4 +333,7 @@ def _run_watched(graph: Graph, name: str, count: int, watch: DomainWatch | None,
         code = 1
     finally:
         graph.stop()
+        if graph.killed:
+            print(f"bee up: {', '.join(graph.killed)} did not stop on SIGINT within 10 s: killed",
+                  file=sys.stderr, flush=True)
     return code
