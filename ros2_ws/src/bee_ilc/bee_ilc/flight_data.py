@@ -223,7 +223,13 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
     gamma = np.sqrt(xdd ** 2 + ydd ** 2 + (zdd + G_MPS2) ** 2)   # Gamma = |r_ddot - g| (eq. 11 text)
     gamma_s = savgol_filter(gamma, win, polyorder, deriv=0, mode="interp")
     gamma_d = savgol_filter(gamma, win, polyorder, deriv=1, delta=grid_dt_s, mode="interp")
-    keep = t >= t_start - 1e-9
+    # The last half window is dropped: there the filter extrapolates its end polynomial, and its
+    # second derivative (X_ddot, Z_ddot of delta) is several times noisier than inside; at a contact it
+    # also smears the impact into the free-flight data (bench/perch_study.py: spikes of 10-50 m/s^2 in
+    # the last samples; without them all of seeds 0-9 perch within 10 attempts, with them one never).
+    keep = (t >= t_start - 1e-9) & (np.arange(n) < n - win // 2)
+    if not keep.any():
+        return None
     state = np.stack([xs, xd, zs, zd, ths, thd, gamma_s], axis=1)[keep]
     deriv = np.stack([xd, xdd, zd, zdd, thd, thdd, gamma_d], axis=1)[keep]
     t_ref = tau_start + (t[keep] - t_start)

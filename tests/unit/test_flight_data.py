@@ -1,0 +1,76 @@
+"""bee_ilc.flight_data.measured_2d: the eq. 43 state and its derivative from a mocap record."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bee_ilc.flight_data import Event, FlightRecord, measured_2d
+
+T_START_S = 2.0      # perch start (sim time); reference time 0 there
+T_CONTACT_S = 2.4    # contact with the wall: free flight ends
+GRID_S = 0.002
+WINDOW_S = 0.03
+
+
+def _x(t):       # a smooth manoeuvre in X (m), from the perch start
+    tau = np.clip(t - T_START_S, 0.0, None)
+    return 0.05 * tau ** 3 / (0.1 + tau)
+
+
+def _xddot(t, h=1e-5):
+    return (_x(t + h) - 2 * _x(t) + _x(t - h)) / h ** 2
+
+
+def _record(noise_m: float, seed: int = 3) -> FlightRecord:
+    rng = np.random.default_rng(seed)
+    tm = np.arange(1.5, 2.8, GRID_S)                      # mocap goes on after the contact (bounce)
+    x = _x(tm) + np.where(tm > T_CONTACT_S, -2.0 * (tm - T_CONTACT_S) ** 2 * 50.0, 0.0)
+    pos = np.stack([x, np.zeros_like(tm), 0.1 + np.zeros_like(tm)], axis=1)
+    pos += rng.normal(0.0, noise_m, pos.shape)
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (tm.size, 1))
+    ts = np.arange(1.0, 2.8, 0.002)
+    perch = ts >= T_START_S
+    n = ts.size
+    contact = Event("contact", T_CONTACT_S, "", (0.1, 0.0, 0.1), 0.0, 0.1, 0.1, "plant_simulator")
+    return FlightRecord(
+        path="rec", flight_id="f", events=(contact,), mocap_t_s=tm, mocap_pos=pos, mocap_quat=quat,
+        state_t_s=ts, state_mode=np.where(perch, 4, 3), state_traj_time_s=np.where(perch, ts - T_START_S, np.nan),
+        state_s_tau=np.zeros((n, 3)), state_ref_pos=np.tile([0.0, 0.0, 0.1], (n, 1)),
+        state_est={}, truth_t_s=np.empty(0), truth_pos=np.empty((0, 3)), truth_quat=np.empty((0, 4)))
+
+
+def _measure(rec):
+    return measured_2d(rec, lambda t_ref: (0.0, 0.0), GRID_S, window_s=WINDOW_S)
+
+
+def test_state_and_derivatives_of_a_clean_record():
+    m = _measure(_record(noise_m=0.0))
+    t = T_START_S + m.t_ref_s
+    assert m.t_ref_s[0] == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(m.x[:, 0], _x(t), atol=2e-6)                 # X, reference-relative
+    np.testing.assert_allclose(m.x[:, 2], 0.0, atol=1e-12)                  # Z at the reference height
+    np.testing.assert_allclose(m.xdot[:, 1], _xddot(t), atol=0.05)          # X_ddot [m/s^2]
+    np.testing.assert_allclose(m.x[:, 6], 9.81, atol=0.1)                   # Gamma = |r_ddot - g|
+
+
+def test_data_end_half_a_window_before_the_contact():
+    """Free flight ends at the contact (sec. 4.3 truncation), and the filter's last half window is not
+    used: its end-point second derivative is much noisier than inside."""
+    m = _measure(_record(noise_m=1.5e-4))
+    half = (int(round(WINDOW_S / GRID_S)) | 1) // 2
+    assert T_START_S + m.t_ref_s[-1] <= T_CONTACT_S - half * GRID_S + 1e-9
+    assert T_START_S + m.t_ref_s[-1] >= T_CONTACT_S - (half + 1) * GRID_S - 1e-9
+
+
+def test_last_samples_are_as_accurate_as_the_inside():
+    """With the mocap noise of config/mocap.yaml the filter's end point has ~6x the X_ddot error of the
+    inside (RMS over 30 noise draws: 7.2 vs 1.15 m/s^2); the samples kept must not."""
+    last, inner = [], []
+    for seed in range(30):
+        m = _measure(_record(noise_m=1.5e-4, seed=seed))
+        err = m.xdot[:, 1] - _xddot(T_START_S + m.t_ref_s)
+        last.append(err[-1])
+        inner.append(err[40:-40])
+    rms_last = float(np.sqrt(np.mean(np.square(last))))
+    rms_inner = float(np.sqrt(np.mean(np.square(np.concatenate(inner)))))
+    assert rms_last < 1.5 * rms_inner, (rms_last, rms_inner)
