@@ -16,6 +16,8 @@ campaign:
       max_iterations: 8                    # sec. 5.6: perched at iteration 8
       attempts_per_iteration: 3
       perches_required: 1
+      repair_before_iteration: -1          # N >= 0: repair the robot (sec. 5.6: robot.repair_* redraw the true
+                                           # actuator errors) before iteration N and re-trim; -1 = never
       hover_flight_s: 10.0                 # ./bee hover (figure 8)
       hover_flights: 1
       rms_from_s: 2.0

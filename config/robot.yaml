@@ -48,7 +48,8 @@ plant_simulator:
       drag_asymmetry_error: [0.02, -0.01] # E: half-stroke drag asymmetry -> yaw offset (~0.1 uNm)
       lift_coeff_error_frac: -0.05        # E: true k_L 5 % low -> thrust offset
       thrust_misalignment_error_rad: [0.04, -0.03]  # P: eps ~0.1-0.2 rad discussed (sec. 3.3, 6.1); E: value
-      # ---- between flights (Plant.drift / Plant.apply_repair, called by the caller)
+      # ---- between flights: drift with sim.drift_between_flights, repair on StartFlight.repair_seed
+      #      (./bee perch --set campaign.repair_before_iteration=N)
       drift_gain_sigma_frac: 0.003        # E: per-flight random walk (hinge fatigue, sec. 5.6)
       drift_stroke_offset_sigma_rad: 0.002  # E
       drift_resonance_sigma_hz: 0.2       # E

@@ -11,3 +11,5 @@ plant_simulator:
       stall_timeout_s: 10.0
       body_frame: bee/base_link
       world_frame: world
+      drift_between_flights: false   # true: random walk of the true actuator errors before each flight
+                                     # but the first (robot.drift_*, sec. 5.6 hinge fatigue); seeded per flight

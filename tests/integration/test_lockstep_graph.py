@@ -133,3 +133,31 @@ def test_a_second_graph_on_the_domain_is_refused_by_name(launch, rclpy_node, ros
     finally:
         client.close()
     assert strays[0].proc.poll() is None            # detected, not touched
+
+
+def _armed_reason(bag_dir):
+    from rclpy.serialization import deserialize_message
+    from bee_msgs.msg import FlightEvent
+    evs = [deserialize_message(d, FlightEvent) for d in _payloads(bag_dir, "/bee/flight/event")]
+    return next(e.reason for e in evs if e.kind == FlightEvent.ARMED)
+
+
+def _fly_session(out, flights, repair_seed=0, **kw):
+    with Session(ROOT, out, SessionParams(), log=lambda *_: None, **kw) as s:
+        s.repair_seed = repair_seed
+        return [s.flight(fid, "hover", setpoint=SETPOINT, start_m=SETPOINT, duration_s=0.4, seed=5,
+                         scatter_m=0.003, linger_s=0.0) for fid in flights]
+
+
+def test_repair_redraws_the_robot_reproducibly_and_drift_moves_it_between_flights(ros_env, tmp_path):
+    """Sec. 5.6: a repaired robot (StartFlight.repair_seed) is a function of its seed, so a resumed
+    campaign flies the same one; sim.drift_between_flights changes it before every later flight."""
+    (r1,) = _fly_session(tmp_path / "r1", ["rep/flight"], repair_seed=77)
+    (r2,) = _fly_session(tmp_path / "r2", ["rep/flight"], repair_seed=77)
+    plain, drifted = _fly_session(tmp_path / "d", ["rep/flight", "rep/next"],
+                                  node_overrides={"plant_simulator": {"sim.drift_between_flights": True}})
+    assert "robot repaired (seed 77): gain errors (" in _armed_reason(r1.record_path)
+    assert _payloads(r1.record_path, "/bee/truth/odom") == _payloads(r2.record_path, "/bee/truth/odom")
+    assert _payloads(plain.record_path, "/bee/truth/odom") != _payloads(r1.record_path, "/bee/truth/odom")
+    assert "robot" not in _armed_reason(plain.record_path)            # the first flight: as configured
+    assert "robot drifted: gain errors (" in _armed_reason(drifted.record_path)

@@ -51,6 +51,9 @@ class CampaignParams:
     max_iterations: int = param(8, 0, 50, "", "stop after flying this U_d_hat iteration without success")
     attempts_per_iteration: int = param(3, 1, 20, "", "attempts at most with one U_d_hat")
     perches_required: int = param(1, 1, 20, "", "success = this many perches with one U_d_hat")
+    repair_before_iteration: int = param(-1, -1, 50, "", "perch: the robot is repaired (sec. 5.6: new wings and "
+                                         "hinges, true actuator errors redrawn) before this iteration and re-trimmed; "
+                                         "-1 = never")
     hover_flight_s: float = param(10.0, 1.0, 120.0, "s", "hover: flight duration (figure 8)")
     hover_flights: int = param(1, 1, 20, "", "hover: flights per controller")
     rms_from_s: float = param(2.0, 0.0, 60.0, "s", "hover/trim: RMS error from this time on")
@@ -138,6 +141,9 @@ class PerchCampaign(Experiment):
         self.attempt_in_iteration = 0
         self.perches_this_iteration = 0
         self.trim_done = False
+        self.repaired = False
+        self.trim_flown = 0          # trimming flights flown (all phases)
+        self.trim_phase_start = 0    # first flight number of the current trimming phase
         self.trim_wall_s = math.nan
         self.reference_path = params.reference_path
         self.reference = load_reference(self.reference_path)
@@ -154,6 +160,7 @@ class PerchCampaign(Experiment):
         d = {"format": "beeflight.perch_progress/1", "iteration": self.iteration,
              "attempt_in_iteration": self.attempt_in_iteration,
              "perches_this_iteration": self.perches_this_iteration, "trim_done": self.trim_done,
+             "repaired": self.repaired, "trim_flown": self.trim_flown, "trim_phase_start": self.trim_phase_start,
              "seed": self.seed, "robot": self.robot, "reference_sha256": self.reference_sha,
              "attempts": [a.to_json_dict(self.p.wall_x_m) for a in self.attempts],
              "trim_records": [t.record_path for t in self.trim]}
@@ -171,6 +178,9 @@ class PerchCampaign(Experiment):
         self.attempt_in_iteration = int(d["attempt_in_iteration"])
         self.perches_this_iteration = int(d["perches_this_iteration"])
         self.trim_done = bool(d["trim_done"])
+        self.repaired = bool(d.get("repaired", False))
+        self.trim_flown = int(d.get("trim_flown", len(d.get("trim_records", []))))
+        self.trim_phase_start = int(d.get("trim_phase_start", 0))
         self.seed = int(d["seed"])
         self.robot = d["robot"]
         self.attempts = [report.AttemptResult.from_json_dict(a) for a in d["attempts"]]
@@ -190,6 +200,8 @@ class PerchCampaign(Experiment):
         p = self.p
         self.say(f"perching campaign '{self.name}' -> {self.out}")
         with self.session() as s:
+            if self.repaired:
+                s.repair_seed = self.repair_seed   # a resumed campaign flies the same repaired robot
             if not self.trim_done:
                 self._trim_phase(s)
             self.say(report.table_header())
@@ -202,17 +214,41 @@ class PerchCampaign(Experiment):
                     return self._finish(False, f"no success within {p.max_iterations} iterations")
                 if self.stop_reason:
                     return self._finish(False, self.stop_reason)
+                if 0 <= p.repair_before_iteration <= self.iteration and not self.repaired:
+                    self._repair(s)
+                    self.say(report.table_header())
+                    continue
                 self._attempt(s)
+
+    @property
+    def repair_seed(self) -> int:
+        return self.seed * 1000 + 900
+
+    def _repair(self, s: Session) -> None:
+        """Sec. 5.6: the robot is repaired between iterations (its actuators change); the adaptive
+        estimates are re-trimmed, the learned feedforward is kept."""
+        self.say(f"repair before iteration {self.iteration}: new wings and hinges (true actuator errors "
+                 f"redrawn, seed {self.repair_seed}); re-trimming")
+        s.repair_seed = self.repair_seed
+        self.repaired = True
+        self.trim_done = False
+        self.trim_phase_start = self.trim_flown
+        self._save_progress()
+        self._trim_phase(s)
 
     def _trim_phase(self, s: Session) -> None:
         p = self.p
         t0 = time.monotonic()
         self.say(f"trimming: up to {p.trim_flights_max} closed-loop hover flights of {p.trim_flight_s:.1f} s")
-        for i in range(len(self.trim), p.trim_flights_max):
+        # flight numbers go on across trimming phases (a repair re-trims): record names stay unique
+        outcomes = []
+        for i in range(self.trim_flown, self.trim_phase_start + p.trim_flights_max):
+            self.trim_flown = i + 1
             o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
                          start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + i,
                          scatter_m=p.start_scatter_m, linger_s=0.0)
             self._add_trim(o.record_path, i)
+            outcomes.append(o.outcome)
             t = self.trim[-1] if self.trim else None
             if t is None:
                 continue
@@ -221,10 +257,19 @@ class PerchCampaign(Experiment):
                      f"tau_o_hat (roll, pitch) = ({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm, "
                      f"moved {moved * 1e6:.3f} uNm")
             self._save_progress()
-            if i + 1 >= p.trim_flights_min and moved < p.trim_settled_nm and o.outcome == "timeout":
+            if (i + 1 - self.trim_phase_start >= p.trim_flights_min and moved < p.trim_settled_nm
+                    and o.outcome == "timeout"):
                 break
+        if outcomes and "timeout" not in outcomes:   # no flight held the hover to its end
+            self.stop_reason = (f"trimming failed: none of {len(outcomes)} trimming flights held the hover "
+                                f"({', '.join(sorted(set(outcomes)))}); the robot is not flyable with these "
+                                f"estimates")
+            self.trim_phase_start = self.trim_flown      # --resume trims again
+            self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
+            self._save_progress()
+            return
         self.trim_done = True
-        self.trim_wall_s = time.monotonic() - t0
+        self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
         self._save_progress()
 
     def _attempt(self, s: Session) -> None:

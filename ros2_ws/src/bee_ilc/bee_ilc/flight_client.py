@@ -177,11 +177,12 @@ class FlightClient:
                                timeout_s, alive=alive).message
 
     def fly(self, flight_id: str, start_m, scatter_m: float, seed: int, duration_s: float,
-            linger_s: float, alive=None, timeout_s: float = 600.0) -> list[FlightEvent]:
+            linger_s: float, alive=None, timeout_s: float = 600.0, repair_seed: int = 0) -> list[FlightEvent]:
         """Start a simulated flight and wait for its ENDED event; returns its events."""
         first = len(self.events)
         req = StartFlight.Request(flight_id=flight_id, scatter_m=float(scatter_m), seed=int(seed),
-                                  duration_s=float(duration_s), linger_s=float(linger_s))
+                                  duration_s=float(duration_s), linger_s=float(linger_s),
+                                  repair_seed=int(repair_seed))
         req.start_position_m.x, req.start_position_m.y, req.start_position_m.z = (float(c) for c in start_m)
         self.start_flight(req, alive)
         ended = lambda: any(e.kind == FlightEvent.ENDED and e.flight_id == flight_id  # noqa: E731

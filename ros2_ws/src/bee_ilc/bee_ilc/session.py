@@ -75,6 +75,7 @@ class Session:
         self.client: FlightClient | None = None
         self.has_recorder = "flight_recorder" in present
         self.has_ilc = "ilc_server" in present
+        self.repair_seed = 0   # nonzero: every flight asks for the robot repaired with this seed (sec. 5.6)
 
     def alive(self) -> None:
         dead = self.graph.dead_required()
@@ -119,7 +120,8 @@ class Session:
             c.start_recording(flight_id, alive=self.alive)
         t0 = time.monotonic()
         try:
-            events = c.fly(flight_id, start_m, scatter_m, seed, duration_s, linger_s, alive=self.alive)
+            events = c.fly(flight_id, start_m, scatter_m, seed, duration_s, linger_s, alive=self.alive,
+                           repair_seed=self.repair_seed)
         finally:
             path = c.stop_recording(alive=self.alive) if record and self.has_recorder else ""
         wall = time.monotonic() - t0

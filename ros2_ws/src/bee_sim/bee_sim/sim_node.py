@@ -72,6 +72,8 @@ class SimParams:
                            "false: lockstep, the simulator is the clock")
     rt_late_after_s: float = param(1e-3, 0.0, 1.0, "s", "real time: a drive sample taking effect later than "
                                    "this after its stamp counts as late")
+    drift_between_flights: bool = param(False, doc="random walk of the true actuator errors before every flight "
+                                        "but the first (robot.drift_*; seeded by the flight seed)")
 
 
 @dataclasses.dataclass
@@ -85,6 +87,10 @@ class _Flight:
     outcome: str = "timeout"
     closest_x_m: float = -math.inf
     events: int = 0
+
+
+def _fmt(values) -> str:
+    return "(" + ", ".join(f"{float(v):+.4f}" for v in values) + ")"
 
 
 class PlantSimulatorNode(Node):
@@ -107,6 +113,7 @@ class PlantSimulatorNode(Node):
         self.t_ns = 0
         self.window = 0
         self.flight: _Flight | None = None
+        self._repair_seed = 0   # the repair the robot is in (0: as configured)
         self._last_progress = time.monotonic()
         self.stats = {"windows_total": 0, "flights_total": 0, "stale_drive_blocks": 0, "bad_drive_blocks": 0}
         self._rtf_wall0 = time.perf_counter()
@@ -151,6 +158,7 @@ class PlantSimulatorNode(Node):
         if not (req.duration_s > 0.0 and math.isfinite(req.duration_s)):
             resp.accepted, resp.reason = False, f"duration_s must be > 0, got {req.duration_s}"
             return resp
+        change = self._robot_change(req)
         rng = np.random.default_rng(req.seed)
         x, y, z = req.start_position_m.x, req.start_position_m.y, req.start_position_m.z
         if req.scatter_m > 0.0:
@@ -166,7 +174,7 @@ class PlantSimulatorNode(Node):
                               end_ns=self.t_ns + msg_util.s_to_ns(req.duration_s),
                               linger_ns=msg_util.s_to_ns(max(0.0, req.linger_s)))
         self.stats["flights_total"] += 1
-        self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m")
+        self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m{change}")
         self._last_progress = time.monotonic()
         self._rtf_wall0, self._rtf_sim0 = time.perf_counter(), self.t_ns
         self._truth = [self._truth_sample()]
@@ -176,6 +184,25 @@ class PlantSimulatorNode(Node):
         resp.accepted, resp.reason = True, "started"
         resp.start_position_m.x, resp.start_position_m.y, resp.start_position_m.z = x, y, z
         return resp
+
+    def _robot_change(self, req: StartFlight.Request) -> str:
+        """Between flights (sec. 5.6): a repair (a new repair seed) or, if configured, a drift step of
+        the true actuator errors. Returns a note for the ARMED event ('' when nothing changed)."""
+        r = None
+        if req.repair_seed and req.repair_seed != self._repair_seed:
+            self._repair_seed = int(req.repair_seed)
+            r = self.plant.apply_repair(np.random.default_rng(self._repair_seed))
+            what = f"repaired (seed {self._repair_seed})"
+        elif self.p.drift_between_flights and self.stats["flights_total"] > 0:
+            r = self.plant.drift(np.random.default_rng([int(req.seed), 1]))
+            what = "drifted"
+        if r is None:
+            return ""
+        note = (f"; robot {what}: gain errors {_fmt(r.gain_error_frac)}, stroke offset errors "
+                f"{_fmt(r.stroke_offset_error_rad)} rad, resonance errors {_fmt(r.resonance_error_hz)} Hz, "
+                f"thrust misalignment {_fmt(r.thrust_misalignment_error_rad)} rad")
+        self.get_logger().info(note[2:])
+        return note
 
     def on_drive(self, msg: DriveSignal) -> None:
         f = self.flight
