@@ -6,6 +6,8 @@ campaign:
       hover_setpoint_m: [0.0, 0.0, 0.08]   # sec. 5.6: hover setpoint at X = 0 (8 cm above the floor)
       wall_x_m: 0.104                      # sec. 5.6: wall at 10.4 cm (must match robot.yaml wall.x_m)
       start_scatter_m: 0.003               # seeded start scatter (the hover gate then waits, sec. 4.4)
+      open_loop_trim_flights: 3            # sec. 5.2: short open-loop flights first, each corrects tau_o_hat
+      open_loop_flight_s: 0.4              # simulated time of one (0.15 s open loop, then it falls; < 0.4 s)
       trim_flights_max: 4                  # figure 16 used 9 flights (> 30 s); the sim settles sooner
       trim_flights_min: 2
       trim_flight_s: 3.0

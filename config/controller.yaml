@@ -88,6 +88,8 @@ controller:
       perch_xi_per_s: 0.0  # lateral damping in the eq. 63 shift (0 = the paper's form) [1/s]
       perch_end_mode: "idle"  # mode after the perching reference ends: 'idle' (stop flapping: on the wall or failed) or 'hover'
       keep_estimates_after_abort: true  # carry the estimates of an aborted flight into the next (sec. 5.6: estimates kept across attempts)
+      open_loop_duration_s: 0.15  # open-loop trimming flight (sec. 5.2: 'short, unstable open-loop flights < 0.4 s') [s]
+      open_loop_thrust_factor: 1.05  # its thrust as a multiple of m g (climbs slowly; lift lag ~ a few wingbeats)
     node:
       controller_type: single_loop     # single_loop (section 3) | cascaded (figure 4 baseline)
       trim_file: ""                    # set per campaign by ./bee (runs/<campaign>/trim_estimates.yaml)

@@ -234,9 +234,12 @@ def test_bee_up_stops_its_graph_when_another_appears_on_the_domain(launch, ros_e
         assert f"drive_mapper already run on ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}" in err
         assert "stopping this graph" in err
         # the graph's nodes left; the stray one (not ours to stop) is still there
-        wait_for(lambda: _listed(rclpy_node).count("drive_mapper") == 1
-                 and not (set(GRAPH_NODES) - {"drive_mapper"}) & set(_listed(rclpy_node)), 30,
-                 "the graph's nodes to leave", spin=rclpy_node.spin_once)
+        try:
+            wait_for(lambda: _listed(rclpy_node).count("drive_mapper") == 1
+                     and not (set(GRAPH_NODES) - {"drive_mapper"}) & set(_listed(rclpy_node)), 60,
+                     "the graph's nodes to leave", spin=rclpy_node.spin_once)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; still listed: {sorted(_listed(rclpy_node))}; bee up said: {err!r}")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

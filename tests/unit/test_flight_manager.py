@@ -374,3 +374,27 @@ def test_config_files_match_the_parameter_dataclasses():
         assert from_mapping(cls, ctrl[group], f"{group}.", require_all=True) == cls(), group
     mapper = yaml.safe_load((root / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]
     assert from_mapping(MapperParams, mapper["mapper"], "mapper.", require_all=True) == MapperParams()
+
+
+def test_open_loop_mode_cancels_the_offset_estimate_without_feedback_then_idles():
+    """Sec. 5.2 open-loop trimming: thrust factor * m g and tau_c = tau_o_hat whatever the state
+    (no feedback), for open_loop_duration_s; then idle with an open_loop_done event."""
+    tp = TrackingParams()
+    params = FlightManagerParams(open_loop_duration_s=0.05, open_loop_thrust_factor=1.1)
+    est = FakeEstimator()
+    fm = FlightManager(params, lambda init: AdaptiveTrackingController(tp, init), est, EST)
+    fm.set_mode("open_loop", 0.0)
+    first = _run(fm, 0.0, 0.02)
+    est.set(position=(0.03, 0.0, 0.0), tilt_rad=0.3)          # far off and tilted: no reaction
+    later = _run(fm, 0.02, 0.0499)
+    for s in first + later:
+        assert s.mode == "open_loop"
+        assert s.output.thrust_n == pytest.approx(1.1 * tp.mass_kg * tp.gravity_mps2)
+        assert s.output.torque_nm == EST.tau_o_nm
+    end = _run(fm, 0.05, 0.06)
+    assert end[0].mode == "idle" and end[0].output.thrust_n == 0.0
+    assert ("open_loop_done", "0.050 s") in _events(end)
+    assert fm.trim_estimates == EST                           # nothing was adapted
+    fm.set_mode("hover", 0.06, (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="only from idle"):
+        fm.set_mode("open_loop", 0.07)

@@ -49,10 +49,11 @@ from bee_msgs.msg import ControllerState, Feedforward, FlightEvent, MocapSync, W
 from bee_msgs.srv import SetMode
 
 MODE_CODES = {"idle": ControllerState.MODE_IDLE, "hover": ControllerState.MODE_HOVER,
-              "trajectory": ControllerState.MODE_TRAJECTORY, "abort": ControllerState.MODE_ABORT}
+              "trajectory": ControllerState.MODE_TRAJECTORY, "abort": ControllerState.MODE_ABORT,
+              "open_loop": ControllerState.MODE_OPEN_LOOP}
 EVENT_CODES = {"armed": FlightEvent.ARMED, "hover_ready": FlightEvent.HOVER_READY,
                "perch_start": FlightEvent.PERCH_START, "aborted": FlightEvent.ABORTED,
-               "trajectory_done": FlightEvent.TRAJECTORY_DONE}
+               "trajectory_done": FlightEvent.TRAJECTORY_DONE, "open_loop_done": FlightEvent.OPEN_LOOP_DONE}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +99,7 @@ class ControllerNode(Node):
                                               self.p.initial_eps[1], tuple(self.p.initial_tau_o_nm))
         self.controller_type = self.p.controller_type
         self.next_controller_type = self.p.controller_type
+        self._trim_override: tuple | None = None   # SetMode.trim_tau_o_nm for the next flight
         self.loop = WindowLoop(lambda: self._new_manager(self.controller_type),
                                self.track_p.mass_kg, self.track_p.gravity_mps2)
         self.flight_id = None
@@ -131,12 +133,16 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ configuration
     def _trim(self) -> AdaptiveEstimates:
+        est = self.default_trim
         if self.p.trim_file and Path(self.p.trim_file).exists():
             try:
-                return load_trim(self.p.trim_file)
+                est = load_trim(self.p.trim_file)
             except TrimStoreError as exc:
                 self.get_logger().error(f"trim file refused, using the configured trim: {exc}")
-        return self.default_trim
+        if self._trim_override is not None:   # SetMode.trim_tau_o_nm: for the next flight, then saved
+            est = dataclasses.replace(est, tau_o_nm=self._trim_override)
+            self._trim_override = None
+        return est
 
     def _new_manager(self, controller_type: str) -> FlightManager:
         if controller_type == "cascaded":
@@ -172,8 +178,8 @@ class ControllerNode(Node):
                 else:
                     origin = self.p.perch_origin_m if mode == "perch" else sp
                     reference = SampledTrajectory.from_npz(req.reference_path, origin_m=origin)
-            elif mode not in ("idle", "hover"):
-                raise ValueError(f"unknown mode {mode!r} (idle, hover, trajectory, perch)")
+            elif mode not in ("idle", "hover", "open_loop"):
+                raise ValueError(f"unknown mode {mode!r} (idle, hover, trajectory, perch, open_loop)")
         except (ValueError, OSError, KeyError) as exc:
             resp.accepted, resp.reason = False, f"reference refused: {exc}"
             return resp
@@ -185,6 +191,12 @@ class ControllerNode(Node):
                 return resp
             f = self.feedforward
             ff = FeedforwardTable(f.t0_s, f.dt_s, list(f.thrust_mps2), list(f.tau_bar_radps2))
+        if len(req.trim_tau_o_nm) not in (0, 3) or not all(math.isfinite(v) for v in req.trim_tau_o_nm):
+            resp.accepted = False
+            resp.reason = f"trim_tau_o_nm must be empty or 3 finite values [N m], got {list(req.trim_tau_o_nm)}"
+            return resp
+        if len(req.trim_tau_o_nm) == 3:
+            self._trim_override = tuple(float(v) for v in req.trim_tau_o_nm)
         self.next_controller_type = ctype
         mreq = ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
                            max(0.0, float(req.start_delay_s)))

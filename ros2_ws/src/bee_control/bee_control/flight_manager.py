@@ -2,7 +2,9 @@
 
 Modes: ``idle`` (zero command), ``hover`` (setpoint), ``trajectory`` (a reference from its
 start), ``perch`` (hover at the setpoint until the hover gate of sections 4.4/5.6 holds,
-then fly the sampled perching reference from t0' of eq. 63 with the ILC feedforward) and
+then fly the sampled perching reference from t0' of eq. 63 with the ILC feedforward),
+``open_loop`` (sec. 5.2 open-loop trimming: constant thrust and the torque that cancels the current
+offset estimate tau_o_hat, no feedback, for ``open_loop_duration_s``; then idle) and
 ``abort`` (zero thrust and torque, latched until ``idle``).
 
 Abort reasons: mocap stale beyond ``abort_stale_s``, estimate invalid, non-finite
@@ -21,8 +23,8 @@ from bee_control.reference import (FeedforwardTable, Reference, ReferenceSample,
                                    SampledTrajectory, Setpoint, perch_start_time)
 from bee_control.schema import param
 
-MODES = ("idle", "hover", "trajectory", "perch", "abort")
-EVENT_KINDS = ("armed", "hover_ready", "perch_start", "aborted", "trajectory_done")
+MODES = ("idle", "hover", "trajectory", "perch", "open_loop", "abort")
+EVENT_KINDS = ("armed", "hover_ready", "perch_start", "aborted", "trajectory_done", "open_loop_done")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +49,9 @@ class FlightManagerParams:
                                   "lateral damping in the eq. 63 shift (0 = the paper's form)")
     perch_end_mode: str = param("idle", doc="mode after the perching reference ends: "
                                 "'idle' (stop flapping: on the wall or failed) or 'hover'")
+    open_loop_duration_s: float = param(0.15, 0.01, 0.4, "s",
+                                        "open-loop trimming flight: this long, then idle (sec. 5.2: < 0.4 s)")
+    open_loop_thrust_factor: float = param(1.05, 0.0, 2.0, "", "open-loop thrust as a multiple of m g")
     keep_estimates_after_abort: bool = param(
         True, doc="carry the estimates of an aborted flight into the next (sec. 5.6: "
         "estimates kept across attempts)")
@@ -149,6 +154,8 @@ class FlightManager:
             raise ValueError(f"setpoint_m is required for mode '{mode}'")
         if mode in ("trajectory", "perch") and reference is None:
             raise ValueError(f"reference is required for mode '{mode}'")
+        if mode == "open_loop" and self._mode not in ("idle", "open_loop"):
+            raise ValueError("mode: 'open_loop' only from idle (it is a flight of its own)")
         if mode == "perch" and not isinstance(reference, SampledTrajectory):
             raise ValueError("reference for 'perch' must be a SampledTrajectory (eq. 63)")
         if reference is not None and not hasattr(reference, "sample"):
@@ -168,7 +175,7 @@ class FlightManager:
         self._perch_running = False
         self._gate_since = None
         self._enter(mode, {"hover": "holding setpoint", "trajectory": "following trajectory",
-                           "perch": "waiting for hover gate"}[mode])
+                           "perch": "waiting for hover gate", "open_loop": "open-loop trimming"}[mode])
 
     # ------------------------------------------------------------------------------------
     def step(self, t_s: float) -> Step:
@@ -182,6 +189,8 @@ class FlightManager:
         reason = self._safety(est)
         if reason:
             return self._abort_step(reason, est, events)
+        if self._mode == "open_loop":
+            return self._open_loop_step(t_s, est, events)
         ref, ff, traj_t = self._reference_now(t_s, events)
         if ref is None:  # the mode changed inside (trajectory end, eq. 63 failure)
             if self._mode == "abort":
@@ -238,6 +247,20 @@ class FlightManager:
             return None, None, 0.0
         ff = self._feedforward.sample(tau) if self._feedforward is not None else None
         return self._reference.sample(tau), ff, tau
+
+    def _open_loop_step(self, t_s: float, est: Estimate, events: list) -> Step:
+        """Sec. 5.2: thrust factor * m g along body k and tau_c = tau_o_hat (eq. 30 with no feedback:
+        the torque that cancels the estimated offset), so that the robot's rotation measures the
+        residual offset tau_o - tau_o_hat (eq. 2: J w_dot = tau_c - tau_o - w x J w)."""
+        trim = self._trim
+        if t_s - self._t_traj0 >= self.params.open_loop_duration_s:
+            events.append(("open_loop_done", f"{self.params.open_loop_duration_s:.3f} s"))
+            self._enter("idle", "open-loop flight done")
+            return Step(zero_output(trim, ""), "idle", self._reason, est, None, 0.0, tuple(events))
+        cp = self._controller.params
+        t_c = self.params.open_loop_thrust_factor * cp.gravity_mps2
+        out = ControlOutput(cp.mass_kg * t_c, tuple(trim.tau_o_nm), t_c, 0.0, (0.0, 0.0, 0.0), 0.0, trim)
+        return Step(out, "open_loop", self._reason, est, None, t_s - self._t_traj0, tuple(events))
 
     def _check_gate(self, t_s: float, est: Estimate, out: ControlOutput, events: list) -> None:
         """Sections 4.4/5.6: start perching when near the setpoint with a small S_tau_hat."""

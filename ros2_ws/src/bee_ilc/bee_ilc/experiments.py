@@ -31,6 +31,7 @@ import yaml
 from bee_control.launch_graph import GraphError, parse_sets
 from bee_control.schema import from_mapping, param, to_mapping
 from bee_ilc import flight_data, report
+from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque_from_record
 from bee_ilc.ilc_state import atomic_write_bytes, sha256_file
 from bee_ilc.session import FlightGraphError, Session, SessionParams
 from bee_ilc.trajectory import load_reference
@@ -40,6 +41,9 @@ class CampaignParams:
     hover_setpoint_m: tuple = param((0.0, 0.0, 0.08), -1.0, 1.0, "m", "hover setpoint (sec. 5.6: X = 0)")
     wall_x_m: float = param(0.104, -1.0, 1.0, "m", "wall plane (sec. 5.6: 10.4 cm); must match robot.yaml wall.x_m")
     start_scatter_m: float = param(0.003, 0.0, 0.05, "m", "seeded scatter of the start position (X, Y)")
+    open_loop_trim_flights: int = param(3, 0, 20, "", "open-loop trimming flights before the closed-loop ones "
+                                        "(sec. 5.2; each corrects tau_o_hat by the residual torque it measures)")
+    open_loop_flight_s: float = param(0.4, 0.1, 2.0, "s", "simulated time of one open-loop flight (it falls)")
     trim_flights_max: int = param(4, 0, 50, "", "closed-loop trimming flights at most (figure 16: 9)")
     trim_flights_min: int = param(2, 0, 50, "", "trimming flights at least")
     trim_flight_s: float = param(3.0, 0.5, 60.0, "s", "duration of one trimming flight")
@@ -143,6 +147,9 @@ class PerchCampaign(Experiment):
         self.trim_done = False
         self.repaired = False
         self.trim_flown = 0          # trimming flights flown (all phases)
+        self.open_loop_flown = 0     # open-loop trimming flights flown (all phases)
+        self.open_loop_left = self.p.open_loop_trim_flights   # ... still to fly in this trimming phase
+        self.trim_tau_next: list = []  # tau_o_hat from the last open-loop flight, for the next flight
         self.trim_phase_start = 0    # first flight number of the current trimming phase
         self.trim_wall_s = math.nan
         self.reference_path = params.reference_path
@@ -161,6 +168,8 @@ class PerchCampaign(Experiment):
              "attempt_in_iteration": self.attempt_in_iteration,
              "perches_this_iteration": self.perches_this_iteration, "trim_done": self.trim_done,
              "repaired": self.repaired, "trim_flown": self.trim_flown, "trim_phase_start": self.trim_phase_start,
+             "open_loop_flown": self.open_loop_flown, "open_loop_left": self.open_loop_left,
+             "trim_tau_next_nm": self.trim_tau_next,
              "seed": self.seed, "robot": self.robot, "reference_sha256": self.reference_sha,
              "attempts": [a.to_json_dict(self.p.wall_x_m) for a in self.attempts],
              "trim_records": [t.record_path for t in self.trim]}
@@ -181,6 +190,9 @@ class PerchCampaign(Experiment):
         self.repaired = bool(d.get("repaired", False))
         self.trim_flown = int(d.get("trim_flown", len(d.get("trim_records", []))))
         self.trim_phase_start = int(d.get("trim_phase_start", 0))
+        self.open_loop_flown = int(d.get("open_loop_flown", 0))
+        self.open_loop_left = int(d.get("open_loop_left", 0))
+        self.trim_tau_next = list(d.get("trim_tau_next_nm", []))
         self.seed = int(d["seed"])
         self.robot = d["robot"]
         self.attempts = [report.AttemptResult.from_json_dict(a) for a in d["attempts"]]
@@ -233,12 +245,14 @@ class PerchCampaign(Experiment):
         self.repaired = True
         self.trim_done = False
         self.trim_phase_start = self.trim_flown
+        self.open_loop_left = self.p.open_loop_trim_flights
         self._save_progress()
         self._trim_phase(s)
 
     def _trim_phase(self, s: Session) -> None:
         p = self.p
         t0 = time.monotonic()
+        self._open_loop_trim(s)
         self.say(f"trimming: up to {p.trim_flights_max} closed-loop hover flights of {p.trim_flight_s:.1f} s")
         # flight numbers go on across trimming phases (a repair re-trims): record names stay unique
         outcomes = []
@@ -246,7 +260,8 @@ class PerchCampaign(Experiment):
             self.trim_flown = i + 1
             o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
                          start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + i,
-                         scatter_m=p.start_scatter_m, linger_s=0.0)
+                         scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.trim_tau_next)
+            self.trim_tau_next = []
             self._add_trim(o.record_path, i)
             outcomes.append(o.outcome)
             t = self.trim[-1] if self.trim else None
@@ -265,12 +280,47 @@ class PerchCampaign(Experiment):
                                 f"({', '.join(sorted(set(outcomes)))}); the robot is not flyable with these "
                                 f"estimates")
             self.trim_phase_start = self.trim_flown      # --resume trims again
+            self.open_loop_left = p.open_loop_trim_flights
             self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
             self._save_progress()
             return
         self.trim_done = True
         self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
         self._save_progress()
+
+    def _open_loop_trim(self, s: Session) -> None:
+        """Sec. 5.2: short open-loop flights (no feedback, tau_c = tau_o_hat), each measuring the
+        residual torque offset and correcting tau_o_hat for the next (bee_ilc.open_loop_trim)."""
+        p = self.p
+        if self.open_loop_left <= 0:
+            return
+        self.say(f"open-loop trimming: {self.open_loop_left} flights of {self.ol_params.max_fit_s:.2f} s "
+                 f"fitted (sec. 5.2)")
+        while self.open_loop_left > 0:
+            k = self.open_loop_flown
+            self.open_loop_flown += 1
+            self.open_loop_left -= 1
+            o = s.flight(f"trim/open_loop{k:02d}", "open_loop", setpoint=p.hover_setpoint_m,
+                         start_m=p.hover_setpoint_m, duration_s=p.open_loop_flight_s,
+                         seed=self.seed * 1000 + 500 + k, scatter_m=0.0, linger_s=0.0,
+                         trim_tau_o_nm=self.trim_tau_next)
+            try:
+                r = residual_torque_from_record(flight_data.read_flight(o.record_path), self.ol_params)
+            except (OpenLoopTrimError, ValueError, OSError) as exc:
+                self.say(f"  open-loop flight {k}: not usable ({exc}); estimate kept")
+                self._save_progress()
+                continue
+            self.trim_tau_next = list(r.tau_o_hat_new_nm)
+            self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_nm[0] * 1e6:+.3f}, "
+                     f"{r.residual_nm[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
+                     f"({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}) uNm")
+            self._save_progress()
+
+    @property
+    def ol_params(self) -> OpenLoopTrimParams:
+        doc = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())
+        inertia = doc["controller"]["ros__parameters"]["tracking"]["inertia_kgm2"]
+        return OpenLoopTrimParams(inertia_kgm2=(float(inertia[0]), float(inertia[1])))
 
     def _attempt(self, s: Session) -> None:
         p = self.p
@@ -283,7 +333,9 @@ class PerchCampaign(Experiment):
             s.wait_feedforward(it)
         o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                      duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
-                     linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it)
+                     linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
+                     trim_tau_o_nm=self.trim_tau_next)
+        self.trim_tau_next = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
             rec = flight_data.read_flight(o.record_path)

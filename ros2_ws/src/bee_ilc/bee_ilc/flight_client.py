@@ -19,7 +19,8 @@ KIND_NAMES = {FlightEvent.ARMED: "armed", FlightEvent.HOVER_READY: "hover_ready"
               FlightEvent.PERCHED: "perched", FlightEvent.CRASHED: "crashed",
               FlightEvent.ABORTED: "aborted", FlightEvent.ENDED: "ended",
               FlightEvent.BOUNCED: "bounced", FlightEvent.LANDED: "landed",
-              FlightEvent.DETACHED: "detached", FlightEvent.TRAJECTORY_DONE: "trajectory_done"}
+              FlightEvent.DETACHED: "detached", FlightEvent.TRAJECTORY_DONE: "trajectory_done",
+              FlightEvent.OPEN_LOOP_DONE: "open_loop_done"}
 
 LOCKSTEP_LINKS = (("/bee/sim/tick", "sub"), ("/bee/sim/mocap_sync", "sub"),
                   ("/bee/control/wrench", "sub"), ("/bee/drive", "sub"))
@@ -155,9 +156,10 @@ class FlightClient:
     # -------------------------------------------------------------- flight steps
     def set_mode(self, mode: str, setpoint=(0.0, 0.0, 0.08), reference_path: str = "",
                  ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
-                 alive=None, timeout_s: float = 30.0) -> None:
+                 alive=None, timeout_s: float = 30.0, trim_tau_o_nm=()) -> None:
         req = SetMode.Request(mode=mode, reference_path=reference_path, ff_iteration=ff_iteration,
-                              controller_type=controller_type, start_delay_s=start_delay_s)
+                              controller_type=controller_type, start_delay_s=start_delay_s,
+                              trim_tau_o_nm=[float(v) for v in trim_tau_o_nm])
         req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = (float(c) for c in setpoint)
         # The latched feedforward of a new iteration may still be on its way to the controller, or
         # (lockstep) the controller's own endpoints are still matching the graph's.

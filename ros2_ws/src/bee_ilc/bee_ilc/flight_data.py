@@ -70,7 +70,7 @@ class FlightRecord:
 
 _KIND_NAMES = {1: "armed", 2: "hover_ready", 3: "perch_start", 4: "contact", 5: "perched",
                6: "crashed", 7: "aborted", 8: "ended", 9: "bounced", 10: "landed", 11: "detached",
-               12: "trajectory_done"}
+               12: "trajectory_done", 13: "open_loop_done"}
 
 
 def _stamp(h) -> float:

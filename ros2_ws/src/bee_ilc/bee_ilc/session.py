@@ -112,10 +112,11 @@ class Session:
     def flight(self, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float,
                seed: int, scatter_m: float = 0.0, linger_s: float = 0.3, reference_path: str = "",
                ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
-               record: bool = True) -> FlightOutcome:
+               record: bool = True, trim_tau_o_nm=()) -> FlightOutcome:
+        """One flight; ``trim_tau_o_nm`` (3 values) sets the controller's torque offset estimates first."""
         c = self.client
         c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
-                   alive=self.alive)
+                   alive=self.alive, trim_tau_o_nm=trim_tau_o_nm)
         if record and self.has_recorder:
             c.start_recording(flight_id, alive=self.alive)
         t0 = time.monotonic()

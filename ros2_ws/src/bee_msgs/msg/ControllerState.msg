@@ -6,6 +6,7 @@ uint8 MODE_TRAJECTORY = 2
 uint8 MODE_PERCH_WAIT = 3      # hovering, waiting for the hover gate (sections 4.4, 5.6)
 uint8 MODE_PERCH = 4           # flying the perching reference with the ILC feedforward
 uint8 MODE_ABORT = 5
+uint8 MODE_OPEN_LOOP = 6       # open-loop trimming flight (sec. 5.2): no feedback, tau_c = tau_o_hat
 
 std_msgs/Header header         # stamp = controller step time
 uint8 mode

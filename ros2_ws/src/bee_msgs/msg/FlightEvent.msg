@@ -12,6 +12,7 @@ uint8 BOUNCED = 9
 uint8 LANDED = 10
 uint8 DETACHED = 11
 uint8 TRAJECTORY_DONE = 12
+uint8 OPEN_LOOP_DONE = 13       # an open-loop trimming flight (sec. 5.2) reached its duration
 
 std_msgs/Header header         # stamp = time of the event
 uint8 kind

@@ -1,0 +1,104 @@
+"""bee_ilc.open_loop_trim: the residual torque offset of a short open-loop flight (sec. 5.2)."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy.spatial.transform import Rotation
+
+from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
+from bee_control.estimator import EstimatorParams, StateEstimator
+from bee_control.flight_manager import FlightManager, FlightManagerParams
+from bee_control.mapper import DriveMapper, MapperParams
+from bee_control.schema import from_mapping
+from bee_control.window_loop import ModeRequest, WindowLoop
+from bee_ilc.open_loop_trim import MODE_OPEN_LOOP, OpenLoopTrimError, OpenLoopTrimParams, residual_torque
+from bee_sim.closed_loop import run_flight, spin_up_hover
+from bee_sim.contact import FloorParams, WallParams
+from bee_sim.mocap_emulator import MocapEmulator, MocapParams
+from bee_sim.plant import Plant, RobotParams
+
+CFG = Path(__file__).resolve().parents[2] / "config"
+FLOWN = (1e-7, -2e-7, 3e-8)
+
+
+def _synthetic(alpha, omega0=(1.0, -0.5), t_end=0.15, noise_rad=0.0, seed=0):
+    t = np.arange(0.0, 0.3, 0.002)
+    ax, ay = alpha
+    phi = np.stack([omega0[0] * t + 0.5 * ax * t ** 2, omega0[1] * t + 0.5 * ay * t ** 2, 0.0 * t], axis=1)
+    phi += np.random.default_rng(seed).normal(0.0, noise_rad, phi.shape)
+    r0 = Rotation.from_euler("z", 0.7)                       # any heading: the fit is in the body frame
+    quat = (r0 * Rotation.from_rotvec(phi)).as_quat()
+    st = np.arange(0.0, 0.3, 0.002)
+    mode = np.where(st <= t_end, MODE_OPEN_LOOP, 0)
+    return t, quat, st, mode, np.tile(FLOWN, (st.size, 1))
+
+
+def test_residual_is_minus_inertia_times_angular_acceleration():
+    r = residual_torque(*_synthetic((-100.0, 60.0), noise_rad=1e-4))
+    assert r.alpha_radps2 == pytest.approx((-100.0, 60.0), rel=0.05)
+    assert r.residual_nm == pytest.approx((2.0e-7, -1.2e-7), rel=0.05)      # tau_o - tau_o_hat = -J w_dot
+    assert r.tau_o_hat_new_nm[:2] == pytest.approx((FLOWN[0] + 2.0e-7, FLOWN[1] - 1.2e-7), rel=0.05)
+    assert r.tau_o_hat_new_nm[2] == FLOWN[2] and r.tau_o_hat_flown_nm == FLOWN
+    # the fit stops at max_tilt_rad (0.2 rad: |phi| = 0.5 * 117 t^2 -> t ~ 0.055 s, 28 samples)
+    assert 20 <= r.samples <= 35 and r.window_s[1] < 0.07
+
+
+def test_unusable_flights_are_refused_by_name():
+    t, q, st, mode, tau = _synthetic((-100.0, 60.0))
+    with pytest.raises(OpenLoopTrimError, match="no open-loop segment"):
+        residual_torque(t, q, st, np.zeros_like(mode), tau)
+    with pytest.raises(OpenLoopTrimError, match="rotated 11 deg within"):
+        residual_torque(*_synthetic((-5000.0, 0.0)))
+    with pytest.raises(OpenLoopTrimError, match="mocap samples"):
+        residual_torque(t[:3], q[:3], st, mode, tau)
+
+
+def _group(name, node, group):
+    return yaml.safe_load((CFG / name).read_text())[node]["ros__parameters"][group]
+
+
+def test_three_open_loop_flights_find_a_repaired_robots_offsets():
+    """Through the true plant (actuators, drag, mocap noise), from the configured initial trim: a
+    repair that moved the offsets by ~1 uNm (closed-loop trimming alone tips over, sec. 6.1) is found
+    to within 0.2 uNm (what closed-loop trimming needs, sec. 6.1: 0.2-0.3 uNm) after three flights,
+    each starting from the previous estimate (over 5 repairs x 2 noise seeds: 0.014-0.17 uNm)."""
+    robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))
+    wall = from_mapping(WallParams, _group("robot.yaml", "plant_simulator", "wall"))
+    floor = from_mapping(FloorParams, _group("robot.yaml", "plant_simulator", "floor"))
+    mocap = from_mapping(MocapParams, _group("mocap.yaml", "mocap_emulator", "mocap"))
+    ctrl = yaml.safe_load((CFG / "controller.yaml").read_text())["controller"]["ros__parameters"]
+    track = from_mapping(TrackingParams, ctrl["tracking"])
+    modes = from_mapping(FlightManagerParams, ctrl["modes"])
+    est_p = from_mapping(EstimatorParams, ctrl["estimator"])
+    mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
+    nd = ctrl["node"]
+    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+    setpoint = (0.0, 0.0, 0.08)
+    params = OpenLoopTrimParams(inertia_kgm2=tuple(track.inertia_kgm2[:2]))
+    errors = []
+    for flight in range(3):
+        plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(10 + flight))
+        plant.apply_repair(np.random.default_rng(3))
+        true = plant.true_offsets(track.mass_kg).torque_offset_nm
+        plant.reset(setpoint)
+        spin_up_hover(plant, 0.0, 1e-4)
+        emu = MocapEmulator(mocap, np.random.default_rng(0))
+        emu.reseed(20 + flight)
+        loop = WindowLoop(lambda t=trim: FlightManager(modes, lambda i: AdaptiveTrackingController(track, i),
+                                                        StateEstimator(est_p), t), track.mass_kg, track.gravity_mps2)
+        loop.request(ModeRequest("open_loop", setpoint))
+        tr = run_flight(plant, emu, loop, DriveMapper(mapper), duration_s=0.2, window_steps=20, wall_x_m=wall.x_m)
+        mt = np.array([m.capture_time_s for m in tr.mocap])
+        mq = np.array([m.quat_xyzw for m in tr.mocap])
+        st = np.asarray(tr.t_s) + 19e-4
+        mode = np.array([MODE_OPEN_LOOP if m == "open_loop" else 0 for m in tr.mode])
+        r = residual_torque(mt, mq, st, mode, np.asarray(tr.tau_o_nm), params)
+        errors.append(np.abs(np.subtract(r.tau_o_hat_flown_nm[:2], true[:2])).max())
+        trim = dataclasses.replace(trim, tau_o_nm=r.tau_o_hat_new_nm)
+    errors.append(np.abs(np.subtract(trim.tau_o_nm[:2], true[:2])).max())
+    assert errors[0] > 0.7e-6, errors                  # the repair moved the offsets far
+    assert errors[-1] < 0.2e-6, errors
