@@ -73,7 +73,7 @@ def campaign(tmp_path_factory):
     ref = _reference()
     attempts = _attempts(ref)
     out = tmp_path_factory.mktemp("campaign")
-    paths = report.write_campaign_report(out, SUMMARY, attempts, ref, _trims(), WALL_X_M, HOVER)
+    paths = report.write_campaign_report(out, SUMMARY, attempts, ref, _trims(), WALL_X_M, HOVER, open_loop=OPEN_LOOP)
     return out, paths, attempts, ref
 
 
@@ -408,3 +408,20 @@ def test_trajectory_and_trim_flight_from_record():
     want = np.sqrt(np.mean((rec.mocap_pos[sel] - [0.0, 0.0, 0.1]) ** 2, axis=0))
     np.testing.assert_allclose(trim.rms_error_m, want)
     np.testing.assert_allclose(trim.tau_o_x_nm, rec.state_est["tau_o_x"])
+
+
+OPEN_LOOP = [{"index": 0, "record_path": "r0", "usable": True, "reason": "", "samples": 30,
+           "residual_nm": [-1.1e-7, -1.4e-7], "tau_o_hat_flown_nm": [-1e-7, -1.7e-7, -1.1e-7],
+           "tau_o_hat_new_nm": [-2.1e-7, -3.1e-7, -1.1e-7]},
+          {"index": 1, "record_path": "r1", "usable": False, "reason": "no open-loop segment"}]
+
+
+def test_open_loop_trimming_flights_reach_summary_and_story(tmp_path):
+    ol = OPEN_LOOP
+    report.write_campaign_report(tmp_path, SUMMARY, _attempts(_reference())[:2], _reference(), (), WALL_X_M,
+                                 HOVER, figures=False, open_loop=ol)
+    d = _strict_json(tmp_path / "summary.json")
+    assert d["open_loop_trim"] == ol
+    md = (tmp_path / "report.md").read_text()
+    assert "Open-loop trimming (sec. 5.2): 2 flights, 1 usable: residual roll / pitch torque -0.110 / -0.140 uNm, " \
+           "estimate then -0.210 / -0.310 uNm." in md

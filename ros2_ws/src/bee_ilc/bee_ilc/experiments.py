@@ -150,6 +150,7 @@ class PerchCampaign(Experiment):
         self.open_loop_flown = 0     # open-loop trimming flights flown (all phases)
         self.open_loop_left = self.p.open_loop_trim_flights   # ... still to fly in this trimming phase
         self.trim_tau_next: list = []  # tau_o_hat from the last open-loop flight, for the next flight
+        self.open_loop_results: list[dict] = []   # per open-loop flight, for summary.json
         self.trim_phase_start = 0    # first flight number of the current trimming phase
         self.trim_wall_s = math.nan
         self.reference_path = params.reference_path
@@ -169,7 +170,7 @@ class PerchCampaign(Experiment):
              "perches_this_iteration": self.perches_this_iteration, "trim_done": self.trim_done,
              "repaired": self.repaired, "trim_flown": self.trim_flown, "trim_phase_start": self.trim_phase_start,
              "open_loop_flown": self.open_loop_flown, "open_loop_left": self.open_loop_left,
-             "trim_tau_next_nm": self.trim_tau_next,
+             "trim_tau_next_nm": self.trim_tau_next, "open_loop_results": self.open_loop_results,
              "seed": self.seed, "robot": self.robot, "reference_sha256": self.reference_sha,
              "attempts": [a.to_json_dict(self.p.wall_x_m) for a in self.attempts],
              "trim_records": [t.record_path for t in self.trim]}
@@ -193,6 +194,7 @@ class PerchCampaign(Experiment):
         self.open_loop_flown = int(d.get("open_loop_flown", 0))
         self.open_loop_left = int(d.get("open_loop_left", 0))
         self.trim_tau_next = list(d.get("trim_tau_next_nm", []))
+        self.open_loop_results = list(d.get("open_loop_results", []))
         self.seed = int(d["seed"])
         self.robot = d["robot"]
         self.attempts = [report.AttemptResult.from_json_dict(a) for a in d["attempts"]]
@@ -308,8 +310,14 @@ class PerchCampaign(Experiment):
                 r = residual_torque_from_record(flight_data.read_flight(o.record_path), self.ol_params)
             except (OpenLoopTrimError, ValueError, OSError) as exc:
                 self.say(f"  open-loop flight {k}: not usable ({exc}); estimate kept")
+                self.open_loop_results.append({"index": k, "record_path": o.record_path, "usable": False,
+                                               "reason": str(exc)})
                 self._save_progress()
                 continue
+            self.open_loop_results.append({
+                "index": k, "record_path": o.record_path, "usable": True, "reason": "",
+                "samples": r.samples, "residual_nm": list(r.residual_nm),
+                "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm)})
             self.trim_tau_next = list(r.tau_o_hat_new_nm)
             self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_nm[0] * 1e6:+.3f}, "
                      f"{r.residual_nm[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
@@ -390,7 +398,8 @@ class PerchCampaign(Experiment):
             reference_path=self.reference_path, reference_sha256=self.reference_sha,
             resumed_from=self.resumed_from, config=to_mapping(self.p))
         report.write_campaign_report(self.out, summary, self.attempts, self.reference, self.trim,
-                                     self.p.wall_x_m, self.p.hover_setpoint_m, figures=figures)
+                                     self.p.wall_x_m, self.p.hover_setpoint_m, figures=figures,
+                                     open_loop=self.open_loop_results)
 
     def interrupted(self) -> int:
         self._save_progress()

@@ -280,8 +280,10 @@ class CampaignSummary:
     def to_json_dict(self, attempts: Sequence[AttemptResult] = (), trim_flights: Sequence[TrimFlightResult] = (),
                      reference: "ReferenceTrajectory | None" = None, wall_x_m: float = NAN,
                      hover_setpoint_m: Sequence[float] = (NAN, NAN, NAN),
-                     reference_origin_m: Sequence[float] | None = None, files: Sequence[str] = ()) -> dict:
-        """The content of summary.json (docs/summary-json.md)."""
+                     reference_origin_m: Sequence[float] | None = None, files: Sequence[str] = (),
+                     open_loop: Sequence[Mapping[str, Any]] = ()) -> dict:
+        """The content of summary.json (docs/summary-json.md); ``open_loop``: the open-loop trimming
+        flights as dicts (index, record_path, usable, reason, samples, residual_nm, tau_o_hat_*_nm)."""
         origin = _origin(hover_setpoint_m, reference_origin_m)
         meta = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         meta["config"] = dict(self.config)
@@ -308,6 +310,7 @@ class CampaignSummary:
              "iterations": [_iteration_dict(it, group, wall_x_m) for it, group in _by_iteration(attempts)],
              "attempts": [a.to_json_dict(wall_x_m) for a in attempts],
              "trim": _trim_dict(trim_flights),
+             "open_loop_trim": [dict(o) for o in open_loop],
              "files": list(files)}
         return _jsonable(d)
 
@@ -560,8 +563,16 @@ def attempts_markdown(attempts: Sequence[AttemptResult], wall_x_m: float) -> str
 
 
 def _campaign_story(summary: CampaignSummary, attempts: Sequence[AttemptResult],
-                    trim_flights: Sequence[TrimFlightResult], wall_x_m: float) -> list[str]:
+                    trim_flights: Sequence[TrimFlightResult], wall_x_m: float,
+                    open_loop: Sequence[Mapping[str, Any]] = ()) -> list[str]:
     lines = []
+    used = [o for o in open_loop if o.get("usable")]
+    if open_loop:
+        lines.append(f"Open-loop trimming (sec. 5.2): {len(open_loop)} flights, {len(used)} usable"
+                     + (": residual roll / pitch torque " + "; ".join(
+                         f"{1e6 * o['residual_nm'][0]:+.3f} / {1e6 * o['residual_nm'][1]:+.3f}" for o in used)
+                        + f" uNm, estimate then {1e6 * used[-1]['tau_o_hat_new_nm'][0]:+.3f} / "
+                        f"{1e6 * used[-1]['tau_o_hat_new_nm'][1]:+.3f} uNm." if used else "."))
     groups = dict(_by_iteration(attempts))
     if 0 in groups:
         g = _iteration_dict(0, groups[0], wall_x_m)
@@ -600,7 +611,8 @@ def _campaign_story(summary: CampaignSummary, attempts: Sequence[AttemptResult],
 def write_campaign_report(out_dir: str | Path, summary: CampaignSummary, attempts: Sequence[AttemptResult],
                           reference: "ReferenceTrajectory", trim_flights: Sequence[TrimFlightResult],
                           wall_x_m: float, hover_setpoint: Sequence[float], *,
-                          reference_origin_m: Sequence[float] | None = None, figures: bool = True) -> list[Path]:
+                          reference_origin_m: Sequence[float] | None = None, figures: bool = True,
+                          open_loop: Sequence[Mapping[str, Any]] = ()) -> list[Path]:
     """Write the campaign's figures, report.md and (last) summary.json into ``out_dir``; returns the paths.
 
     ``reference`` is trajectory-relative; it is drawn at ``reference_origin_m`` (world, m; default: the hover
@@ -636,7 +648,7 @@ def write_campaign_report(out_dir: str | Path, summary: CampaignSummary, attempt
           f"{summary.max_iterations} iterations",
           f"- world X: hover setpoint {_cm(hover[0])}, reference {_cm(origin[0])} -> {_cm(ref_end_x)}, "
           f"wall {_cm(wall_x_m)}", "", "## Story", ""]
-    md += [f"- {line}" for line in _campaign_story(summary, attempts, trim_flights, wall_x_m)]
+    md += [f"- {line}" for line in _campaign_story(summary, attempts, trim_flights, wall_x_m, open_loop)]
     md += ["", "## Attempts", "", attempts_markdown(attempts, wall_x_m), "", "## Iterations", ""]
     rows = []
     for it, group in _by_iteration(attempts):
@@ -650,7 +662,7 @@ def write_campaign_report(out_dir: str | Path, summary: CampaignSummary, attempt
     md += [f"![{_FIGURE_TITLES.get(p.name, p.stem)}]({p.name})" + "\n" for p in written]
     written.append(_write_text(out / "report.md", "\n".join(md) + "\n"))
     d = summary.to_json_dict(attempts, trim_flights, reference, wall_x_m, hover, origin,
-                             files=[p.name for p in written] + ["summary.json"])
+                             files=[p.name for p in written] + ["summary.json"], open_loop=open_loop)
     written.append(_write_json(out / "summary.json", d))
     return written
 
