@@ -161,3 +161,21 @@ def test_repair_redraws_the_robot_reproducibly_and_drift_moves_it_between_flight
     assert _payloads(plain.record_path, "/bee/truth/odom") != _payloads(r1.record_path, "/bee/truth/odom")
     assert "robot" not in _armed_reason(plain.record_path)            # the first flight: as configured
     assert "robot drifted: gain errors (" in _armed_reason(drifted.record_path)
+
+
+def test_a_graph_joining_during_a_session_stops_the_next_flight(launch, rclpy_node, ros_env, tmp_path):
+    """check_domain_is_ours watches only at start-up: a graph discovered later is refused before the
+    next flight, by name, instead of answering our ticks."""
+    from bee_ilc.flight_client import FlightGraphError
+    with Session(ROOT, tmp_path / "s", SessionParams(), log=lambda *_: None) as s:
+        first = s.flight("join/first", "hover", setpoint=SETPOINT, start_m=SETPOINT, duration_s=0.2, seed=1)
+        assert first.outcome == "timeout"
+        launch("bee_control", "controller_node", "--ros-args", "--params-file", str(ROOT / "config" / "controller.yaml"),
+               "-p", "use_sim_time:=true", "-r", "__node:=controller")
+        wait_for(lambda: [n for n, _ in rclpy_node.get_node_names_and_namespaces()].count("controller") == 2,
+                 30, "the second controller listed", spin=rclpy_node.spin_once)
+        wait_for(lambda: "/controller" in s.client.duplicate_nodes(), 30, "the session to see it",
+                 spin=lambda: s.client.executor.spin_once(timeout_sec=0.05))
+        with pytest.raises(FlightGraphError, match=r"/controller appear more than once on ROS_DOMAIN_ID "
+                                                   + ros_env["ROS_DOMAIN_ID"]):
+            s.flight("join/second", "hover", setpoint=SETPOINT, start_m=SETPOINT, duration_s=0.2, seed=2)

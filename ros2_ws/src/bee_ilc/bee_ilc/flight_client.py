@@ -101,7 +101,7 @@ class FlightClient:
         Once every node of ours (``node_names``, without namespace) is listed, watches the node list
         for ``settle_s``; a name listed twice must disappear within ``timeout_s`` (a graph killed with
         SIGKILL stays listed until DDS expires its participants, ~20 s), else FlightGraphError naming
-        the nodes and the domain. A graph that joins later than that is not detected here."""
+        the nodes and the domain. A graph that joins later: :meth:`refuse_shared_domain` (every flight)."""
         listed = lambda: {n for n, _ in self.node.get_node_names_and_namespaces()}  # noqa: E731
         self.spin_until(lambda: set(node_names) <= listed(), connect_timeout_s,
                         f"nodes {sorted(set(node_names) - listed())} in the graph", alive)
@@ -112,11 +112,20 @@ class FlightClient:
         try:
             self.spin_until(lambda: not self.duplicate_nodes(), timeout_s, "unique node names", alive)
         except FlightGraphError:
-            dup = self.duplicate_nodes() or seen
-            domain = os.environ.get("ROS_DOMAIN_ID", "0")
-            raise FlightGraphError(f"node(s) {', '.join(dup)} appear more than once on ROS_DOMAIN_ID {domain}: "
-                                   f"another flight graph shares this domain; stop it or set another "
-                                   f"ROS_DOMAIN_ID") from None
+            raise self._shared_domain(self.duplicate_nodes() or seen) from None
+
+    def refuse_shared_domain(self) -> None:
+        """Between flights: FlightGraphError if a node name of the domain is now listed twice (a graph
+        that joined after :meth:`check_domain_is_ours`, or one discovered late)."""
+        dup = self.duplicate_nodes()
+        if dup:
+            raise self._shared_domain(dup)
+
+    @staticmethod
+    def _shared_domain(dup: Sequence[str]) -> FlightGraphError:
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        return FlightGraphError(f"node(s) {', '.join(dup)} appear more than once on ROS_DOMAIN_ID {domain}: "
+                                f"another flight graph shares this domain; stop it or set another ROS_DOMAIN_ID")
 
     def call_until(self, client, request, ok: Callable, retry: Callable, refused: str,
                    timeout_s: float = 30.0, poll_s: float = 0.05, alive=None):

@@ -115,6 +115,7 @@ class Session:
                record: bool = True, trim_tau_o_nm=()) -> FlightOutcome:
         """One flight; ``trim_tau_o_nm`` (3 values) sets the controller's torque offset estimates first."""
         c = self.client
+        c.refuse_shared_domain()
         c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
                    alive=self.alive, trim_tau_o_nm=trim_tau_o_nm)
         if record and self.has_recorder:
