@@ -418,10 +418,16 @@ OPEN_LOOP = [{"index": 0, "record_path": "r0", "usable": True, "reason": "", "sa
 
 def test_open_loop_trimming_flights_reach_summary_and_story(tmp_path):
     ol = OPEN_LOOP
-    report.write_campaign_report(tmp_path, SUMMARY, _attempts(_reference())[:2], _reference(), (), WALL_X_M,
+    attempts = _attempts(_reference())[:2]
+    attempts[0] = dataclasses_replace(attempts[0], delta_rms=(0.12, 1.0, 0.02, 1.1, 0.5, 200.0, 150.0))
+    report.write_campaign_report(tmp_path, SUMMARY, attempts, _reference(), (), WALL_X_M,
                                  HOVER, figures=False, open_loop=ol)
     d = _strict_json(tmp_path / "summary.json")
     assert d["open_loop_trim"] == ol
+    assert d["attempts"][0]["delta_rms"] == [0.12, 1.0, 0.02, 1.1, 0.5, 200.0, 150.0]
+    assert d["attempts"][1]["delta_rms"] == []
+    assert report.AttemptResult.from_json_dict(d["attempts"][0]).delta_rms[0] == 0.12
     md = (tmp_path / "report.md").read_text()
     assert "Open-loop trimming (sec. 5.2): 2 flights, 1 usable: residual roll / pitch torque -0.110 / -0.140 uNm, " \
            "estimate then -0.210 / -0.310 uNm." in md
+    assert f"RMS X_dot error vs the reference" in md and f"{attempts[0].iteration}.{attempts[0].attempt}: 12.0 cm/s" in md

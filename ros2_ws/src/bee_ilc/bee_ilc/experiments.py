@@ -357,13 +357,14 @@ class PerchCampaign(Experiment):
             self.say(f"  record {o.record_path} unreadable: {exc}")
         # A failed attempt feeds the ILC (a new iteration when accepted); a perched one keeps the
         # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
-        accepted, reason, delta = False, "", math.nan
+        accepted, reason, delta, delta_rms = False, "", math.nan, ()
         if o.perched:
             self.perches_this_iteration += 1
             reason = "perched: estimate kept"
         else:
             r = s.compute_feedforward(o.record_path)
             accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
+            delta_rms = tuple(r.delta_rms)
             if accepted:
                 self.iteration = int(r.iteration)
                 self.attempt_in_iteration = 0
@@ -377,7 +378,7 @@ class PerchCampaign(Experiment):
             closest_x_m=o.closest_x_m, contact_tilt_deg=math.degrees(o.contact_tilt_rad),
             contact_speed_mps=o.contact_speed_mps, delta_norm=delta, ilc_accepted=accepted,
             ilc_reason=reason or o.aborted_reason, start_x_m=start_x, duration_s=duration,
-            end_wall_clock_s=self.elapsed(), traj=traj)
+            end_wall_clock_s=self.elapsed(), delta_rms=delta_rms, traj=traj)
         self.attempts.append(res)
         self.say(report.attempt_line(res, p.wall_x_m))
         self._save_progress()

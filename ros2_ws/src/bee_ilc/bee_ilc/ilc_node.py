@@ -124,6 +124,7 @@ class IlcServerNode(Node):
         except ValueError as exc:
             return self._refuse(resp, f"ILC update failed: {exc}")
         resp.delta_norm = float(upd.delta_norm)
+        resp.delta_rms = [float(v) for v in upd.delta_rms] if math.isfinite(upd.delta_norm) else []
         resp.samples_used = int(upd.n_used)
         resp.truncated = bool(upd.truncated)
         try:

@@ -88,7 +88,7 @@ class AttemptResult:
     outcome: 'perched' | 'crashed' | 'landed' | 'bounced' | 'timeout' | 'aborted' | ... (success = 'perched').
     closest_x_m: largest world X reached (m); contact_tilt_deg: theta at first wall contact (deg);
     contact_speed_mps: speed normal to the wall at contact; delta_norm: the ILC's dimensionless |delta| of this
-    record; ilc_accepted / ilc_reason: whether the record updated U_d_hat and why (not); start_x_m: X at the
+    record (delta_rms: its RMS per component, SI); ilc_accepted / ilc_reason: whether the record updated U_d_hat and why (not); start_x_m: X at the
     perch start relative to the hover setpoint; duration_s: sim time from perch start to the end of the attempt;
     end_wall_clock_s: campaign wall-clock time at the attempt's end (caller's clock); traj: path for figures.
     """
@@ -107,6 +107,7 @@ class AttemptResult:
     start_x_m: float = NAN
     duration_s: float = NAN
     end_wall_clock_s: float = NAN
+    delta_rms: tuple = ()   # RMS per delta component (SI; ComputeFeedforward.delta_rms), () if not computed
     traj: AttemptTrajectory | None = None
 
     def __post_init__(self) -> None:
@@ -118,6 +119,9 @@ class AttemptResult:
             raise ValueError("outcome must be a non-empty string")
         for name in _ATTEMPT_FLOATS:
             object.__setattr__(self, name, float(getattr(self, name)))
+        object.__setattr__(self, "delta_rms", tuple(float(v) for v in self.delta_rms))
+        if self.delta_rms and len(self.delta_rms) != 7:
+            raise ValueError(f"delta_rms must have 7 components or none, got {len(self.delta_rms)}")
 
     @property
     def perched(self) -> bool:
@@ -596,6 +600,11 @@ def _campaign_story(summary: CampaignSummary, attempts: Sequence[AttemptResult],
         trend = "falls" if vals[-1] < vals[0] else "does not fall"
         lines.append(f"|delta| per iteration: {', '.join(f'{d:.3g}' for d in vals)}; it {trend} from "
                      f"{vals[0]:.3g} to {vals[-1]:.3g} (decreasing in {falls} of {len(vals) - 1} steps).")
+    vel = [(a.iteration, a.attempt, a.delta_rms[0]) for a in attempts if a.delta_rms]
+    if vel:
+        lines.append("RMS X_dot error vs the reference (the part of delta learning removes; its acceleration "
+                     "terms sit at the mocap noise floor): "
+                     + ", ".join(f"{it}.{att}: {100 * v:.1f} cm/s" for it, att, v in vel) + ".")
     if trim_flights:
         t = _trim_dict(trim_flights)
         lines.append(f"Trimming: {len(trim_flights)} flights ({t['total_duration_s']:.1f} s flown), RMS position "
