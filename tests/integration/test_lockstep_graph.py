@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -179,3 +180,37 @@ def test_a_graph_joining_during_a_session_stops_the_next_flight(launch, rclpy_no
         with pytest.raises(FlightGraphError, match=r"/controller appear more than once on ROS_DOMAIN_ID "
                                                    + ros_env["ROS_DOMAIN_ID"]):
             s.flight("join/second", "hover", setpoint=SETPOINT, start_m=SETPOINT, duration_s=0.2, seed=2)
+
+
+
+def test_the_simulator_holds_the_lockstep_for_a_lagging_recorder(ros_env, rclpy_node, tmp_path):
+    """The recorder reports the SimTick window it has written (/bee/recorder/progress); the simulator
+    runs at most sim.recorder_max_lag_windows (25) ahead of it, so a recorder slowed down on a loaded
+    machine cannot fall behind by the streams' KEEP_LAST depth (200) and lose messages. Here the test
+    plays the recorder: its progress for the flight holds the simulator after window 25."""
+    from bee_msgs.msg import FlightEvent, RecorderProgress, SimTick
+    from bee_msgs.srv import StartFlight
+    from bee_control.qos import EVENT_QOS, STREAM_QOS
+    windows = []
+    rclpy_node.create_subscription(SimTick, "/bee/sim/tick", lambda m: windows.append(m.window), STREAM_QOS)
+    pub = rclpy_node.create_publisher(RecorderProgress, "/bee/recorder/progress", EVENT_QOS)
+    spin = lambda: rclpy_node.spin_once(timeout_sec=0.01)  # noqa: E731
+    with Session(ROOT, tmp_path, SessionParams(), log=lambda *_: None,
+                 node_overrides={"plant_simulator": {"sim.recorder_wait_s": 60.0}}) as s:
+        wait_for(lambda: pub.get_subscription_count() >= 1, 30, "the simulator's progress subscription", spin=spin)
+        c = s.client
+        c.set_mode("hover", SETPOINT, alive=s.alive)
+        pub.publish(RecorderProgress(flight_id="bp/flight", window=0))
+        req = StartFlight.Request(flight_id="bp/flight", seed=1, duration_s=0.5, linger_s=0.0)
+        req.start_position_m.z = SETPOINT[2]
+        first = len(c.events)
+        assert c.start_flight(req, alive=s.alive).accepted
+        wait_for(lambda: windows and windows[-1] >= 25, 60, "the flight to reach window 25", spin=spin)
+        t_end = time.monotonic() + 1.0          # ~150 windows of wall time at the graph's speed
+        while time.monotonic() < t_end:         # bounded observation: nothing may happen in it
+            spin()
+        assert max(windows) == 25, windows[-5:]
+        pub.publish(RecorderProgress(flight_id="bp/flight", window=1000))
+        c.spin_until(lambda: any(e.kind == FlightEvent.ENDED for e in c.events[first:]), 60, "flight end", s.alive)
+        wait_for(lambda: windows[-1] == 124, 30, "the last window's tick", spin=spin)   # 0.5 s / 4 ms
+    assert windows == sorted(windows) and len(set(windows)) == len(windows)

@@ -38,6 +38,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Feedforward.msg"
   "msg/SimTick.msg"
   "msg/MocapSync.msg"
+  "msg/RecorderProgress.msg"
   "srv/ComputeFeedforward.srv"
   "srv/SetMode.srv"
   "srv/StartFlight.srv"

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import functools
 import json
 import math
 import signal
@@ -324,8 +325,9 @@ class PerchCampaign(Experiment):
                      f"({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}) uNm")
             self._save_progress()
 
-    @property
+    @functools.cached_property
     def ol_params(self) -> OpenLoopTrimParams:
+        """The fit's inertia is the controller's (config/controller.yaml tracking.inertia_kgm2)."""
         doc = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())
         inertia = doc["controller"]["ros__parameters"]["tracking"]["inertia_kgm2"]
         return OpenLoopTrimParams(inertia_kgm2=(float(inertia[0]), float(inertia[1])))

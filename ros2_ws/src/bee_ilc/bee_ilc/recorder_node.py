@@ -33,7 +33,7 @@ from bee_control.node_support import (Diagnostics, Group, declare_group, discove
                                       reject_unknown_parameters, run_node)
 from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_control.schema import param
-from bee_msgs.msg import FlightEvent
+from bee_msgs.msg import FlightEvent, RecorderProgress, SimTick
 from bee_msgs.srv import StartRecording
 
 from bee_ilc.bag import BagWriter, qos_profile_dict
@@ -74,6 +74,8 @@ class RecorderParams:
     flush_period_s: float = param(0.25, 0.01, 10.0, "s", "flush the open chunk this often (bounds crash loss)")
     quiet_s: float = param(0.15, 0.01, 5.0, "s", "stop closes the bag once no message arrived for this long")
     auto_from_events: bool = param(False, doc="start on ARMED and stop on ENDED flight events (name = flight id)")
+    progress_every_windows: int = param(5, 1, 1000, "", "lockstep: report the recorded SimTick window this often "
+                                        "on /bee/recorder/progress (the simulator waits when the recorder lags)")
 
 
 class RecorderNode(Node):
@@ -95,12 +97,14 @@ class RecorderNode(Node):
         self.last_path = ""
         self.topics = wanted
         self.latched: dict[str, tuple[bytes, int]] = {}   # last message of latched topics
+        self._ticks_since_report = 0
         self._subs = {}
         for topic in wanted:
             type_name, qos = TOPICS[topic]
             qos = qos if qos is not None else 100
             self._subs[topic] = self.create_subscription(
                 _msg_class(type_name), topic, self._make_cb(topic), qos, raw=True)
+        self.pub_progress = self.create_publisher(RecorderProgress, "/bee/recorder/progress", EVENT_QOS)
         self.create_service(StartRecording, "/bee/recorder/start", self.on_start)
         self.create_service(Trigger, "/bee/recorder/stop", self.on_stop)
         if self.p.auto_from_events:
@@ -110,6 +114,7 @@ class RecorderNode(Node):
 
     def _make_cb(self, topic: str):
         latched = TOPICS[topic][1] is LATCHED_QOS
+        tick = topic == "/bee/sim/tick"
 
         def cb(data: bytes, info) -> None:
             self.last_msg_wall = time.monotonic()
@@ -119,7 +124,21 @@ class RecorderNode(Node):
             w = self.writer
             if w is not None:
                 w.write(topic, data, int(info["received_timestamp"]), int(info["source_timestamp"]))
+                if tick:
+                    self._progress(data)
         return cb
+
+    def _progress(self, tick_cdr: bytes) -> None:
+        """Every progress_every_windows recorded ticks: how far the record is (lockstep backpressure)."""
+        self._ticks_since_report += 1
+        if self._ticks_since_report < self.p.progress_every_windows:
+            return
+        self._ticks_since_report = 0
+        from rclpy.serialization import deserialize_message
+        t = deserialize_message(tick_cdr, SimTick)
+        msg = RecorderProgress(flight_id=t.flight_id, window=t.window)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_progress.publish(msg)
 
     def _open(self, name: str) -> tuple[bool, str]:
         if self.writer is not None:

@@ -40,7 +40,7 @@ from bee_control.node_support import (Diagnostics, Group, declare_group, discove
                                       reject_unknown_parameters, run_node)
 from bee_control.realtime import SchedulerParams
 from bee_control.schema import param
-from bee_msgs.msg import DriveSignal, FlightEvent, SimTick
+from bee_msgs.msg import DriveSignal, FlightEvent, RecorderProgress, SimTick
 from bee_msgs.srv import StartFlight
 from geometry_msgs.msg import Pose
 from nav_msgs.msg import Odometry
@@ -72,6 +72,12 @@ class SimParams:
                            "false: lockstep, the simulator is the clock")
     rt_late_after_s: float = param(1e-3, 0.0, 1.0, "s", "real time: a drive sample taking effect later than "
                                    "this after its stamp counts as late")
+    recorder_max_lag_windows: int = param(25, 0, 100000, "", "lockstep: do not run more than this many windows "
+                                          "ahead of a recorder that reports progress on this flight (0 = never "
+                                          "wait); 25 windows = 50 ControllerState messages, well inside the "
+                                          "streams' KEEP_LAST depth of 200")
+    recorder_wait_s: float = param(2.0, 0.01, 600.0, "s", "wall time to wait for a lagging recorder before "
+                                   "running on without it for the rest of the flight")
     drift_between_flights: bool = param(False, doc="random walk of the true actuator errors before every flight "
                                         "but the first (robot.drift_*; seeded by the flight seed)")
 
@@ -114,6 +120,9 @@ class PlantSimulatorNode(Node):
         self.window = 0
         self.flight: _Flight | None = None
         self._repair_seed = 0   # the repair the robot is in (0: as configured)
+        self._rec_progress: tuple[str, int] | None = None   # (flight id, window) the recorder has written
+        self._held_since: float | None = None   # wall time a tick was held back for the recorder
+        self._no_wait_flight = ""               # flight for which the recorder was given up
         self._last_progress = time.monotonic()
         self.stats = {"windows_total": 0, "flights_total": 0, "stale_drive_blocks": 0, "bad_drive_blocks": 0}
         self._rtf_wall0 = time.perf_counter()
@@ -133,6 +142,7 @@ class PlantSimulatorNode(Node):
             self.sub_drive = drain_subscription(self, DriveSignal, "/bee/drive", self.on_drive, REALTIME_INPUT_QOS)
         else:
             self.sub_drive = self.create_subscription(DriveSignal, "/bee/drive", self.on_drive, STREAM_QOS)
+            self.create_subscription(RecorderProgress, "/bee/recorder/progress", self.on_recorder_progress, EVENT_QOS)
         self.srv_start = self.create_service(StartFlight, "/bee/sim/start_flight", self.on_start_flight)
         self.create_timer(0.5, self._check_stall, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diag = Diagnostics(self, "plant_simulator", self._diag_values)
@@ -174,6 +184,7 @@ class PlantSimulatorNode(Node):
                               end_ns=self.t_ns + msg_util.s_to_ns(req.duration_s),
                               linger_ns=msg_util.s_to_ns(max(0.0, req.linger_s)))
         self.stats["flights_total"] += 1
+        self._held_since = None
         self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m{change}")
         self._last_progress = time.monotonic()
         self._rtf_wall0, self._rtf_sim0 = time.perf_counter(), self.t_ns
@@ -233,6 +244,24 @@ class PlantSimulatorNode(Node):
         self.stats["windows_total"] += 1
         self._last_progress = time.monotonic()
         if self._after_steps(f, events):
+            if self._recorder_lags():
+                self._held_since = time.monotonic()   # sent by on_recorder_progress or _check_stall
+            else:
+                self._send_tick()
+
+    def _recorder_lags(self) -> bool:
+        """Lockstep backpressure: the recorder of this flight is more than recorder_max_lag_windows behind."""
+        lag = self.p.recorder_max_lag_windows
+        rp = self._rec_progress
+        f = self.flight
+        if lag <= 0 or rp is None or f is None or rp[0] != f.flight_id or self._no_wait_flight == f.flight_id:
+            return False
+        return self.window - rp[1] > lag
+
+    def on_recorder_progress(self, msg: RecorderProgress) -> None:
+        self._rec_progress = (msg.flight_id, int(msg.window))
+        if self._held_since is not None and self.flight is not None and not self._recorder_lags():
+            self._held_since = None
             self._send_tick()
 
     def rt_integrate(self, v_left_v: list, v_right_v: list, t_end_ns: int, window_end: bool) -> bool:
@@ -291,6 +320,18 @@ class PlantSimulatorNode(Node):
         self.flight = None
 
     def _check_stall(self) -> None:
+        if self._held_since is not None and self.flight is not None and \
+                time.monotonic() - self._held_since > self.p.recorder_wait_s:
+            self.get_logger().warning(
+                f"flight '{self.flight.flight_id}': the recorder is {self.window - self._rec_progress[1]} windows "
+                f"behind for {self.p.recorder_wait_s} s; running on without waiting for it (its record may "
+                f"miss messages)")
+            self._no_wait_flight = self.flight.flight_id
+            self._held_since = None
+            self._send_tick()
+            return
+        if self._held_since is not None:
+            return   # waiting for the recorder, not stalled
         if self.rt is None and self.flight is not None and time.monotonic() - self._last_progress > self.p.stall_timeout_s:
             self.get_logger().error(
                 f"lockstep stalled: no drive block for window {self.window} within "
