@@ -63,17 +63,45 @@ def _kill_all() -> None:
         _kill(p, grace_s=1.0)
 
 
+DOMAINS = range(1, 101)          # 0 stays the default of manual runs
+
+
+def _claim_domain() -> tuple[int, object]:
+    """A ROS domain no other test on this machine holds: an exclusive lock per domain in the system
+    temp directory, so concurrent pytest runs (two clones, a CI run beside a developer's) never share
+    one. Starts after the last one used, so a domain just released (stale DDS entries of killed nodes
+    live ~20 s) is not reused at once."""
+    import fcntl
+    import tempfile
+    lock_dir = Path(tempfile.gettempdir()) / "beeflight-ros-domains"
+    lock_dir.mkdir(exist_ok=True)
+    start = os.getpid() * 7 + next(_domain_counter)
+    for k in range(len(DOMAINS)):
+        domain = DOMAINS[(start + k) % len(DOMAINS)]
+        f = open(lock_dir / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        return domain, f
+    raise RuntimeError(f"all ROS domains {DOMAINS.start}-{DOMAINS.stop - 1} are held by other tests")
+
+
 @pytest.fixture
-def ros_env(monkeypatch) -> dict:
-    """A unique DDS domain with localhost-only discovery for this test (also for this process)."""
-    domain = 1 + (os.getpid() * 7 + next(_domain_counter)) % 100
+def ros_env(monkeypatch):
+    """A DDS domain of its own with localhost-only discovery for this test (also for this process)."""
+    domain, lock = _claim_domain()
     env = {"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
            "PYTHONUNBUFFERED": "1"}
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)   # deprecated in Jazzy; the range replaces it
     monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
     for k, v in env.items():
         monkeypatch.setenv(k, v)
-    return env
+    try:
+        yield env
+    finally:
+        lock.close()       # releases the domain
 
 
 class NodeProcess:

@@ -36,7 +36,8 @@ from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingCon
 from bee_control.cascaded import CascadedController, CascadedParams
 from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
-from bee_control.node_support import (Diagnostics, Group, RateStats, declare_group, discovery_pending,
+from bee_control.node_support import (Diagnostics, Group, RateStats, consumer_missing, declare_group,
+                                      discovery_pending,
                                       reject_unknown_parameters, run_node)
 from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_control.realtime import SchedulerParams
@@ -164,6 +165,11 @@ class ControllerNode(Node):
             # lockstep: a window message dropped before matching would stall the chain
             pending = discovery_pending(self, [self.pub_wrench, self.pub_state, self.pub_event],
                                         [self.sub_pose, self.sub_sync])
+            # the wrench blocks must reach the mapper (the recorder subscribes to them too), and the
+            # syncs must come from an emulator already seen
+            pending += [m for m in (consumer_missing(self, "/bee/control/wrench", "/bee/drive"),) if m]
+            if self.sub_sync.get_publisher_count() < 1:
+                pending.append("/bee/sim/mocap_sync (no publisher matched yet)")
             if pending:
                 resp.accepted, resp.reason = False, "discovering: " + ", ".join(pending)
                 return resp

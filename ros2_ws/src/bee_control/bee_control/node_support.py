@@ -237,6 +237,18 @@ class Diagnostics:
         self._pub.publish(arr)
 
 
+def consumer_missing(node, topic: str, consumer_publishes: str) -> str:
+    """'' when the graph this node sees has a subscriber of ``topic`` that also publishes
+    ``consumer_publishes`` (the next stage of the lockstep chain, whatever it is named); else why not.
+    :func:`discovery_pending` only waits for peers already discovered: a stage not yet seen at all
+    (the emulator behind the recorder, both subscribing to the ticks) would pass it."""
+    subs = {(i.node_namespace, i.node_name) for i in node.get_subscriptions_info_by_topic(topic)}
+    pubs = {(i.node_namespace, i.node_name) for i in node.get_publishers_info_by_topic(consumer_publishes)}
+    if subs & pubs:
+        return ""
+    return f"{topic} (its consumer, the publisher of {consumer_publishes}, not discovered yet)"
+
+
 def discovery_pending(node, publishers: Sequence[Any] = (), subscriptions: Sequence[Any] = ()) -> list[str]:
     """Endpoints of ``node`` that have not yet matched every QoS-compatible peer the graph shows:
     'topic (matched m of n ...)' for each. What another process sees of discovery says nothing

@@ -36,7 +36,7 @@ from rclpy.node import Node
 
 from bee_control import msg_util
 from bee_control.qos import EVENT_QOS, STREAM_QOS
-from bee_control.node_support import (Diagnostics, Group, declare_group, discovery_pending,
+from bee_control.node_support import (Diagnostics, Group, consumer_missing, declare_group, discovery_pending,
                                       reject_unknown_parameters, run_node)
 from bee_control.realtime import SchedulerParams
 from bee_control.schema import param
@@ -159,6 +159,8 @@ class PlantSimulatorNode(Node):
             resp.accepted, resp.reason = False, f"flight '{self.flight.flight_id}' is still running"
             return resp
         pending = discovery_pending(self, [self.pub_tick, self.pub_odom, self.pub_event], [self.sub_drive])
+        if self.rt is None:   # lockstep: the ticks must reach the mocap emulator, not only the recorder
+            pending += [m for m in (consumer_missing(self, "/bee/sim/tick", "/bee/sim/mocap_sync"),) if m]
         if self.pub_tick.get_subscription_count() < 1 or self.sub_drive.get_publisher_count() < 1 or pending:
             resp.accepted = False
             resp.reason = (f"lockstep graph not connected (tick subscribers "
