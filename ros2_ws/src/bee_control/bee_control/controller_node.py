@@ -37,8 +37,7 @@ from bee_control.cascaded import CascadedController, CascadedParams
 from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
 from bee_control.node_support import (Diagnostics, Group, RateStats, consumer_missing, declare_group,
-                                      discovery_pending,
-                                      reject_unknown_parameters, run_node)
+                                      discovery_pending, reject_unknown_parameters, run_node)
 from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_control.realtime import SchedulerParams
 from bee_control.reference import FeedforwardTable, PolynomialTrajectory, SampledTrajectory
@@ -167,7 +166,8 @@ class ControllerNode(Node):
                                         [self.sub_pose, self.sub_sync])
             # the wrench blocks must reach the mapper (the recorder subscribes to them too), and the
             # syncs must come from an emulator already seen
-            pending += [m for m in (consumer_missing(self, "/bee/control/wrench", "/bee/drive"),) if m]
+            if missing := consumer_missing(self, "/bee/control/wrench", "/bee/drive"):
+                pending.append(missing)
             if self.sub_sync.get_publisher_count() < 1:
                 pending.append("/bee/sim/mocap_sync (no publisher matched yet)")
             if pending:

@@ -111,6 +111,7 @@ class FlightManager:
         self._cos_tilt = math.cos(self.params.tilt_limit_rad)
         self._cos_perch_tilt = math.cos(self.params.perch_tilt_limit_rad)
         self._hover_ref: ReferenceSample | None = None
+        self._open_loop_out: ControlOutput | None = None   # constant for an open-loop flight
 
     # ------------------------------------------------------------------------------------
     @property
@@ -174,6 +175,11 @@ class FlightManager:
         self._t_traj0, self._t0_prime = t_s, 0.0
         self._perch_running = False
         self._gate_since = None
+        if mode == "open_loop":
+            cp = self._controller.params
+            t_c = self.params.open_loop_thrust_factor * cp.gravity_mps2
+            self._open_loop_out = ControlOutput(cp.mass_kg * t_c, tuple(self._trim.tau_o_nm), t_c, 0.0,
+                                                (0.0, 0.0, 0.0), 0.0, self._trim)
         self._enter(mode, {"hover": "holding setpoint", "trajectory": "following trajectory",
                            "perch": "waiting for hover gate", "open_loop": "open-loop trimming"}[mode])
 
@@ -252,15 +258,12 @@ class FlightManager:
         """Sec. 5.2: thrust factor * m g along body k and tau_c = tau_o_hat (eq. 30 with no feedback:
         the torque that cancels the estimated offset), so that the robot's rotation measures the
         residual offset tau_o - tau_o_hat (eq. 2: J w_dot = tau_c - tau_o - w x J w)."""
-        trim = self._trim
         if t_s - self._t_traj0 >= self.params.open_loop_duration_s:
             events.append(("open_loop_done", f"{self.params.open_loop_duration_s:.3f} s"))
             self._enter("idle", "open-loop flight done")
-            return Step(zero_output(trim, ""), "idle", self._reason, est, None, 0.0, tuple(events))
-        cp = self._controller.params
-        t_c = self.params.open_loop_thrust_factor * cp.gravity_mps2
-        out = ControlOutput(cp.mass_kg * t_c, tuple(trim.tau_o_nm), t_c, 0.0, (0.0, 0.0, 0.0), 0.0, trim)
-        return Step(out, "open_loop", self._reason, est, None, t_s - self._t_traj0, tuple(events))
+            return Step(zero_output(self._trim, ""), "idle", self._reason, est, None, 0.0, tuple(events))
+        return Step(self._open_loop_out, "open_loop", self._reason, est, None, t_s - self._t_traj0,
+                    tuple(events))
 
     def _check_gate(self, t_s: float, est: Estimate, out: ControlOutput, events: list) -> None:
         """Sections 4.4/5.6: start perching when near the setpoint with a small S_tau_hat."""

@@ -271,10 +271,10 @@ class DomainWatch:
         return sorted(found)
 
     def duplicates(self) -> list[str]:
-        """Graph names that more than one node uses (ours plus another graph's); the rmw's graph cache is
-        updated by its own discovery thread, so no spinning is needed."""
-        listed = self._listed()
-        return sorted(n for n in self.names if listed.count(n) > 1)
+        """Our nodes' names that more than one node uses (ours plus another graph's); the rmw's graph
+        cache is updated by its own discovery thread, so no spinning is needed."""
+        from bee_control.node_support import duplicate_node_names
+        return [n for n in duplicate_node_names(self._node) if n.rsplit("/", 1)[-1] in self.names]
 
     def close(self) -> None:
         import rclpy
@@ -310,13 +310,9 @@ def _run_watched(graph: Graph, name: str, count: int, watch: DomainWatch | None,
             print(_domain_message(taken, "nothing started"), file=sys.stderr, flush=True)
             return 1
     clash: list[str] = []
-    next_check = [0.0]
 
-    def domain_clash() -> bool:
-        if watch is None or time.monotonic() < next_check[0]:
-            return False
-        next_check[0] = time.monotonic() + 0.5
-        clash[:] = watch.duplicates()
+    def domain_clash() -> bool:   # a graph-cache lookup: cheap at the wait's poll period
+        clash[:] = watch.duplicates() if watch is not None else []
         return bool(clash)
 
     print(f"bee up: graph '{name}' with {count} nodes; Ctrl-C stops all", flush=True)

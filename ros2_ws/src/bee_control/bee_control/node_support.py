@@ -237,6 +237,13 @@ class Diagnostics:
         self._pub.publish(arr)
 
 
+def duplicate_node_names(node) -> list[str]:
+    """Fully qualified node names that the graph this node sees lists more than once (two graphs on
+    one ROS domain would answer each other's messages)."""
+    names = [(ns.rstrip("/") + "/" + n) for n, ns in node.get_node_names_and_namespaces()]
+    return sorted({x for x in names if names.count(x) > 1})
+
+
 def consumer_missing(node, topic: str, consumer_publishes: str) -> str:
     """'' when the graph this node sees has a subscriber of ``topic`` that also publishes
     ``consumer_publishes`` (the next stage of the lockstep chain, whatever it is named); else why not.

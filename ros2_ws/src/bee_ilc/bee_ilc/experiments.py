@@ -246,11 +246,15 @@ class PerchCampaign(Experiment):
                  f"redrawn, seed {self.repair_seed}); re-trimming")
         s.repair_seed = self.repair_seed
         self.repaired = True
+        self._new_trim_phase()
+        self._save_progress()
+        self._trim_phase(s)
+
+    def _new_trim_phase(self) -> None:
+        """The next trimming phase flies open loop again, then its own closed-loop flights."""
         self.trim_done = False
         self.trim_phase_start = self.trim_flown
         self.open_loop_left = self.p.open_loop_trim_flights
-        self._save_progress()
-        self._trim_phase(s)
 
     def _trim_phase(self, s: Session) -> None:
         p = self.p
@@ -282,8 +286,7 @@ class PerchCampaign(Experiment):
             self.stop_reason = (f"trimming failed: none of {len(outcomes)} trimming flights held the hover "
                                 f"({', '.join(sorted(set(outcomes)))}); the robot is not flyable with these "
                                 f"estimates")
-            self.trim_phase_start = self.trim_flown      # --resume trims again
-            self.open_loop_left = p.open_loop_trim_flights
+            self._new_trim_phase()                       # --resume trims again
             self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
             self._save_progress()
             return

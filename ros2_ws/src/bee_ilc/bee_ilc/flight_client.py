@@ -9,6 +9,7 @@ import os
 import time
 from typing import Callable, Sequence
 
+from bee_control.node_support import duplicate_node_names
 from bee_control.qos import EVENT_QOS, LATCHED_QOS
 from bee_msgs.msg import Feedforward, FlightEvent
 from bee_msgs.srv import ComputeFeedforward, SetMode, StartFlight, StartRecording
@@ -90,8 +91,7 @@ class FlightClient:
 
     def duplicate_nodes(self) -> list[str]:
         """Fully qualified node names that appear more than once on this ROS domain."""
-        names = [(ns.rstrip("/") + "/" + n) for n, ns in self.node.get_node_names_and_namespaces()]
-        return sorted({x for x in names if names.count(x) > 1})
+        return duplicate_node_names(self.node)
 
     def check_domain_is_ours(self, node_names: Sequence[str], timeout_s: float = 25.0,
                              alive=None, connect_timeout_s: float = 60.0, settle_s: float = 1.0) -> None:

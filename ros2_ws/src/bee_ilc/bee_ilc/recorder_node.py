@@ -27,6 +27,7 @@ from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_srvs.srv import Trigger
 
 from bee_control.node_support import (Diagnostics, Group, declare_group, discovery_pending,
@@ -134,7 +135,6 @@ class RecorderNode(Node):
         if self._ticks_since_report < self.p.progress_every_windows:
             return
         self._ticks_since_report = 0
-        from rclpy.serialization import deserialize_message
         t = deserialize_message(tick_cdr, SimTick)
         msg = RecorderProgress(flight_id=t.flight_id, window=t.window)
         msg.header.stamp = self.get_clock().now().to_msg()

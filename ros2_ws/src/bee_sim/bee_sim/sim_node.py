@@ -159,8 +159,9 @@ class PlantSimulatorNode(Node):
             resp.accepted, resp.reason = False, f"flight '{self.flight.flight_id}' is still running"
             return resp
         pending = discovery_pending(self, [self.pub_tick, self.pub_odom, self.pub_event], [self.sub_drive])
-        if self.rt is None:   # lockstep: the ticks must reach the mocap emulator, not only the recorder
-            pending += [m for m in (consumer_missing(self, "/bee/sim/tick", "/bee/sim/mocap_sync"),) if m]
+        # lockstep: the ticks must reach the mocap emulator, not only the recorder
+        if self.rt is None and (missing := consumer_missing(self, "/bee/sim/tick", "/bee/sim/mocap_sync")):
+            pending.append(missing)
         if self.pub_tick.get_subscription_count() < 1 or self.sub_drive.get_publisher_count() < 1 or pending:
             resp.accepted = False
             resp.reason = (f"lockstep graph not connected (tick subscribers "
