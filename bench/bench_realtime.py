@@ -1,22 +1,23 @@
-"""Real-time hover with the whole graph on this machine: control rate, deadline misses, jitter, latency.
+"""Real-time hover with the whole graph on this machine: played rate, underruns, latency, jitter.
 
 Usage (from the repo root, workspace environment sourced: ``source tools/env.sh``):
-    python bench/bench_realtime.py [--seconds 10] [--without flight_recorder,ilc_server]
-                                   [--set controller.rt.spin_s=0 ...]
+    python bench/bench_realtime.py [--seconds 60] [--without flight_recorder,ilc_server]
+                                   [--set controller.node.rt_block_samples=20 ...] [--no-record]
 
 Brings up ``config/graphs/sim_realtime.yaml`` (every node its own process, real DDS, an isolated
-domain), flies one hover of ``--seconds`` of wall time and prints, from the nodes' own /diagnostics
-(per-flight statistics, see bee_control.realtime.LoopStats):
+domain), flies one hover of ``--seconds`` of wall time with the flight recorder writing the record
+(unless ``--no-record``) and prints, from the nodes' own /diagnostics (per-flight statistics):
 
-* controller 10 kHz loop: achieved rate, deadline misses (share of periods > 150 us), period jitter
-  p50/p99/max, wake-up lateness, compute time per step;
-* end-to-end latency mocap capture -> drive output, in two measured pieces: capture -> the control
-  step that applies the pose (controller: step time - capture stamp; includes the emulated VICON
-  latency ``mocap.latency_s`` and the DDS hop) and command -> drive out (mapper: publish time -
-  command stamp; controller compute + publish + DDS hop + mapping); then drive -> plant (simulator:
-  step time - sample stamp when a sample takes effect);
-* the simulator's integrator (rate, held / late samples), the emulator's delivery error;
+* controller: blocks of B samples computed ``lead`` ahead; wake-up rate, misses (wake-up periods
+  > 1.5 blocks), blocks skipped (a wake-up so late that the block was already due), compute per block;
+* latency: pose arrival -> due time of the first drive sample computed with it (the pipeline
+  latency), capture -> that sample (includes the emulated VICON latency), how far ahead of due
+  the drive leaves the mapper and reaches the simulator;
+* the drive output (simulator): its sample clock, samples played at their own step per second
+  (goal 10 kHz), underruns (blocks whose first sample arrived after it was due; goal < 0.1 %),
+  held / ramped steps; the emulator's delivery error;
 * CPU use per node process over the flight, and the hover RMS error from /bee/truth/odom.
+Every run writes to a fresh folder (``--out``, default a new ``bench_realtime-*`` temp folder).
 No assertions; numbers only.
 """
 from __future__ import annotations
@@ -45,7 +46,10 @@ def cpu_s(pid: int) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="hover duration (wall time)")
+    ap.add_argument("--seconds", type=float, default=60.0, help="hover duration (wall time)")
+    ap.add_argument("--no-record", action="store_true", help="do not record the flight (the recorder still "
+                    "subscribes to every topic)")
+    ap.add_argument("--seed", type=int, default=1, help="flight seed (start scatter, sensor noise)")
     ap.add_argument("--without", default="", help="comma-separated nodes of the graph not to start")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                     help="parameter override, e.g. controller.rt.spin_s=0 (repeatable)")
@@ -53,11 +57,14 @@ def main() -> int:
                     help="SCHED_FIFO for the graph (controller 50/49, mapper 48, emulator 47, simulator 46/45): "
                          "the graph then preempts every other process of the machine")
     ap.add_argument("--graph", default="config/graphs/sim_realtime.yaml")
-    ap.add_argument("--out", default="/tmp/bench_realtime", help="directory for the node logs")
+    ap.add_argument("--out", default="", help="new directory for the node logs and the record "
+                    "(default: a fresh temporary one)")
     args = ap.parse_args()
 
-    # an isolated DDS domain on localhost for the graph and this process
-    os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid()).randint(101, 200))
+    # an isolated DDS domain on localhost for the graph and this process (ROS_DOMAIN_ID above 100 if
+    # given, e.g. one reserved for you on a shared machine; else a random one in 101-200)
+    if int(os.environ.get("ROS_DOMAIN_ID", "0") or 0) <= 100:
+        os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid()).randint(101, 200))
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
@@ -71,9 +78,13 @@ def main() -> int:
     _, specs = load_graph(ROOT / args.graph)
     drop = {n for n in args.without.split(",") if n}
     specs = [s for s in specs if s.name not in drop]
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    sets = list(args.set)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=False)   # a fresh folder each run: never mix two runs' records
+    else:
+        import tempfile
+        out = Path(tempfile.mkdtemp(prefix="bench_realtime-"))
+    sets = [f"flight_recorder.recorder.root={out / 'flights'}"] + list(args.set)
     if args.fifo:
         sets = ["controller.rt.fifo_priority=50", "drive_mapper.node.rt_fifo_priority=48",
                 "mocap_emulator.emulator.rt_fifo_priority=47", "plant_simulator.rt.fifo_priority=46"] + sets
@@ -109,8 +120,12 @@ def main() -> int:
         from bee_msgs.srv import StartFlight
         first = len(client.events)
         # linger = the whole duration: the loops run the full time even if the robot comes down
-        req = StartFlight.Request(flight_id="bench/hover", seed=1, duration_s=args.seconds, linger_s=args.seconds)
+        req = StartFlight.Request(flight_id="bench/hover", seed=args.seed, duration_s=args.seconds,
+                                  linger_s=args.seconds)
         req.start_position_m.x, req.start_position_m.y, req.start_position_m.z = SETPOINT
+        recording = "flight_recorder" in graph.procs and not args.no_record
+        if recording:
+            client.start_recording("bench/hover", alive=alive)
         cpu0 = {n: cpu_s(p.pid) for n, p in graph.procs.items()}
         t0 = time.monotonic()
         r = client.call(client.cli_flight, req, alive=alive)
@@ -126,6 +141,7 @@ def main() -> int:
         want = {"controller", "drive_mapper", "plant_simulator", "mocap_emulator"} - drop
         client.spin_until(lambda: all(any(t > t_end + 0.05 for t, _ in diags.get(n, [])) for n in want),
                           10, "diagnostics after the flight", alive)
+        record = client.stop_recording(alive=alive) if recording else ""
     finally:
         if client is not None:
             client.close()
@@ -142,43 +158,50 @@ def main() -> int:
                       f"{kinds.get(e.kind, e.kind)} ({e.source}: {e.reason[:60]})" for e in shown)
           + f"; mapper watchdog trips (aborted events): {trips}")
     c = last.get("controller", {})
+    m = last.get("drive_mapper", {})
+    s = last.get("plant_simulator", {})
     n = f(c, "flight_periods")
-    print(f"\ncontroller 10 kHz loop over the flight ({n:.0f} periods):")
-    print(f"  achieved rate        {f(c, 'flight_rate_hz'):10.0f} Hz   (goal 10000)")
-    print(f"  deadline misses      {100 * f(c, 'flight_deadline_miss_share'):10.3f} %    of periods > 150 us "
-          f"(goal < 0.1 %); skipped periods {f(c, 'flight_skipped_periods'):.0f}")
-    print(f"  period               p50 {f(c, 'flight_period_p50_us'):7.1f}  p99 {f(c, 'flight_period_p99_us'):7.1f}  "
+    bs = f(c, "block_samples")
+    print(f"\ncontroller: blocks of {bs:.0f} samples ({bs * 0.1:.1f} ms), lead {f(c, 'lead_us') / 1e3:.2f} ms; "
+          f"{n:.0f} wake-ups over the flight:")
+    print(f"  wake-up rate         {f(c, 'flight_rate_hz'):10.0f} Hz   (= {f(c, 'flight_rate_hz') * bs:.0f} samples/s)")
+    print(f"  misses               {100 * f(c, 'flight_deadline_miss_share'):10.3f} %    of wake-up periods > 1.5 blocks; "
+          f"blocks skipped (already due) {f(c, 'flight_skipped_blocks'):.0f}")
+    print(f"  wake-up period       p50 {f(c, 'flight_period_p50_us'):7.1f}  p99 {f(c, 'flight_period_p99_us'):7.1f}  "
           f"max {f(c, 'flight_period_max_us'):9.1f} us")
     print(f"  wake-up lateness     p50 {f(c, 'flight_late_p50_us'):7.1f}  p99 {f(c, 'flight_late_p99_us'):7.1f}  "
           f"max {f(c, 'flight_late_max_us'):9.1f} us")
-    print(f"  compute per step     p50 {f(c, 'flight_compute_p50_us'):7.1f}  p99 {f(c, 'flight_compute_p99_us'):7.1f}  "
+    print(f"  compute per block    p50 {f(c, 'flight_compute_p50_us'):7.1f}  p99 {f(c, 'flight_compute_p99_us'):7.1f}  "
           f"max {f(c, 'flight_compute_max_us'):9.1f} us")
-    print(f"  last 1 s window      rate {f(c, 'rate_hz'):7.0f} Hz, misses {100 * f(c, 'deadline_miss_share'):.3f} %, "
-          f"period p50 {f(c, 'period_p50_us'):.1f} p99 {f(c, 'period_p99_us'):.1f} max {f(c, 'period_max_us'):.1f} us")
-    m = last.get("drive_mapper", {})
-    print("\nlatency, mocap capture -> drive output:")
-    print(f"  capture -> pose arrives at controller  p50 {f(c, 'flight_pose_transport_p50_us'):7.0f}  "
-          f"p99 {f(c, 'flight_pose_transport_p99_us'):7.0f}  max {f(c, 'flight_pose_transport_max_us'):7.0f} us"
+    print("\nlatency (system clock):")
+    print(f"  pose arrival -> first drive sample using it  p50 {f(c, 'flight_pipeline_latency_p50_us'):7.0f}  "
+          f"p99 {f(c, 'flight_pipeline_latency_p99_us'):7.0f}  max {f(c, 'flight_pipeline_latency_max_us'):7.0f} us"
+          f"  (goal p99 <= 2000)")
+    print(f"  capture -> first drive sample using it       p50 {f(c, 'flight_pose_age_p50_us'):7.0f}  "
+          f"p99 {f(c, 'flight_pose_age_p99_us'):7.0f}  max {f(c, 'flight_pose_age_max_us'):7.0f} us"
           f"  (includes the emulated VICON latency)")
-    print(f"  capture -> control step applying it   p50 {f(c, 'flight_pose_age_p50_us'):7.0f}  "
-          f"p99 {f(c, 'flight_pose_age_p99_us'):7.0f}  max {f(c, 'flight_pose_age_max_us'):7.0f} us")
-    print(f"  command stamp -> drive out (mapper)   p50 {f(m, 'flight_cmd_age_p50_us'):7.0f}  "
-          f"p99 {f(m, 'flight_cmd_age_p99_us'):7.0f}  max {f(m, 'flight_cmd_age_max_us'):7.0f} us")
-    e2e50 = f(c, "flight_pose_age_p50_us") + f(m, "flight_cmd_age_p50_us")
-    e2e99 = f(c, "flight_pose_age_p99_us") + f(m, "flight_cmd_age_p99_us")
-    print(f"  capture -> drive out (sum)            p50 ~{e2e50:6.0f}  p99 <= {e2e99:6.0f} us")
-    s = last.get("plant_simulator", {})
-    print(f"  drive stamp -> takes effect in plant  p50 {f(s, 'flight_drive_age_p50_us'):7.0f}  "
-          f"p99 {f(s, 'flight_drive_age_p99_us'):7.0f}  max {f(s, 'flight_drive_age_max_us'):7.0f} us")
+    print(f"  capture -> pose arrives at the controller    p50 {f(c, 'flight_pose_transport_p50_us'):7.0f}  "
+          f"p99 {f(c, 'flight_pose_transport_p99_us'):7.0f}  max {f(c, 'flight_pose_transport_max_us'):7.0f} us")
+    print(f"  drive leaves the mapper, ahead of due        p50 {f(m, 'flight_drive_headroom_p50_us'):7.0f}  "
+          f"p99 {f(m, 'flight_drive_headroom_p99_us'):7.0f} us; already due: {f(m, 'flight_late_blocks'):.0f} blocks")
+    print(f"  drive reaches the simulator, ahead of due    p50 {f(s, 'flight_arrival_headroom_p50_us'):7.0f}  "
+          f"p99 {f(s, 'flight_arrival_headroom_p99_us'):7.0f} us (late ones count as 0)")
+    print(f"  drive stamp -> takes effect in the plant     p50 {f(s, 'flight_drive_age_p50_us'):7.0f}  "
+          f"p99 {f(s, 'flight_drive_age_p99_us'):7.0f}  max {f(s, 'flight_drive_age_max_us'):7.0f} us (0 = on time)")
     steps = f(s, "rt_steps")
-    print(f"\nplant simulator integrator: rate {f(s, 'flight_rate_hz'):.0f} Hz wake-ups, {steps:.0f} steps; "
-          f"held (no fresh sample) {100 * f(s, 'rt_held_steps') / max(steps, 1):.1f} % of steps; "
-          f"late (> rt_late_after_s) {100 * f(s, 'rt_late') / max(f(s, 'rt_applied'), 1):.1f} % of applied samples; "
-          f"superseded {f(s, 'rt_superseded'):.0f}; deadline misses {100 * f(s, 'flight_deadline_miss_share'):.2f} %")
+    blocks = f(s, "rt_blocks_in")
+    print(f"\ndrive output (simulator): sample clock {f(s, 'flight_step_rate_hz'):.0f} Hz, {steps:.0f} steps; "
+          f"played at their own step {f(s, 'flight_played_rate_hz'):.0f} samples/s (goal 10000)")
+    print(f"  underruns            {f(s, 'rt_underruns'):.0f} of {blocks:.0f} blocks = "
+          f"{100 * f(s, 'flight_underrun_share'):.3f} % (goal < 0.1 %); blocks played late {f(s, 'rt_late_blocks'):.0f}")
+    print(f"  held steps {100 * f(s, 'rt_held_steps') / max(steps, 1):.2f} %, ramped {f(s, 'rt_ramp_steps'):.0f}, "
+          f"late samples {f(s, 'rt_late_samples'):.0f}, superseded {f(s, 'rt_superseded'):.0f}; integrator wake-ups "
+          f"{f(s, 'flight_rate_hz'):.0f} Hz, misses {100 * f(s, 'flight_deadline_miss_share'):.2f} %")
     e = last.get("mocap_emulator", {})
     print(f"mocap emulator: published {f(e, 'published'):.0f}, late {f(e, 'late'):.0f}, delivery error "
           f"p50 {f(e, 'delivery_error_p50_us'):.0f} p99 {f(e, 'delivery_error_p99_us'):.0f} us")
     print(f"drive mapper: blocks in {f(m, 'blocks_in'):.0f}, watchdog trips {f(m, 'watchdog_trips'):.0f}")
+    print(f"record: {record or '(none)'}; logs in {out}")
     print("\nCPU over the flight (share of one core):")
     for name in graph.procs:
         print(f"  {name:16s} {100 * (cpu1[name] - cpu0[name]) / wall:6.0f} %")

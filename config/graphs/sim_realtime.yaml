@@ -32,7 +32,8 @@ nodes:
     package: bee_ilc
     executable: recorder_node
     params: [config/recorder.yaml]
-    set: {use_sim_time: false}
+    # the controller streams blocks between flights, so the graph is never quiet: close 0.3 s after stop
+    set: {use_sim_time: false, recorder.close_after_s: 0.3}
   - name: ilc_server
     package: bee_ilc
     executable: ilc_server_node

@@ -1,4 +1,4 @@
-"""bee_control.realtime: absolute-deadline scheduler, histogram percentiles, loop statistics."""
+"""bee_control.realtime: absolute-deadline scheduler, block schedule, histogram percentiles, loop statistics."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from bee_control.realtime import DeadlineScheduler, Histogram, LoopStats, Wake, sleep_until_ns
+from bee_control.realtime import BlockSchedule, DeadlineScheduler, Histogram, LoopStats, Wake, sleep_until_ns
 
 P = 100_000   # 100 us in ns
 
@@ -146,3 +146,37 @@ def test_loop_stats_count_misses_over_the_threshold_and_the_rate():
     assert st.summary("x_")["x_periods"] == 0
     with pytest.raises(ValueError, match="period_s"):
         LoopStats(2e-4, 150e-6)
+
+
+def test_block_schedule_due_times_lie_on_the_sample_grid_a_lead_ahead_of_the_wake_ups():
+    b = BlockSchedule(P, 10, 1_500_000)          # 10 samples (1 ms), lead 1.5 ms
+    t_start = b.start(1_000_000_000_123)         # not on the 100 us grid
+    assert b.first_due_ns % P == 0
+    assert 1_500_000 <= b.first_due_ns - 1_000_000_000_123 < 1_500_000 + P
+    ft = FakeTime(t0_ns=1_000_000_000_123)
+    s = DeadlineScheduler(1e-3, spin_s=0.0, clock_ns=ft.clock, sleep=ft.sleep)
+    s.start(t_start)
+    for k in range(3):                           # the scheduler wakes exactly lead before each due time
+        w = s.wait()
+        assert b.pick(w.now_ns) == k
+        assert b.due(k) - w.deadline_ns == 1_500_000
+        assert b.due(k + 1) - b.due(k) == 10 * P  # contiguous blocks
+    assert b.skipped_blocks == 0
+
+
+def test_block_schedule_never_computes_a_block_already_due_and_counts_the_jump():
+    b = BlockSchedule(P, 10, 500_000)            # lead 0.5 ms < one block (1 ms)
+    b.start(0)
+    assert b.pick(0) == 0
+    # a late wake-up: block 1 (due 1.5 ms) is still ahead at 1.2 ms -> computed, contiguous
+    assert b.pick(1_200_000) == 1 and b.skipped_blocks == 0
+    # stalled until 4.6 ms: blocks 2 (2.5), 3 (3.5), 4 (4.5 ms) are due; the next ahead is 5 (5.5 ms)
+    assert b.pick(4_600_000) == 5 and b.skipped_blocks == 3
+    assert b.due(5) > 4_600_000
+    assert b.pick(4_700_000) == 6                # then contiguous again (computed early: more headroom)
+
+
+def test_block_schedule_rejects_bad_arguments():
+    for args in ((0, 10, 0), (P, 0, 0), (P, 10, -1)):
+        with pytest.raises(ValueError):
+            BlockSchedule(*args)

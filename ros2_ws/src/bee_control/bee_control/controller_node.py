@@ -9,11 +9,12 @@ and the step of each delivery; once they have all arrived the node computes ever
 window and answers with one WrenchBlock, plus one ControllerState (the window's last step) and the
 window's flight events. Nothing depends on arrival timing, so flights are reproducible.
 
-Real time (``node.realtime: true``): the loop runs on the wall clock in its own thread, one
-100 us step per period, poses applied on arrival, one WrenchBlock (n = 1) per step and a
-ControllerState every ``node.state_every_steps`` steps (see :mod:`bee_control.controller_realtime`;
-scheduler settings in the ``rt.`` group). /diagnostics then carries the achieved rate, deadline
-misses and period jitter.
+Real time (``node.realtime: true``): the loop runs on the wall clock in its own thread and wakes
+once per block of ``node.rt_block_samples`` 100 us samples, computing the block whose first sample
+is due ``node.rt_lead_s`` later (poses applied on arrival, the estimator predicting to each sample's
+due time); one WrenchBlock per block and a ControllerState every ``node.state_every_steps`` samples
+(see :mod:`bee_control.controller_realtime`; scheduler settings in the ``rt.`` group). /diagnostics
+then carries the wake-up rate, deadline misses, skipped blocks and the pipeline latency.
 
 Modes come from ``/bee/control/set_mode``; a request made before a flight is armed when the
 estimator first has a valid estimate (until then the robot gets the open-loop trim command:
@@ -73,6 +74,11 @@ class ControllerNodeParams:
     realtime: bool = param(False, doc="true: 10 kHz loop on the wall clock in its own thread, poses on "
                            "arrival (VICON bridge or real-time emulator); false: lockstep with the simulator")
     rt_period_s: float = param(1e-4, 2e-5, 1e-2, "s", "real time: control period (10 kHz, sec. 5.1)")
+    rt_block_samples: int = param(10, 1, 1000, "", "real time: samples per WrenchBlock; the loop wakes once "
+                                  "per block (10 = 1 ms at 10 kHz; docs/interfaces.md, real-time block protocol)")
+    rt_lead_s: float = param(1e-3, 0.0, 0.1, "s", "real time: a block is computed this long before its first "
+                             "sample is due (covers compute, mapping and both DDS hops; the estimator "
+                             "predicts to each sample's due time)")
     state_every_steps: int = param(20, 1, 10000, "", "one ControllerState every this many "
                                    "steps (20 = 500 Hz)")
 
@@ -119,7 +125,7 @@ class ControllerNode(Node):
         if self.p.realtime:
             from bee_control.controller_realtime import RealtimeRunner
             self.rt = RealtimeRunner(self, self.rt_p, self.p.rt_period_s, self.p.state_every_steps,
-                                     self.modes_p.abort_stale_s)
+                                     self.modes_p.abort_stale_s, self.p.rt_block_samples, self.p.rt_lead_s)
             self._rt_wrench = WrenchBlock()
             self._rt_wrench.header.frame_id = "bee/base_link"
         else:
@@ -300,8 +306,9 @@ class ControllerNode(Node):
         for kind, reason, t in r.events:
             self._publish_event(kind, reason, t, r.last)
 
-    def publish_wrench_sample(self, t_ns: int, dt_s: float, r) -> None:
-        """Real time: one WrenchBlock of one sample stamped ``t_ns`` (system clock); reuses one message."""
+    def publish_wrench_block(self, t_ns: int, dt_s: float, r) -> None:
+        """Real time: one WrenchBlock stamped ``t_ns`` (due time of its first sample, system clock);
+        reuses one message."""
         w = self._rt_wrench
         w.header.stamp.sec, w.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
         w.sequence = self.seq

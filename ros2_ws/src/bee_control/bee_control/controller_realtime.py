@@ -1,15 +1,28 @@
-"""Real-time mode of the controller node: the 10 kHz loop on the wall clock, in its own thread.
+"""Real-time mode of the controller node: the 10 kHz control law on the wall clock, in blocks.
 
 Used by :class:`bee_control.controller_node.ControllerNode` when ``node.realtime`` is true (no
-rclpy timer: :class:`bee_control.realtime.DeadlineScheduler`, absolute deadlines, sleep then spin).
-Per period, on the system clock (the clock of the poses' capture stamps):
+rclpy timer: :class:`bee_control.realtime.DeadlineScheduler` on the system clock, absolute
+deadlines). The control law still runs every 100 us sample, but the loop wakes once per block of
+``B = node.rt_block_samples`` samples and computes the block whose first sample is due
+``node.rt_lead_s`` later (:class:`bee_control.realtime.BlockSchedule`; docs/interfaces.md, real-time
+block protocol). Per wake-up:
 
 1. run what the executor thread handed over (mode requests, flight end) - the loop thread is the
    only one that touches the :class:`~bee_control.window_loop.WindowLoop`;
-2. deliver the poses that arrived since the last period (capture stamps, on arrival);
-3. ``WindowLoop.run(t, 1, period, deliveries)`` - the same control law as lockstep, one sample;
-4. publish one WrenchBlock (n = 1), every ``state_every`` periods a ControllerState (500 Hz),
-   and the step's flight events.
+2. deliver the poses that arrived since the last wake-up (capture stamps) before sample 0;
+3. ``WindowLoop.run(t_due, B, dt, deliveries)`` - the same control law as lockstep; the estimator
+   predicts to each sample's due time, which compensates the lead;
+4. publish one WrenchBlock of B samples stamped with the due time of its first sample, a
+   ControllerState at every ``state_every``-th sample of the 10 kHz grid (500 Hz), and the block's
+   flight events.
+
+A block is never computed for a first sample that is already due: after a late wake-up the loop
+jumps to the earliest block still ahead (counted: ``skipped_blocks``); the drive output holds
+meanwhile (bee_sim.sim_realtime). Figures on /diagnostics (``flight_*``: since the flight began):
+wake-up rate and misses (a wake-up period longer than 1.5 blocks), compute time per block, the
+pipeline latency pose arrival -> due time of the first sample computed with it
+(``pipeline_latency``), capture stamp -> that due time (``pose_age``, the capture -> drive
+latency) and capture -> arrival (``pose_transport``).
 
 Flights: a SetMode (other than idle) made while no flight runs is held until poses arrive; the
 first pose after it starts a flight (fresh estimator and controller, trim from the trim file) and
@@ -30,8 +43,8 @@ import time
 from typing import Callable
 
 from bee_control.node_support import RateStats
-from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
-                                  tune_thread)
+from bee_control.realtime import (BlockSchedule, DeadlineScheduler, Histogram, LoopStats, SchedulerParams,
+                                  start_loop_thread, tune_thread)
 from bee_control.trim_store import save_trim
 from bee_control.window_loop import ModeRequest
 
@@ -43,10 +56,13 @@ class RealtimeRunner:
     """The wall-clock loop of a controller node (see the module docstring)."""
 
     def __init__(self, node, sched: SchedulerParams, period_s: float, state_every: int,
-                 abort_stale_s: float) -> None:
+                 abort_stale_s: float, block_samples: int = 1, lead_s: float = 0.0) -> None:
         self.node = node
         self.sched = sched
         self.period_s = period_s
+        self.dt_ns = int(round(period_s * 1e9))
+        self.blocks = BlockSchedule(self.dt_ns, block_samples, int(round(lead_s * 1e9)))
+        self.block_s = period_s * block_samples
         self.state_every = state_every
         self.abort_stale_ns = int(abort_stale_s * 1e9)
         self._inbox: collections.deque[Callable[[], None]] = collections.deque()
@@ -56,11 +72,12 @@ class RealtimeRunner:
         self._flight_hint = ""
         self._generated_id = False   # the flight id was made up (no ARMED event named it before it began)
         self._last_cap_ns = 0
-        self._count = 0
-        self.window = RateStats(period_s, 1.5 * period_s)
-        self.flight_stats = LoopStats(period_s, 1.5 * period_s)   # miss: period > 150 us at 10 kHz
-        self.pose_age = Histogram()        # step time - capture stamp, at the step that applies it
+        self.window = RateStats(self.block_s, 1.5 * self.block_s)
+        self.flight_stats = LoopStats(self.block_s, 1.5 * self.block_s)   # miss: wake-up period > 1.5 blocks
+        self.pose_age = Histogram()        # due time of the first sample using a pose - capture stamp
         self.pose_transport = Histogram()  # arrival in this process - capture stamp
+        self.pipeline = Histogram()        # due time of the first sample using a pose - its arrival here
+        self._skipped0 = 0                 # skipped_blocks when the flight began
         self._prev_totals = (0.0, 0.0)
         self.tuning: list[str] = []
         self._stop = threading.Event()
@@ -97,6 +114,11 @@ class RealtimeRunner:
         d.update(self.flight_stats.summary("flight_"))
         d.update({"flight_" + k: v for k, v in self.pose_age.summary("pose_age").items()})
         d.update({"flight_" + k: v for k, v in self.pose_transport.summary("pose_transport").items()})
+        d.update({"flight_" + k: v for k, v in self.pipeline.summary("pipeline_latency").items()})
+        d["block_samples"] = self.blocks.samples
+        d["lead_us"] = self.blocks.lead_ns * 1e-3
+        d["skipped_blocks_total"] = self.blocks.skipped_blocks
+        d["flight_skipped_blocks"] = self.blocks.skipped_blocks - self._skipped0
         d["in_flight"] = self._in_flight
         d["scheduler"] = "; ".join(self.tuning)
         return d
@@ -105,10 +127,14 @@ class RealtimeRunner:
     def _main(self) -> None:
         try:
             self.tuning += tune_thread(self.sched)
-            self.node.get_logger().info(f"real-time loop at {1.0 / self.period_s:.0f} Hz on the wall clock "
-                                        f"(spin {self.sched.spin_s * 1e6:.0f} us; {'; '.join(self.tuning)})")
-            sched = DeadlineScheduler(self.period_s, self.sched.spin_s)
-            sched.start()
+            b = self.blocks
+            self.node.get_logger().info(
+                f"real-time loop at {1.0 / self.period_s:.0f} Hz on the wall clock in blocks of {b.samples} "
+                f"samples ({self.block_s * 1e3:.2f} ms), lead {b.lead_ns * 1e-6:.2f} ms "
+                f"(spin {self.sched.spin_s * 1e6:.0f} us; {'; '.join(self.tuning)})")
+            # deadlines on the system clock, the clock of the stamps (wake(k) = due(k) - lead)
+            sched = DeadlineScheduler(self.block_s, self.sched.spin_s, clock_ns=time.time_ns)
+            sched.start(b.start(time.time_ns()))
             stats, window = self.flight_stats, self.window
             while not self._stop.is_set():
                 wake = sched.wait()
@@ -118,7 +144,7 @@ class RealtimeRunner:
                     stats.woke(wake)
                 self._step()
                 if flying:
-                    stats.done(wake, time.perf_counter_ns())
+                    stats.done(wake, time.time_ns())
         except Exception as exc:  # noqa: BLE001 - a dead loop must take the process down
             if self._stop.is_set() or not self.node.context.ok():
                 return
@@ -131,7 +157,9 @@ class RealtimeRunner:
         while inbox:
             inbox.popleft()()
         node, loop = self.node, self.node.loop
-        t_ns = time.time_ns()
+        now_ns = time.time_ns()
+        b = self.blocks
+        due_ns = b.due(b.pick(now_ns))
         deliveries = []
         poses = self._poses
         if poses:
@@ -140,22 +168,24 @@ class RealtimeRunner:
             while poses:
                 cap_ns, pos, quat, arrival_ns = poses.popleft()
                 deliveries.append((0, cap_ns * 1e-9, pos, quat))
-                self.pose_age.add_ns(t_ns - cap_ns)
+                self.pose_age.add_ns(due_ns - cap_ns)
                 self.pose_transport.add_ns(arrival_ns - cap_ns)
+                self.pipeline.add_ns(due_ns - arrival_ns)
                 self._last_cap_ns = cap_ns
             node.stats["poses"] += len(deliveries)
-        elif loop.pending is not None and t_ns - self._last_cap_ns > self.abort_stale_ns \
+        elif loop.pending is not None and now_ns - self._last_cap_ns > self.abort_stale_ns \
                 and loop.manager is not None and loop.manager.mode == "idle":
             # mocap lost while the request waited for a valid estimate: do not stay armed on trim
             loop.pending = None
-            node._publish_event("aborted", f"mocap lost before arming ({(t_ns - self._last_cap_ns) * 1e-6:.0f} ms "
-                                f"without a pose); flight start cancelled", t_ns * 1e-9, None)
-        r = loop.run(t_ns * 1e-9, 1, self.period_s, deliveries)
-        node.publish_wrench_sample(t_ns, self.period_s, r)
-        node.stats["steps"] += 1
-        self._count += 1
-        if self._count % self.state_every == 0 and r.last is not None:
-            node._publish_state(r.last, t_ns)
+            node._publish_event("aborted", f"mocap lost before arming ({(now_ns - self._last_cap_ns) * 1e-6:.0f} ms "
+                                f"without a pose); flight start cancelled", now_ns * 1e-9, None)
+        n, every = b.samples, self.state_every
+        first = (every - 1 - due_ns // self.dt_ns) % every    # ControllerState on the 10 kHz grid (500 Hz)
+        r = loop.run(due_ns * 1e-9, n, self.period_s, deliveries, keep=range(first, n, every))
+        node.publish_wrench_block(due_ns, self.period_s, r)
+        node.stats["steps"] += n
+        for j, step in r.kept:
+            node._publish_state(step, due_ns + j * self.dt_ns)
         for kind, reason, t in r.events:
             node._publish_event(kind, reason, t, r.last)
 
@@ -200,6 +230,8 @@ class RealtimeRunner:
         self.flight_stats.reset()
         self.pose_age.reset()
         self.pose_transport.reset()
+        self.pipeline.reset()
+        self._skipped0 = self.blocks.skipped_blocks
 
     def _ended(self, flight_id: str) -> None:
         node, loop = self.node, self.node.loop

@@ -15,8 +15,11 @@ without a command, so the watchdog is the simulator's stall detection instead.
 
 ``DriveSignal.limit_flags`` carries the message's own bits (rail, amplitude, bias, slew, thrust,
 watchdog), translated from the core's; the core's split, torque and non-finite limits have no bit
-in the message and show only in ``limit_hits_total``. Real time: /diagnostics adds the age of each
-command when its drive goes out (publish time - command stamp, system clock).
+in the message and show only in ``limit_hits_total``. Real time: a WrenchBlock of B samples is
+mapped as a whole into one DriveSignal of B samples with the same stamp (the due time of its first
+sample: the controller computes blocks ``rt_lead_s`` ahead); /diagnostics adds how far ahead of
+that due time each drive block goes out (``flight_drive_headroom``: stamp - publish time, system
+clock) and how many went out already due (``flight_late_blocks``: the output will underrun).
 """
 from __future__ import annotations
 
@@ -72,7 +75,7 @@ class DriveMapperNode(Node):
                       "watchdog_trips": 0}
         self.pub_drive = self.create_publisher(DriveSignal, "/bee/drive", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
-        if self.p.realtime:   # 10 kHz one-sample blocks: take every queued one per dispatch
+        if self.p.realtime:   # real-time blocks: take every queued one per dispatch
             from bee_control.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
             drain_subscription(self, WrenchBlock, "/bee/control/wrench", self.on_wrench, REALTIME_INPUT_QOS)
         else:
@@ -82,7 +85,8 @@ class DriveMapperNode(Node):
         self._tripped = False
         self._dt_s = 1e-4
         self._next_ns = 0                 # real time: end of the last published block (system clock)
-        self.cmd_age = Histogram()        # real time: drive publish time - command stamp
+        self.headroom = Histogram()       # real time: block stamp - drive publish time (>= 0: ahead)
+        self.late_blocks = 0              # real time: drive blocks published after their first sample was due
         # time a full ramp takes: the largest amplitude or bias at ramp_down_rate_vps
         self._ramp_s = max(self.mp.max_amplitude_v, self.mp.max_bias_v) / self.mp.ramp_down_rate_vps
         if self.p.realtime:
@@ -95,7 +99,8 @@ class DriveMapperNode(Node):
     def _diag(self) -> dict:
         d = dict(self.stats)
         if self.p.realtime:
-            d.update(self.cmd_age.summary("flight_cmd_age"))
+            d.update(self.headroom.summary("flight_drive_headroom"))
+            d["flight_late_blocks"] = self.late_blocks
         return d
 
     def on_wrench(self, msg: WrenchBlock) -> None:
@@ -105,7 +110,8 @@ class DriveMapperNode(Node):
             # not by the arrival order of events, so lockstep flights stay reproducible)
             self._flight_id = msg.flight_id
             self.core.reset()
-            self.cmd_age.reset()
+            self.headroom.reset()
+            self.late_blocks = 0
         self._last_cmd_wall = time.monotonic()
         self._tripped = False
         t0_s = msg_util.time_to_ns(msg.header.stamp) * 1e-9
@@ -120,7 +126,10 @@ class DriveMapperNode(Node):
         if self.p.realtime:
             stamp_ns = msg_util.time_to_ns(msg.header.stamp)
             self._next_ns = stamp_ns + int(round(n * msg.dt_s * 1e9))
-            self.cmd_age.add_ns(time.time_ns() - stamp_ns)
+            ahead = stamp_ns - time.time_ns()
+            self.headroom.add_ns(ahead)    # a late block counts in the 0 bin and in late_blocks
+            if ahead < 0:
+                self.late_blocks += 1
 
     def _publish(self, stamp, dt_s: float, block, extra_flags: int = 0) -> None:
         out = DriveSignal()

@@ -8,6 +8,9 @@ Shared by the controller's 10 kHz loop and the plant simulator's real-time integ
   1 ns by :func:`tune_thread` it wakes within tens of microseconds on an idle core), then
   busy-wait to the deadline. Deadlines never drift (absolute, not ``sleep(period)``); a wake-up
   more than one period late skips to the latest passed deadline and counts the skipped ones.
+* :class:`BlockSchedule` - due times of the controller's blocks of B samples on the 10 kHz grid of
+  the system clock, computed ``lead`` ahead of their first sample (docs/interfaces.md, real-time
+  block protocol).
 * :func:`sleep_until_ns` - the same two-phase wait for a single deadline (the mocap emulator's
   delivery times).
 * :func:`tune_thread` - timer slack, the process's GIL switch interval, optional CPU pinning and
@@ -109,6 +112,49 @@ class DeadlineScheduler:
         self._k = k
         self.skipped_total += skipped
         return Wake(k, deadline, clock(), skipped)
+
+
+class BlockSchedule:
+    """Due times of the real-time blocks on the sample grid of the system clock (plain integers).
+
+    Block ``k`` holds samples ``k0 + k B .. k0 + (k + 1) B - 1`` of the ``dt_ns`` grid; its first
+    sample is due at ``due(k) = first_due_ns + k B dt``; its producer wakes ``lead_ns`` earlier,
+    at ``wake(k) = due(k) - lead_ns`` (a :class:`DeadlineScheduler` with period ``B dt`` started at
+    ``wake(0) - B dt`` wakes at exactly these instants). :meth:`pick` chooses the block to compute at
+    a wake-up: normally the next one (blocks stay contiguous), but never one whose first sample is
+    already due (it could only arrive late) - then the earliest block still ahead, and the blocks
+    jumped over are counted (``skipped_blocks``; the consumer holds, see the simulator's playout)."""
+
+    def __init__(self, dt_ns: int, samples: int, lead_ns: int) -> None:
+        if dt_ns <= 0 or samples < 1 or lead_ns < 0:
+            raise ValueError(f"need dt_ns > 0, samples >= 1, lead_ns >= 0; got {dt_ns!r}, {samples!r}, {lead_ns!r}")
+        self.dt_ns, self.samples, self.lead_ns = int(dt_ns), int(samples), int(lead_ns)
+        self.period_ns = self.dt_ns * self.samples
+        self.first_due_ns = 0
+        self.last = -1
+        self.skipped_blocks = 0
+
+    def start(self, now_ns: int) -> int:
+        """Block 0 is the first whose first sample, on the grid, lies at least ``lead_ns`` after
+        ``now_ns``; returns the scheduler's start (``wake(0) - B dt``)."""
+        dt = self.dt_ns
+        self.first_due_ns = -(-(int(now_ns) + self.lead_ns) // dt) * dt
+        self.last = -1
+        self.skipped_blocks = 0
+        return self.first_due_ns - self.lead_ns - self.period_ns
+
+    def due(self, k: int) -> int:
+        return self.first_due_ns + k * self.period_ns
+
+    def pick(self, now_ns: int) -> int:
+        """Index of the block to compute now (see the class docstring); call once per wake-up."""
+        k = self.last + 1
+        if self.due(k) <= now_ns:
+            k_ahead = (now_ns - self.first_due_ns) // self.period_ns + 1   # first block due after now
+            self.skipped_blocks += k_ahead - k
+            k = k_ahead
+        self.last = k
+        return k
 
 
 def sleep_until_ns(deadline_ns: int, spin_ns: int, clock_ns: Callable[[], int] = time.perf_counter_ns,

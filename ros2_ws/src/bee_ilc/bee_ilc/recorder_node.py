@@ -13,6 +13,8 @@ Start / stop:
   ``recorder.quiet_s``): until then it answers ``success=false, message='draining'``, so the caller
   retries and every message of the flight is in the file when it says ``success=true``
   (message = the bag path);
+* in the real-time graph (``recorder.close_after_s`` > 0) the controller streams between flights, so
+  the graph is never quiet: stop closes the bag ``close_after_s`` after the first stop request;
 * with ``recorder.auto_from_events`` the ARMED / ENDED flight events do the same by flight id.
 
 A recorder killed mid-flight leaves a file readable up to its last flush (``flush_period_s``);
@@ -74,6 +76,9 @@ class RecorderParams:
     compression: str = param("zstd", doc="chunk compression: zstd | lz4 | none")
     flush_period_s: float = param(0.25, 0.01, 10.0, "s", "flush the open chunk this often (bounds crash loss)")
     quiet_s: float = param(0.15, 0.01, 5.0, "s", "stop closes the bag once no message arrived for this long")
+    close_after_s: float = param(0.0, 0.0, 60.0, "s", "> 0: stop closes the bag this long after it was asked "
+                                 "instead of waiting for quiet (the real-time graph is never quiet: the "
+                                 "controller streams blocks between flights)")
     auto_from_events: bool = param(False, doc="start on ARMED and stop on ENDED flight events (name = flight id)")
     progress_every_windows: int = param(5, 1, 1000, "", "lockstep: report the recorded SimTick window this often "
                                         "on /bee/recorder/progress (the simulator waits when the recorder lags)")
@@ -93,6 +98,7 @@ class RecorderNode(Node):
         self.root = Path(self.p.root)
         self.writer: BagWriter | None = None
         self.closing = False
+        self.closing_since = 0.0
         self.last_msg_wall = time.monotonic()
         self.total = {t: 0 for t in wanted}
         self.last_path = ""
@@ -182,7 +188,8 @@ class RecorderNode(Node):
             else:
                 resp.success, resp.message = False, "not recording"
             return resp
-        self.closing = True
+        if not self.closing:
+            self.closing, self.closing_since = True, time.monotonic()
         self._maybe_close()
         if self.writer is None:
             resp.success, resp.message = True, self.last_path
@@ -194,13 +201,17 @@ class RecorderNode(Node):
     def on_event(self, ev: FlightEvent) -> None:
         if ev.kind == FlightEvent.ARMED and ev.flight_id:
             self._open(ev.flight_id)
-        elif ev.kind == FlightEvent.ENDED and self.writer is not None:
-            self.closing = True
+        elif ev.kind == FlightEvent.ENDED and self.writer is not None and not self.closing:
+            self.closing, self.closing_since = True, time.monotonic()
 
     def _maybe_close(self) -> None:
         if self.writer is None or not self.closing:
             return
-        if time.monotonic() - self.last_msg_wall < self.p.quiet_s:
+        now = time.monotonic()
+        if self.p.close_after_s > 0.0:
+            if now - self.closing_since < self.p.close_after_s:
+                return
+        elif now - self.last_msg_wall < self.p.quiet_s:
             return
         path = self.writer.close(custom_data={"recorder": "beeflight"})
         self.last_path = str(path)
