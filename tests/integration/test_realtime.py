@@ -1,13 +1,15 @@
-"""The real-time graph over real DDS: the safety chain from lost mocap or a dead controller to zero drive.
+"""The real-time graph over real DDS: the safety chain from lost mocap or a dead controller to zero drive,
+and a short hover at 10 kHz.
 
 Plant simulator, mocap emulator, controller and drive mapper run as separate processes with the
-parameters of config/graphs/sim_realtime.yaml (wall clock, the controller's loop in its own thread on
-the deadline scheduler). This 2-core machine is shared and cannot run the whole graph at 10 kHz (see
-bench/bench_realtime.py: the processes starve each other, poses reach the controller hundreds of ms
-late and the simulated robot comes down), so these tests, which are about the safety chain and not
-the rate, run the controller's loop at 1 kHz (``node.rt_period_s``), give it a mocap timeout of STALE_S
-instead of the 0.1 s default, and keep the flight alive (long linger, no tilt limit: the robot may tumble). The mapper,
-its 5 ms watchdog, the simulator and the emulator run exactly as configured.
+parameters of config/graphs/sim_realtime.yaml (wall clock; the controller computes every 100 us
+sample and sends them in blocks of node.rt_block_samples, node.rt_lead_s ahead; the simulator plays
+them on its own 10 kHz sample clock). The safety tests are about the chain, not the rate: they give
+the controller a mocap timeout of STALE_S instead of the 0.1 s default and keep the flight alive
+(long linger, no tilt limit: on a loaded machine the robot may tumble). The mapper, its 5 ms
+watchdog, the simulator and the emulator run exactly as configured. The strict figures (played
+rate, underruns, latency) are in bench/bench_realtime.py; the hover test checks that a 10 s flight
+stays up and that the underruns are counted and reported, loosely enough for a loaded CI machine.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from bee_control.launch_graph import load_graph
 GRAPH = ROOT / "config" / "graphs" / "sim_realtime.yaml"
 NODES = ("plant_simulator", "mocap_emulator", "controller", "drive_mapper")
 STALE_S = 0.5            # controller mocap timeout used here (modes.abort_stale_s)
-CONTROLLER = {"node.rt_period_s": 1e-3, "modes.abort_stale_s": STALE_S, "estimator.max_stale_s": STALE_S,
+CONTROLLER = {"modes.abort_stale_s": STALE_S, "estimator.max_stale_s": STALE_S,
               "estimator.max_gap_s": 2 * STALE_S, "modes.tilt_limit_rad": math.pi}  # no tilt abort
 SETPOINT = (0.0, 0.0, 0.08)
 # Scheduling allowance on top of the watchdog's own timeout + check period and the ramp time: the
@@ -208,3 +210,64 @@ def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_no
                   "the mapper's watchdog abort event", spin=probe.spin)
     assert "no command for" in ev.reason and "drive ramped to zero" in ev.reason
     assert t_zero - t_ramp <= int((ramp_s + WATCHDOG_TOLERANCE_S) * 1e9)
+
+
+def _diag_after(probe, name: str, after_ns: int, key: str):
+    """Values of the newest /diagnostics status ``name`` stamped after ``after_ns`` that has ``key``."""
+    for arr in reversed(probe.diags):
+        stamp = arr.header.stamp.sec * 1_000_000_000 + arr.header.stamp.nanosec
+        if stamp <= after_ns:
+            break
+        for st in arr.status:
+            if st.name == name:
+                d = {kv.key: kv.value for kv in st.values}
+                if key in d:
+                    return d
+    return None
+
+
+def test_hover_10s_at_10khz_stays_up_and_the_drive_output_counts_its_underruns(launch, rclpy_node):
+    """10 s hover with the configured real-time graph (no overrides): the robot must not crash, the
+    drive output must have played every 100 us step of its sample clock, and its underruns (blocks
+    whose first sample arrived after it was due) must be counted on /diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from bee_msgs.msg import FlightEvent
+    from bee_msgs.srv import SetMode, StartFlight
+    _start_graph(launch, {})
+    probe = Probe(rclpy_node)
+    probe.diags = collections.deque(maxlen=500)
+    rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", probe.diags.append, 50)
+    duration_s = 10.0
+    req = SetMode.Request(mode="hover")
+    req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = SETPOINT
+    assert probe.call(probe.cli_mode, req, "set_mode").accepted
+    fr = StartFlight.Request(flight_id="rt/hover10", seed=1, duration_s=duration_s, linger_s=0.0)
+    fr.start_position_m.z = SETPOINT[2]
+    wait_for(lambda: probe.call(probe.cli_flight, fr, "start_flight").accepted, 60,
+             "the simulator to accept the flight", spin=probe.spin)
+    ended = wait_for(lambda: probe.event("plant_simulator", FlightEvent.ENDED), duration_s + 60,
+                     "the end of the flight", spin=probe.spin)
+    t_end = ended.header.stamp.sec * 1_000_000_000 + ended.header.stamp.nanosec
+    crashed = [e for e in probe.events if e.kind in (FlightEvent.CRASHED, FlightEvent.LANDED)]
+    aborted = [e.reason for e in probe.events if e.kind == FlightEvent.ABORTED and e.source == "controller"]
+    s = wait_for(lambda: _diag_after(probe, "plant_simulator", t_end, "rt_underruns"), 30,
+                 "the simulator's diagnostics after the flight", spin=probe.spin)
+    c = wait_for(lambda: _diag_after(probe, "controller", t_end, "flight_pipeline_latency_p99_us"), 30,
+                 "the controller's diagnostics after the flight", spin=probe.spin)
+    g = {k: float(v) for k, v in s.items() if k.startswith(("rt_", "flight_"))}
+    print(f"outcome {ended.reason}; sample clock {g['flight_step_rate_hz']:.0f} Hz, played on time "
+          f"{g['flight_played_rate_hz']:.0f} samples/s; underruns {g['rt_underruns']:.0f} of {g['rt_blocks_in']:.0f} "
+          f"blocks ({100 * g['flight_underrun_share']:.2f} %); pipeline latency p50 "
+          f"{c['flight_pipeline_latency_p50_us']} p99 {c['flight_pipeline_latency_p99_us']} us; controller aborts "
+          f"{aborted}")
+    assert ended.reason == "timeout", f"flight ended {ended.reason!r}; aborts {aborted}"
+    assert not crashed, [e.reason for e in crashed]
+    # the drive output's sample clock played every 100 us step of the flight (none slipped)
+    steps = round(duration_s / 1e-4)
+    assert g["rt_steps"] == steps and g["rt_slipped_steps"] == 0
+    assert g["rt_applied"] + g["rt_held_steps"] == steps     # each step: a fresh sample or the held one
+    # underruns are counted per block on arrival and reported as a share of the blocks of the flight
+    n_blocks = steps / int(float(c["block_samples"]))
+    assert 0.5 * n_blocks <= g["rt_blocks_in"] <= 2 * n_blocks      # plus the watchdog's blocks after gaps
+    assert 0 <= g["rt_underruns"] <= g["rt_blocks_in"]
+    assert g["flight_underrun_share"] == pytest.approx(g["rt_underruns"] / g["rt_blocks_in"])

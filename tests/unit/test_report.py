@@ -246,6 +246,14 @@ def test_every_summary_field_is_documented_and_every_documented_field_is_written
         s = ExperimentSummary(kind, kind, "2025", 1.0, True, "ok", 1, "robot.yaml", 0.2)
         writer(tmp_path / kind, s, data)
         produced |= _keys(report.load_summary(tmp_path / kind / "summary.json"))
+    # a real-time run: every loop figure the session collects (names as Session.flight makes them)
+    from bee_ilc.session import REALTIME_FIGURES
+    loop = {"flight_id": "hover/single/flight00", **{k: 1.0 for k in REALTIME_FIGURES}}
+    s = ExperimentSummary("hover", "rt", "2025", 1.0, True, "ok", 1, "robot.yaml", 0.2, clock="realtime",
+                          realtime_loop=[loop])
+    report.write_hover_report(tmp_path / "rt", s, _series(hover=True))
+    produced |= _keys(report.load_summary(tmp_path / "rt" / "summary.json"))
+    assert "## Real-time loop" in (tmp_path / "rt" / "report.md").read_text()
     assert produced - documented == set()
     assert documented - produced == set()
 

@@ -75,6 +75,8 @@ def _load_campaign_params(sets: dict) -> CampaignParams:
 
 
 ROOT_REPO = Path.cwd()
+LOCKSTEP_GRAPH = "config/graphs/sim_lockstep.yaml"
+REALTIME_GRAPH = "config/graphs/sim_realtime.yaml"
 
 
 def _now_utc() -> str:
@@ -115,6 +117,8 @@ class Experiment:
         self.started_utc = _now_utc()
         self.seed = int(args.seed)
         self.robot = str(args.robot)
+        self.realtime = bool(getattr(args, "realtime", False))
+        self.loop: list[dict] = []      # real time: the loop figures of every flight (Session.flight)
         if args.resume:
             self.out = Path(args.resume)
         elif args.out:
@@ -125,7 +129,7 @@ class Experiment:
         self.name = self.out.name
 
     def session(self) -> Session:
-        sp = SessionParams(robot_file=self.robot)
+        sp = SessionParams(robot_file=self.robot, graph=REALTIME_GRAPH if self.realtime else LOCKSTEP_GRAPH)
         return Session(ROOT_REPO, self.out, sp, self.node_sets, log=self.say)
 
     def say(self, text: str) -> None:
@@ -215,6 +219,7 @@ class PerchCampaign(Experiment):
         p = self.p
         self.say(f"perching campaign '{self.name}' -> {self.out}")
         with self.session() as s:
+            self.loop = s.flight_loops
             if self.repaired:
                 s.repair_seed = self.repair_seed   # a resumed campaign flies the same repaired robot
             if not self.trim_done:
@@ -402,7 +407,8 @@ class PerchCampaign(Experiment):
             stop_reason=reason, perches_required=self.p.perches_required, max_iterations=self.p.max_iterations,
             seed=self.seed, robot=self.robot, trim_wall_clock_s=self.trim_wall_s,
             reference_path=self.reference_path, reference_sha256=self.reference_sha,
-            resumed_from=self.resumed_from, config=to_mapping(self.p))
+            resumed_from=self.resumed_from, config=to_mapping(self.p),
+            clock="realtime" if self.realtime else "lockstep", realtime_loop=list(self.loop))
         report.write_campaign_report(self.out, summary, self.attempts, self.reference, self.trim,
                                      self.p.wall_x_m, self.p.hover_setpoint_m, figures=figures,
                                      open_loop=self.open_loop_results)
@@ -433,6 +439,7 @@ class FlightsExperiment(Experiment):
         flights, trims = [], []
         ok, messages = True, []
         with self.session() as s:
+            self.loop = s.flight_loops
             if self.kind == "track":
                 # sec. 5.3: the robot is trimmed before the comparison (closed-loop trimming flights)
                 for i in range(p.trim_flights_min):
@@ -478,7 +485,8 @@ class FlightsExperiment(Experiment):
         summary = report.ExperimentSummary(
             experiment=self.kind, name=self.name, started_utc=self.started_utc, wall_clock_s=self.elapsed(),
             success=ok, message="; ".join(messages) or "all flights completed", seed=self.seed, robot=self.robot,
-            t_from_s=p.rms_from_s if self.kind == "hover" else 0.0, config=to_mapping(p))
+            t_from_s=p.rms_from_s if self.kind == "hover" else 0.0, config=to_mapping(p),
+            clock="realtime" if self.realtime else "lockstep", realtime_loop=list(self.loop))
         writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
         if writer:
             writer(self.out, summary, flights)
@@ -501,6 +509,9 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
     ap.add_argument("--controller", help="hover/track: single (= single_loop), cascaded, both, "
                     "or a comma-separated list")
+    ap.add_argument("--realtime", action="store_true",
+                    help=f"fly the wall-clock graph ({REALTIME_GRAPH}: same config and seeds as lockstep) and "
+                         "report its loop figures (played rate, underruns, latency, deadline misses)")
     return ap
 
 

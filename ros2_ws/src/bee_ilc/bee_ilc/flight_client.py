@@ -25,6 +25,8 @@ KIND_NAMES = {FlightEvent.ARMED: "armed", FlightEvent.HOVER_READY: "hover_ready"
 
 LOCKSTEP_LINKS = (("/bee/sim/tick", "sub"), ("/bee/sim/mocap_sync", "sub"),
                   ("/bee/control/wrench", "sub"), ("/bee/drive", "sub"))
+REALTIME_LINKS = (("/bee/sim/tick", "sub"), ("/bee/mocap/pose", "sub"),
+                  ("/bee/control/wrench", "sub"), ("/bee/drive", "sub"))
 # topic -> subscriptions expected with the recorder up (its own + the graph's consumers)
 RECORDED_LINKS = (("/bee/sim/tick", 2), ("/bee/sim/mocap_sync", 2), ("/bee/control/wrench", 2),
                   ("/bee/drive", 2), ("/bee/mocap/pose", 2), ("/bee/control/state", 1),
@@ -56,11 +58,29 @@ class FlightClient:
         self.cli_ilc = n.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
         self.events: list[FlightEvent] = []
         self.feedforward: Feedforward | None = None
+        self.diagnostics: dict[str, tuple[int, dict]] = {}   # status name -> (stamp ns, values), newest
         n.create_subscription(FlightEvent, "/bee/flight/event", self.events.append, EVENT_QOS)
         n.create_subscription(Feedforward, "/bee/ilc/feedforward", self._on_ff, LATCHED_QOS)
 
     def _on_ff(self, msg: Feedforward) -> None:
         self.feedforward = msg
+
+    def watch_diagnostics(self) -> None:
+        """Keep the newest /diagnostics status of every node in :attr:`diagnostics`."""
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        def on_diag(msg) -> None:
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            for st in msg.status:
+                self.diagnostics[st.name] = (stamp, {kv.key: kv.value for kv in st.values})
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+
+    def diagnostics_after(self, names: Sequence[str], after_ns: int, timeout_s: float = 5.0,
+                          alive=None) -> dict[str, dict]:
+        """The first /diagnostics status of each of ``names`` stamped after ``after_ns`` (waits)."""
+        self.spin_until(lambda: all(self.diagnostics.get(n, (0, {}))[0] > after_ns for n in names), timeout_s,
+                        f"/diagnostics of {', '.join(names)}", alive)
+        return {n: self.diagnostics[n][1] for n in names}
 
     # -------------------------------------------------------------- waiting
     def spin_until(self, cond: Callable[[], object], timeout_s: float, what: str,
@@ -143,8 +163,9 @@ class FlightClient:
             self.pause(poll_s, alive)
 
     def wait_graph(self, timeout_s: float = 60.0, need_recorder: bool = True, need_ilc: bool = True,
-                   alive=None) -> None:
-        """Wait until every service exists and every lockstep link has a subscriber."""
+                   alive=None, realtime: bool = False) -> None:
+        """Wait until every service exists and every link of the flight chain (lockstep, or the
+        real-time graph's: no mocap sync) has a publisher and a subscriber."""
         clients = [self.cli_mode, self.cli_flight]
         if need_recorder:
             clients += [self.cli_rec_start, self.cli_rec_stop]
@@ -152,13 +173,15 @@ class FlightClient:
             clients.append(self.cli_ilc)
         for c in clients:
             self.spin_until(c.service_is_ready, timeout_s, f"service {c.srv_name}", alive)
-        for topic, _ in LOCKSTEP_LINKS:
+        for topic, _ in (REALTIME_LINKS if realtime else LOCKSTEP_LINKS):
             self.spin_until(lambda t=topic: self.node.count_subscribers(t) >= 1
                             and self.node.count_publishers(t) >= 1, timeout_s,
                             f"publisher and subscriber on {topic}", alive)
         if need_recorder:
             # the recorder must be subscribed too, or the first flight's record misses its start
             for topic, n in RECORDED_LINKS:
+                if realtime and topic == "/bee/sim/mocap_sync":
+                    continue
                 self.spin_until(lambda t=topic, k=n: self.node.count_subscribers(t) >= k, timeout_s,
                                 f"the recorder's subscription to {topic}", alive)
 

@@ -280,6 +280,9 @@ class CampaignSummary:
     reference_sha256: str = ""
     resumed_from: str = ""
     config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    clock: str = "lockstep"  # 'lockstep' | 'realtime' (./bee perch --realtime)
+    # realtime: per flight of this session, the loop figures of the graph's /diagnostics (session.REALTIME_FIGURES)
+    realtime_loop: Sequence[Mapping[str, Any]] = ()
 
     def to_json_dict(self, attempts: Sequence[AttemptResult] = (), trim_flights: Sequence[TrimFlightResult] = (),
                      reference: "ReferenceTrajectory | None" = None, wall_x_m: float = NAN,
@@ -291,6 +294,7 @@ class CampaignSummary:
         origin = _origin(hover_setpoint_m, reference_origin_m)
         meta = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         meta["config"] = dict(self.config)
+        meta["realtime_loop"] = [dict(x) for x in self.realtime_loop]
         ref = None
         if reference is not None:
             ref = {"path": self.reference_path, "sha256": self.reference_sha256,
@@ -325,6 +329,8 @@ class CampaignSummary:
         kw = {f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d}
         for k in ("wall_clock_s", "trim_wall_clock_s"):
             kw[k] = NAN if kw.get(k) is None else float(kw[k])
+        kw["realtime_loop"] = tuple({k: NAN if v is None else v for k, v in x.items()}
+                                    for x in kw.get("realtime_loop", ()))
         return cls(**kw)
 
 
@@ -342,6 +348,9 @@ class ExperimentSummary:
     robot: str
     t_from_s: float = 0.0
     config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    clock: str = "lockstep"  # 'lockstep' (simulated time) | 'realtime' (wall clock, --realtime)
+    # realtime: per flight, the loop figures of the graph's /diagnostics (session.REALTIME_FIGURES)
+    realtime_loop: Sequence[Mapping[str, Any]] = ()
 
     def __post_init__(self) -> None:
         if self.experiment not in EXPERIMENTS:
@@ -352,6 +361,7 @@ class ExperimentSummary:
         """The content of summary.json for this experiment (docs/summary-json.md)."""
         meta = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         meta["config"] = dict(self.config)
+        meta["realtime_loop"] = [dict(x) for x in self.realtime_loop]
         per_flight = []
         for f in flights:
             s = error_stats(f.t_s, f.position_m, f.reference_m, self.t_from_s)
@@ -656,7 +666,7 @@ def write_campaign_report(out_dir: str | Path, summary: CampaignSummary, attempt
           f"- success rule: {summary.perches_required} perches at one iteration, at most "
           f"{summary.max_iterations} iterations",
           f"- world X: hover setpoint {_cm(hover[0])}, reference {_cm(origin[0])} -> {_cm(ref_end_x)}, "
-          f"wall {_cm(wall_x_m)}", "", "## Story", ""]
+          f"wall {_cm(wall_x_m)}", f"- clock: {summary.clock}", "", "## Story", ""]
     md += [f"- {line}" for line in _campaign_story(summary, attempts, trim_flights, wall_x_m, open_loop)]
     md += ["", "## Attempts", "", attempts_markdown(attempts, wall_x_m), "", "## Iterations", ""]
     rows = []
@@ -667,7 +677,7 @@ def write_campaign_report(out_dir: str | Path, summary: CampaignSummary, attempt
                      f"{g['delta_norm']:.3f}" if _finite(g["delta_norm"]) else "-",
                      ", ".join(f"{k} x{v}" for k, v in g["outcomes"].items())))
     md += [_md_table(("iteration", "attempts", "perched", "best X", "best gap to wall", "mean abs(delta)",
-                      "outcomes"), rows), "", "## Figures", ""]
+                      "outcomes"), rows), ""] + realtime_loop_md(summary.realtime_loop) + ["## Figures", ""]
     md += [f"![{_FIGURE_TITLES.get(p.name, p.stem)}]({p.name})" + "\n" for p in written]
     written.append(_write_text(out / "report.md", "\n".join(md) + "\n"))
     d = summary.to_json_dict(attempts, trim_flights, reference, wall_x_m, hover, origin,
@@ -690,7 +700,25 @@ def _experiment_md(summary: ExperimentSummary, title: str) -> list[str]:
     return [f"# {title} `{summary.name}`", "", f"**{'SUCCESS' if summary.success else 'FAILED'}**: "
             f"{summary.message}", "", f"- started {summary.started_utc}, seed {summary.seed}, robot "
             f"`{summary.robot}`, wall-clock {_duration(summary.wall_clock_s)}",
-            f"- errors from t >= {summary.t_from_s:g} s of each flight", ""]
+            f"- clock: {summary.clock}",
+            f"- errors from t >= {summary.t_from_s:g} s of each flight", ""] + realtime_loop_md(summary.realtime_loop)
+
+
+def realtime_loop_md(loop: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The "Real-time loop" section of report.md: one row per flight (empty in lockstep)."""
+    if not loop:
+        return []
+    def num(x, scale: float = 1.0, fmt: str = ".0f") -> str:  # noqa: E306
+        return "-" if x is None or not _finite(x) else format(x * scale, fmt)
+    rows = [(str(x.get("flight_id", "")), num(x.get("played_rate_hz")), num(x.get("underrun_share"), 100, ".3f"),
+             f"{num(x.get('underruns'))} / {num(x.get('blocks'))}", num(x.get("pipeline_latency_p50_us")),
+             num(x.get("pipeline_latency_p99_us")), num(x.get("capture_to_drive_p50_us")),
+             num(x.get("capture_to_drive_p99_us")), num(x.get("deadline_miss_share"), 100, ".2f"),
+             num(x.get("skipped_blocks"))) for x in loop]
+    return ["## Real-time loop (wall clock; goals: 10 kHz played, < 0.1 % underruns, pipeline p99 <= 2 ms)", "",
+            _md_table(("flight", "played [samples/s]", "underruns [%]", "underruns / blocks",
+                       "pipeline p50 [us]", "pipeline p99 [us]", "capture->drive p50 [us]",
+                       "capture->drive p99 [us]", "controller misses [%]", "skipped blocks"), rows), ""]
 
 
 def _series_md(summary: ExperimentSummary, flights: Sequence[FlightSeries]) -> list[str]:

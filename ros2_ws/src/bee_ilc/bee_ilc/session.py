@@ -1,9 +1,12 @@
 """A running simulated flight graph plus the campaign's client of it (used by every experiment).
 
-:class:`Session` brings up the lockstep graph (``config/graphs/sim_lockstep.yaml``) with the
-experiment's overrides (records, ILC state and trim file inside the experiment's directory),
-waits until it is connected, and offers one method per kind of flight. Every wait also checks
-that no required node has died (the error names it and its exit code).
+:class:`Session` brings up the lockstep graph (``config/graphs/sim_lockstep.yaml``), or with
+``--realtime`` the wall-clock graph (``config/graphs/sim_realtime.yaml``: same parameter files and
+seeds), with the experiment's overrides (records, ILC state and trim file inside the experiment's
+directory), waits until it is connected, and offers one method per kind of flight. Every wait also
+checks that no required node has died (the error names it and its exit code). In the real-time
+graph each flight's outcome also carries the loop figures the nodes report on /diagnostics after
+it (:func:`realtime_figures`: played rate, underruns, latency percentiles, deadline misses).
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from bee_control.launch_graph import Graph, GraphError, load_graph
 from bee_control.schema import param
 
 from bee_ilc.flight_client import KIND_NAMES, FlightClient, FlightGraphError
+from bee_msgs.msg import FlightEvent
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,10 +36,48 @@ class FlightOutcome:
     aborted_reason: str
     wall_s: float                # wall-clock duration of the flight
     sim_s: float                 # simulated duration
+    loop: Mapping = dataclasses.field(default_factory=dict)   # real time: realtime_figures() of the flight
 
     @property
     def perched(self) -> bool:
         return self.outcome == "perched"
+
+
+# summary.json name -> (node, /diagnostics key) of the real-time loop figures of one flight
+REALTIME_FIGURES = {
+    "played_rate_hz": ("plant_simulator", "flight_played_rate_hz"),
+    "sample_clock_hz": ("plant_simulator", "flight_step_rate_hz"),
+    "underruns": ("plant_simulator", "rt_underruns"),
+    "blocks": ("plant_simulator", "rt_blocks_in"),
+    "underrun_share": ("plant_simulator", "flight_underrun_share"),
+    "held_steps": ("plant_simulator", "rt_held_steps"),
+    "ramp_steps": ("plant_simulator", "rt_ramp_steps"),
+    "steps": ("plant_simulator", "rt_steps"),
+    "pipeline_latency_p50_us": ("controller", "flight_pipeline_latency_p50_us"),
+    "pipeline_latency_p99_us": ("controller", "flight_pipeline_latency_p99_us"),
+    "capture_to_drive_p50_us": ("controller", "flight_pose_age_p50_us"),
+    "capture_to_drive_p99_us": ("controller", "flight_pose_age_p99_us"),
+    "deadline_miss_share": ("controller", "flight_deadline_miss_share"),
+    "skipped_blocks": ("controller", "flight_skipped_blocks"),
+    "block_samples": ("controller", "block_samples"),
+    "lead_us": ("controller", "lead_us"),
+    "compute_p99_us": ("controller", "flight_compute_p99_us"),
+    "mapper_late_blocks": ("drive_mapper", "flight_late_blocks"),
+    "watchdog_trips": ("drive_mapper", "watchdog_trips"),
+}
+REALTIME_NODES = ("plant_simulator", "controller", "drive_mapper")
+
+
+def realtime_figures(diags: Mapping[str, Mapping[str, str]]) -> dict:
+    """The REALTIME_FIGURES of one flight from the nodes' /diagnostics values (strings); a figure a
+    node did not report is NaN."""
+    out = {}
+    for name, (node, key) in REALTIME_FIGURES.items():
+        try:
+            out[name] = float(diags.get(node, {}).get(key, "nan"))
+        except ValueError:
+            out[name] = math.nan
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +99,8 @@ class Session:
         self.log = log
         self.out_dir.mkdir(parents=True, exist_ok=True)
         name, specs = load_graph(self.root / params.graph)
+        # the wall-clock graph: the simulator integrates on the system clock
+        self.realtime = any(s.name == "plant_simulator" and bool(s.set.get("sim.realtime")) for s in specs)
         for s in specs:
             if s.name == "plant_simulator":
                 s.params = [params.robot_file if p == "config/robot.yaml" else p for p in s.params]
@@ -75,6 +119,7 @@ class Session:
         self.client: FlightClient | None = None
         self.has_recorder = "flight_recorder" in present
         self.has_ilc = "ilc_server" in present
+        self.flight_loops: list[dict] = []   # real time: the loop figures of every flight flown, in order
         self.repair_seed = 0   # nonzero: every flight asks for the robot repaired with this seed (sec. 5.6)
 
     def alive(self) -> None:
@@ -89,7 +134,10 @@ class Session:
         self.graph.start()
         try:
             self.client = FlightClient()
-            self.client.wait_graph(self.params.connect_timeout_s, self.has_recorder, self.has_ilc, self.alive)
+            if self.realtime:
+                self.client.watch_diagnostics()
+            self.client.wait_graph(self.params.connect_timeout_s, self.has_recorder, self.has_ilc, self.alive,
+                                   realtime=self.realtime)
             self.client.check_domain_is_ours([spec.name for spec in self.graph.specs],
                                              self.params.duplicate_wait_s, self.alive,
                                              self.params.connect_timeout_s)
@@ -127,7 +175,20 @@ class Session:
         finally:
             path = c.stop_recording(alive=self.alive) if record and self.has_recorder else ""
         wall = time.monotonic() - t0
-        return summarise_events(flight_id, path, events, wall)
+        o = summarise_events(flight_id, path, events, wall)
+        if self.realtime:
+            ended = [e for e in events if e.kind == FlightEvent.ENDED]
+            t_end = ended[-1].header.stamp.sec * 1_000_000_000 + ended[-1].header.stamp.nanosec if ended else 0
+            # the nodes' per-flight statistics, from their first /diagnostics after the flight ended (1 Hz)
+            try:
+                diags = c.diagnostics_after(REALTIME_NODES, t_end, 5.0, self.alive)
+            except FlightGraphError as exc:     # a node silent on /diagnostics: its figures are NaN
+                self.log(f"{flight_id}: {exc}; its real-time figures are missing")
+                diags = {n: c.diagnostics[n][1] for n in REALTIME_NODES if n in c.diagnostics
+                         and c.diagnostics[n][0] > t_end}
+            o = dataclasses.replace(o, loop={"flight_id": flight_id, **realtime_figures(diags)})
+            self.flight_loops.append(dict(o.loop))
+        return o
 
     def compute_feedforward(self, record_path: str):
         return self.client.compute_feedforward(record_path, alive=self.alive)
@@ -156,4 +217,5 @@ def summarise_events(flight_id: str, record_path: str, events, wall_s: float) ->
         wall_s=wall_s, sim_s=(t(ended) - t(armed)) if ended and armed else math.nan)
 
 
-__all__ = ["Session", "SessionParams", "FlightOutcome", "FlightGraphError", "GraphError"]
+__all__ = ["Session", "SessionParams", "FlightOutcome", "FlightGraphError", "GraphError", "REALTIME_FIGURES",
+           "realtime_figures"]

@@ -65,8 +65,14 @@ class Trace:
 
 def run_flight(plant: Plant, emulator: MocapEmulator, loop, mapper, *, duration_s: float,
                window_steps: int = 20, t0_s: float = 0.0, wall_x_m: float = 0.104,
-               near_wall_m: float | None = None, stop: Callable[[str], bool] | None = None) -> Trace:
-    """Fly ``duration_s`` (or until ``stop(plant_status)``); the plant must already be reset."""
+               near_wall_m: float | None = None, stop: Callable[[str], bool] | None = None,
+               lead_s: float | None = None) -> Trace:
+    """Fly ``duration_s`` (or until ``stop(plant_status)``); the plant must already be reset.
+
+    ``lead_s`` None: lockstep (each pose applied at its delivery step within the window). A number:
+    the real-time block protocol with ideal transport (docs/interfaces.md) - a window is a block
+    computed ``lead_s`` before its first sample is due, from the poses delivered by then, all applied
+    before its first sample (the estimator predicts to each sample's time)."""
     dt = plant.dt_s
     period_steps = int(round(emulator.params.period_s / dt))
     if period_steps % window_steps:
@@ -82,11 +88,11 @@ def run_flight(plant: Plant, emulator: MocapEmulator, loop, mapper, *, duration_
             s = emulator.capture(t, st.position_m, st.quat_xyzw, (wall_x_m - st.position_m[0]) < near)
             if s is not None:
                 queue.append(s)
-        end = t + window_steps * dt - 1e-12
+        end = t + window_steps * dt - 1e-12 if lead_s is None else t - lead_s + 1e-12
         due = [s for s in queue if s.delivery_time_s < end]
         queue = [s for s in queue if s.delivery_time_s >= end]
-        deliveries = [(delivery_step(s.delivery_time_s, t, dt, window_steps), s.capture_time_s,
-                       s.position_m, s.quat_xyzw) for s in due]
+        deliveries = [(delivery_step(s.delivery_time_s, t, dt, window_steps) if lead_s is None else 0,
+                       s.capture_time_s, s.position_m, s.quat_xyzw) for s in due]
         r = loop.run(t, window_steps, dt, deliveries)
         if r.armed:
             block = mapper.map_block(t, dt, r.thrust_n, r.torque_x_nm, r.torque_y_nm, r.torque_z_nm)
