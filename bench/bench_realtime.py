@@ -73,7 +73,7 @@ def main() -> int:
 
     from bee_control.launch_graph import Graph, load_graph, parse_sets
     from bee_control.qos import STREAM_QOS
-    from bee_ilc.flight_client import FlightClient
+    from bee_ilc.flight_client import FlightClient, FlightGraphError
 
     _, specs = load_graph(ROOT / args.graph)
     drop = {n for n in args.without.split(",") if n}
@@ -141,7 +141,12 @@ def main() -> int:
         want = {"controller", "drive_mapper", "plant_simulator", "mocap_emulator"} - drop
         client.spin_until(lambda: all(any(t > t_end + 0.05 for t, _ in diags.get(n, [])) for n in want),
                           10, "diagnostics after the flight", alive)
-        record = client.stop_recording(alive=alive) if recording else ""
+        record = ""
+        if recording:
+            try:
+                record = client.stop_recording(alive=alive)
+            except FlightGraphError as exc:      # a starved recorder: still print the loop figures
+                record = f"(not closed: {exc})"
     finally:
         if client is not None:
             client.close()

@@ -135,6 +135,16 @@ class Experiment:
     def say(self, text: str) -> None:
         print(text, flush=True)
 
+    def say_loop(self, o) -> None:
+        """Real time: the flight's loop figures in one line."""
+        x = o.loop
+        if not x:
+            return
+        self.say(f"  {o.flight_id}: played {x['played_rate_hz']:.0f} samples/s, underruns {x['underruns']:.0f} / "
+                 f"{x['blocks']:.0f} blocks ({100 * x['underrun_share']:.3f} %), pipeline latency p50 "
+                 f"{x['pipeline_latency_p50_us']:.0f} p99 {x['pipeline_latency_p99_us']:.0f} us, capture -> drive "
+                 f"p99 {x['capture_to_drive_p99_us']:.0f} us, controller misses {100 * x['deadline_miss_share']:.2f} %")
+
     def elapsed(self) -> float:
         return time.monotonic() - self.t_start
 
@@ -353,6 +363,7 @@ class PerchCampaign(Experiment):
                      duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
                      linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
                      trim_tau_o_nm=self.trim_tau_next)
+        self.say_loop(o)
         self.trim_tau_next = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
@@ -464,6 +475,7 @@ class FlightsExperiment(Experiment):
                                      duration_s=dur, seed=seed, scatter_m=p.start_scatter_m, linger_s=0.0,
                                      controller_type=ctype)
                     rec = flight_data.read_flight(o.record_path)
+                    self.say_loop(o)
                     if o.outcome != "timeout":
                         ok = False
                         messages.append(f"{fid}: {o.outcome} {o.aborted_reason}")
@@ -476,7 +488,13 @@ class FlightsExperiment(Experiment):
                         t_origin = rec.state_t_s[0] if self.kind == "hover" else \
                             (rec.state_t_s[np.flatnonzero(np.isfinite(rec.state_traj_time_s))[0]]
                              if np.isfinite(rec.state_traj_time_s).any() else rec.state_t_s[0])
-                        fs = self._series(rec, "single" if ctype == "single_loop" else ctype, i, t_origin)
+                        try:
+                            fs = self._series(rec, "single" if ctype == "single_loop" else ctype, i, t_origin)
+                        except ValueError as exc:    # e.g. a real-time flight that crashed before arming
+                            ok = False
+                            messages.append(f"{fid}: not usable for the report ({exc})")
+                            self.say(f"{fid}: {o.outcome}; not usable for the report: {exc}")
+                            continue
                         flights.append(fs)
                         t_from = p.rms_from_s if self.kind == "hover" else 0.0
                         rms = report.rms_per_axis(fs.t_s, fs.position_m, fs.reference_m, t_from)
@@ -488,6 +506,9 @@ class FlightsExperiment(Experiment):
             t_from_s=p.rms_from_s if self.kind == "hover" else 0.0, config=to_mapping(p),
             clock="realtime" if self.realtime else "lockstep", realtime_loop=list(self.loop))
         writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
+        if writer and not flights:
+            self.say(f"no flight usable for a report: {summary.message}")
+            return 1
         if writer:
             writer(self.out, summary, flights)
         else:
