@@ -1,6 +1,7 @@
 # Drive voltages of the two piezo bending actuators, as a block of consecutive samples.
-# In lockstep simulation one message carries one lockstep window (e.g. 20 samples = 2 ms at 10 kHz);
-# in real-time operation one message carries one sample (n = 1).
+# In lockstep simulation one message carries one lockstep window (e.g. 40 samples = 4 ms at 10 kHz);
+# in real-time operation one message carries one controller block (docs/interfaces.md), played by
+# the drive output at the stamps of its samples.
 
 uint32 LIMIT_RAIL = 1          # a voltage was clipped to the rail [0, rail_v]
 uint32 LIMIT_AMPLITUDE = 2     # an amplitude was clipped to its limit

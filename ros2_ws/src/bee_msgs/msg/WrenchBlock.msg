@@ -1,7 +1,8 @@
 # Controller output: stroke-averaged thrust and body torques, as a block of consecutive samples.
-# Same block rule as DriveSignal (one lockstep window per message, or n = 1 in real time).
+# Same block rule as DriveSignal (one lockstep window per message; in real time a block of
+# node.rt_block_samples samples computed node.rt_lead_s before sample 0 is due).
 
-std_msgs/Header header         # stamp = time of sample 0; frame_id = body frame name
+std_msgs/Header header         # stamp = time of sample 0 (real time: its due time); frame_id = body frame name
 uint64 sequence                # block counter since the controller started
 string flight_id               # flight the block belongs to (the mapper resets its state on a new one)
 float64 dt_s                   # sample period [s]
