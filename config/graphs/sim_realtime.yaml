@@ -27,7 +27,9 @@ nodes:
     package: bee_control
     executable: drive_mapper_node
     params: [config/mapper.yaml]
-    set: {node.realtime: true}
+    # watchdog check every 1 ms (not 0.5): each timer wake-up costs the executor ~0.2 ms of CPU, and the
+    # commands come in 1 ms blocks; the ramp still starts within timeout + check = 6 ms
+    set: {node.realtime: true, node.watchdog_check_s: 0.001}
   - name: flight_recorder
     package: bee_ilc
     executable: recorder_node

@@ -439,3 +439,17 @@ def test_open_loop_trimming_flights_reach_summary_and_story(tmp_path):
     assert "Open-loop trimming (sec. 5.2): 2 flights, 1 usable: residual roll / pitch torque -0.110 / -0.140 uNm, " \
            "estimate then -0.210 / -0.310 uNm." in md
     assert f"RMS X_dot error vs the reference" in md and f"{attempts[0].iteration}.{attempts[0].attempt}: 12.0 cm/s" in md
+
+
+def test_a_run_without_usable_flights_still_reports_its_facts_and_loop_figures(tmp_path):
+    from bee_ilc.session import REALTIME_FIGURES
+    loop = {"flight_id": "hover/single_loop/flight00", **{k: float("nan") for k in REALTIME_FIGURES}}
+    loop.update(underruns=85.0, blocks=85.0, underrun_share=1.0)
+    s = ExperimentSummary("hover", "rt", "2025", 1.0, False, "hover/single_loop/flight00: crashed", 1,
+                          "robot.yaml", 0.2, clock="realtime", realtime_loop=[loop])
+    report.write_no_flights_report(tmp_path, s)
+    d = report.load_summary(tmp_path / "summary.json")
+    assert d["flights"] == [] and d["success"] is False and d["clock"] == "realtime"
+    assert d["realtime_loop"][0]["underruns"] == 85 and d["realtime_loop"][0]["played_rate_hz"] is None
+    md = (tmp_path / "report.md").read_text()
+    assert "FAILED" in md and "85 / 85" in md and "100.000" in md

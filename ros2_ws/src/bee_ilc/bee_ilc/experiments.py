@@ -507,7 +507,9 @@ class FlightsExperiment(Experiment):
             clock="realtime" if self.realtime else "lockstep", realtime_loop=list(self.loop))
         writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
         if writer and not flights:
-            self.say(f"no flight usable for a report: {summary.message}")
+            report.write_no_flights_report(self.out, summary)
+            self.say(f"no flight usable for the error report: {summary.message}")
+            self.say(f"report: {self.out / 'report.md'}; wall-clock time {self.elapsed():.1f} s")
             return 1
         if writer:
             writer(self.out, summary, flights)

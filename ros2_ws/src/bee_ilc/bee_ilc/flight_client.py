@@ -58,7 +58,8 @@ class FlightClient:
         self.cli_ilc = n.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
         self.events: list[FlightEvent] = []
         self.feedforward: Feedforward | None = None
-        self.diagnostics: dict[str, tuple[int, dict]] = {}   # status name -> (stamp ns, values), newest
+        self.diagnostics: dict[str, tuple[int, dict]] = {}   # status name -> (arrival number, values), newest
+        self.diag_seq = 0                                    # /diagnostics arrays received so far
         n.create_subscription(FlightEvent, "/bee/flight/event", self.events.append, EVENT_QOS)
         n.create_subscription(Feedforward, "/bee/ilc/feedforward", self._on_ff, LATCHED_QOS)
 
@@ -70,15 +71,16 @@ class FlightClient:
         from diagnostic_msgs.msg import DiagnosticArray
 
         def on_diag(msg) -> None:
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self.diag_seq += 1
             for st in msg.status:
-                self.diagnostics[st.name] = (stamp, {kv.key: kv.value for kv in st.values})
+                self.diagnostics[st.name] = (self.diag_seq, {kv.key: kv.value for kv in st.values})
         self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
 
-    def diagnostics_after(self, names: Sequence[str], after_ns: int, timeout_s: float = 5.0,
+    def diagnostics_after(self, names: Sequence[str], after_seq: int, timeout_s: float = 5.0,
                           alive=None) -> dict[str, dict]:
-        """The first /diagnostics status of each of ``names`` stamped after ``after_ns`` (waits)."""
-        self.spin_until(lambda: all(self.diagnostics.get(n, (0, {}))[0] > after_ns for n in names), timeout_s,
+        """The newest /diagnostics status of each of ``names``, once each has one that arrived after the
+        first ``after_seq`` arrays (arrival order, not stamps: a starved simulator's stamps lag); waits."""
+        self.spin_until(lambda: all(self.diagnostics.get(n, (0, {}))[0] > after_seq for n in names), timeout_s,
                         f"/diagnostics of {', '.join(names)}", alive)
         return {n: self.diagnostics[n][1] for n in names}
 

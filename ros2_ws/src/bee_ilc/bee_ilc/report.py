@@ -763,6 +763,16 @@ def write_hover_report(out_dir: str | Path, summary: ExperimentSummary,
                              figs, flights)
 
 
+def write_no_flights_report(out_dir: str | Path, summary: ExperimentSummary) -> list[Path]:
+    """A hover / track run none of whose flights could be evaluated (e.g. real-time flights that came
+    down before arming on a starved machine): report.md and summary.json with empty ``flights`` and the
+    run's facts (message, real-time loop figures); returns the paths."""
+    out = _prepare(out_dir)
+    md = _experiment_md(summary, {"hover": "Hover", "track": "Trajectory following"}.get(summary.experiment,
+                                                                                         summary.experiment))
+    return _write_experiment(out, summary, md + ["No flight could be evaluated.", ""], [])
+
+
 def write_track_report(out_dir: str | Path, summary: ExperimentSummary,
                        flights: Sequence[FlightSeries]) -> list[Path]:
     """Trajectory following (sec. 5.3, figures 9-11): track.png, report.md, summary.json; returns the paths."""

@@ -20,7 +20,6 @@ from bee_control.launch_graph import Graph, GraphError, load_graph
 from bee_control.schema import param
 
 from bee_ilc.flight_client import KIND_NAMES, FlightClient, FlightGraphError
-from bee_msgs.msg import FlightEvent
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,20 +171,19 @@ class Session:
         try:
             events = c.fly(flight_id, start_m, scatter_m, seed, duration_s, linger_s, alive=self.alive,
                            repair_seed=self.repair_seed)
+            seq_end = c.diag_seq     # /diagnostics received before the end of the flight was seen
         finally:
             path = c.stop_recording(alive=self.alive) if record and self.has_recorder else ""
         wall = time.monotonic() - t0
         o = summarise_events(flight_id, path, events, wall)
         if self.realtime:
-            ended = [e for e in events if e.kind == FlightEvent.ENDED]
-            t_end = ended[-1].header.stamp.sec * 1_000_000_000 + ended[-1].header.stamp.nanosec if ended else 0
-            # the nodes' per-flight statistics, from their first /diagnostics after the flight ended (1 Hz)
+            # the nodes' per-flight statistics, from their /diagnostics after the flight ended (1 Hz)
             try:
-                diags = c.diagnostics_after(REALTIME_NODES, t_end, 5.0, self.alive)
+                diags = c.diagnostics_after(REALTIME_NODES, seq_end, 5.0, self.alive)
             except FlightGraphError as exc:     # a node silent on /diagnostics: its figures are NaN
                 self.log(f"{flight_id}: {exc}; its real-time figures are missing")
                 diags = {n: c.diagnostics[n][1] for n in REALTIME_NODES if n in c.diagnostics
-                         and c.diagnostics[n][0] > t_end}
+                         and c.diagnostics[n][0] > seq_end}
             o = dataclasses.replace(o, loop={"flight_id": flight_id, **realtime_figures(diags)})
             self.flight_loops.append(dict(o.loop))
         return o
