@@ -6,13 +6,14 @@ PYTHON ?= python3
 VENV := .venv
 VENV_STAMP := $(VENV)/.installed
 BUILD_STAMP := ros2_ws/install/.built
-SRC_FILES := $(shell find ros2_ws/src -type f \( -name '*.msg' -o -name '*.srv' -o -name 'CMakeLists.txt' -o -name 'package.xml' -o -name 'setup.cfg' -o -name 'setup.py' -o -path '*/resource/*' \) 2>/dev/null)
+SRC_FILES := $(shell find ros2_ws/src -type f \( -name '*.msg' -o -name '*.srv' -o -name 'CMakeLists.txt' -o -name 'package.xml' -o -name 'setup.cfg' -o -name 'setup.py' -o -path '*/resource/*' \) 2>/dev/null) $(shell find config -type f 2>/dev/null)
 
-.PHONY: help setup build test perch bench clean
+.PHONY: help setup build test test-fast perch bench clean
 
 help:
 	@echo "make perch   - simulated perching campaign through the node graph (./bee perch)"
 	@echo "make test    - the test suite"
+	@echo "make test-fast - the tests that start no DDS processes (-m \"not graph\")"
 	@echo "make setup   - only create .venv and build ros2_ws"
 	@echo "make bench   - print the benchmarks' figures"
 
@@ -32,6 +33,9 @@ setup build: $(BUILD_STAMP)
 
 test: $(BUILD_STAMP)
 	@source tools/env.sh && python -m pytest tests
+
+test-fast: $(BUILD_STAMP)
+	@source tools/env.sh && python -m pytest tests -m "not graph" -q
 
 perch: $(BUILD_STAMP)
 	@./bee perch

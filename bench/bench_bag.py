@@ -1,4 +1,4 @@
-"""Throughput of bee_ilc.bag.BagWriter for a 10 kHz-like stream of ~200-byte CDR messages.
+"""Throughput of bee_record.bag.BagWriter for a 10 kHz-like stream of ~200-byte CDR messages.
 
 Prints messages/s of the ``write`` loop (and including ``close``), bytes per message on disk and
 the file size for each chunk compression, then read-back and crash-recovery speed.
@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bee_ilc.bag import BagWriter, qos_profile_dict
-from bee_ilc.bag_read import open_bag
-from bee_ilc.bag_recover import recover
+from bee_record.bag import BagWriter, qos_profile_dict
+from bee_record.bag_read import open_bag
+from bee_record.bag_recover import recover
 
 DT_NS = 100_000  # 10 kHz
 N_VALUES = 24    # 24 float64 -> a 212-byte std_msgs/msg/Float64MultiArray

@@ -35,7 +35,7 @@ def main() -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
-    from bee_ilc.session import Session, SessionParams
+    from bee_experiments.session import Session, SessionParams
 
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; domain {os.environ['ROS_DOMAIN_ID']}; "
           f"{args.seconds:g} s hover, {args.controller}")

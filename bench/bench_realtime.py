@@ -6,7 +6,7 @@ Usage (from the repo root, workspace environment sourced: ``source tools/env.sh`
 
 Brings up ``config/graphs/sim_realtime.yaml`` (every node its own process, real DDS, an isolated
 domain), flies one hover of ``--seconds`` of wall time and prints, from the nodes' own /diagnostics
-(per-flight statistics, see bee_control.realtime.LoopStats):
+(per-flight statistics, see bee_common.realtime.LoopStats):
 
 * controller 10 kHz loop: achieved rate, deadline misses (share of periods > 150 us), period jitter
   p50/p99/max, wake-up lateness, compute time per step;
@@ -64,9 +64,11 @@ def main() -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
 
-    from bee_control.launch_graph import Graph, load_graph, parse_sets
-    from bee_control.qos import STREAM_QOS
-    from bee_ilc.flight_client import FlightClient
+    from bee_msgs.msg import FlightEvent
+
+    from bee_common.graph_runner import Graph, load_graph, parse_sets
+    from bee_common.qos import STREAM_QOS
+    from bee_experiments.flight_client import FlightClient
 
     _, specs = load_graph(ROOT / args.graph)
     drop = {n for n in args.without.split(",") if n}
@@ -134,8 +136,8 @@ def main() -> int:
     last = {n: v[-1][1] for n, v in diags.items()}
     f = lambda d, k: float(d.get(k, "nan"))  # noqa: E731
     kinds = {1: "armed", 7: "aborted", 8: "ended", 6: "crashed", 10: "landed"}
-    t_armed = next((e.header.stamp.sec + e.header.stamp.nanosec * 1e-9 for e in events if e.kind == 1), math.nan)
-    shown = [e for e in events if not (e.kind == 7 and e.source == "drive_mapper")]
+    t_armed = next((e.header.stamp.sec + e.header.stamp.nanosec * 1e-9 for e in events if e.kind == FlightEvent.ARMED), math.nan)
+    shown = [e for e in events if not (e.kind == FlightEvent.ABORTED and e.source == "drive_mapper")]
     trips = len(events) - len(shown)
     print(f"\nflight: {wall:.1f} s wall; events (t from start): "
           + "; ".join(f"{e.header.stamp.sec + e.header.stamp.nanosec * 1e-9 - t_armed:.2f} s "

@@ -27,8 +27,9 @@ from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
 from bee_control.mapper import DriveMapper, MapperParams
 from bee_control.reference import FeedforwardTable, SampledTrajectory
-from bee_control.schema import from_mapping
+from bee_common.schema import from_mapping
 from bee_control.window_loop import ModeRequest, WindowLoop
+from bee_common.rotations import pitch_theta
 from bee_ilc import flight_data
 from bee_ilc.flight_data import Event, FlightRecord
 from bee_ilc.ilc import IlcParams, IlcProblem
@@ -161,7 +162,7 @@ def summarise(tr: Trace) -> dict:
     """Max X (truth, from the hover setpoint), first wall touch, outcome."""
     a = tr.arrays()
     x = a["position_m"][:, 0]
-    th = flight_data.tilt_theta(a["quat_xyzw"])
+    th = pitch_theta(a["quat_xyzw"])
     k = int(np.argmax(x))
     first = next((e for e in tr.contacts if e.kind in ("contact", "bounced")), None)
     start = next((t for kind, _, t in tr.events if kind == "perch_start"), math.nan)

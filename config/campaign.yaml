@@ -1,4 +1,4 @@
-# The experiments of ./bee perch | hover | track | trim (bee_ilc.experiments.CampaignParams).
+# The experiments of ./bee perch | hover | track | trim (bee_experiments.experiments.CampaignParams).
 # Override any value with --set campaign.<key>=<value>.
 campaign:
   ros__parameters:

@@ -128,7 +128,7 @@ class NodeProcess:
 @pytest.fixture
 def launch(ros_env, tmp_path, request):
     """launch(pkg, exe, *args, name=None) -> NodeProcess; every process is stopped at teardown."""
-    from bee_control.launch_graph import resolve_executable
+    from bee_common.graph_runner import resolve_executable
     started: list[NodeProcess] = []
 
     def _launch(package: str, executable: str, *args: str, name: str | None = None,
@@ -178,3 +178,14 @@ def rclpy_node(ros_env):
     ex.shutdown()
     node.destroy_node()
     rclpy.try_shutdown(context=ctx)
+
+
+DDS_FIXTURES = {"launch", "ros_env", "rclpy_node"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test that uses a DDS fixture carries ``@pytest.mark.graph`` (``make test-fast`` skips them)."""
+    unmarked = [i.nodeid for i in items if DDS_FIXTURES & set(getattr(i, "fixturenames", ()))
+                and i.get_closest_marker("graph") is None]
+    if unmarked:
+        raise pytest.UsageError("tests using DDS fixtures without @pytest.mark.graph: " + ", ".join(unmarked))

@@ -21,7 +21,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "run":
         return cmd_run(argv[1:])
     if argv and argv[0] in FLIGHT_COMMANDS:
-        from bee_ilc import experiments
+        from bee_experiments import experiments
         return experiments.main(argv)
     parser = argparse.ArgumentParser(prog="./bee", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         sub.add_parser(name, help=help_text, add_help=False)
     args = parser.parse_args(argv)
     if args.cmd == "up":
-        from bee_control.launch_graph import run_graph
+        from bee_common.graph_runner import run_graph
         graph = Path(args.graph)
         if not graph.exists() and (ROOT / "config" / "graphs" / args.graph).exists():
             graph = ROOT / "config" / "graphs" / args.graph
@@ -51,7 +51,7 @@ def cmd_run(argv: list[str]) -> int:
     if len(argv) < 2 or argv[0] in ("-h", "--help"):
         print("usage: ./bee run <package> <executable> [args ...] [--ros-args ...]")
         return 0 if argv and argv[0] in ("-h", "--help") else 2
-    from bee_control.launch_graph import GraphError, resolve_executable
+    from bee_common.graph_runner import GraphError, resolve_executable
     try:
         exe = resolve_executable(argv[0], argv[1])
     except GraphError as exc:

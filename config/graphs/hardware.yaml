@@ -1,13 +1,13 @@
 graph: hardware
 description: >
-  The real robot on the wall clock: VICON bridge (poses of the flying robot), adaptive tracking
+  The real robot on the wall clock: mocap bridge (poses of the flying robot), adaptive tracking
   controller, drive mapper (with its watchdog) and flight recorder, each its own process.  Before
-  flying, set bridge.hostname in config/vicon.yaml and check its rate on /diagnostics.
+  flying, set bridge.hostname in config/mocap_bridge.yaml and check its rate on /diagnostics.
 nodes:
-  - name: vicon_bridge
+  - name: mocap_bridge
     package: bee_control
-    executable: vicon_bridge_node
-    params: [config/vicon.yaml]
+    executable: mocap_bridge_node
+    params: [config/mocap_bridge.yaml]
   - name: controller
     package: bee_control
     executable: controller_node
@@ -19,7 +19,7 @@ nodes:
     params: [config/mapper.yaml]
     set: {node.realtime: true}
   - name: flight_recorder
-    package: bee_ilc
-    executable: recorder_node
+    package: bee_record
+    executable: flight_recorder_node
     params: [config/recorder.yaml]
     set: {use_sim_time: false}

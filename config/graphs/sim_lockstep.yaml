@@ -23,8 +23,8 @@ nodes:
     params: [config/mapper.yaml]
     set: {use_sim_time: true}
   - name: flight_recorder
-    package: bee_ilc
-    executable: recorder_node
+    package: bee_record
+    executable: flight_recorder_node
     params: [config/recorder.yaml]
   - name: ilc_server
     package: bee_ilc

@@ -4,7 +4,7 @@ description: >
   (no /clock), mocap emulator delivering at capture + latency, the controller's 10 kHz loop in its
   own thread, the drive mapper with its watchdog, flight recorder and ILC server; each its own
   process, all on the system clock (use_sim_time false). Same parameter files as sim_lockstep.yaml
-  plus the real-time switches; rt.* are the wall-clock loop settings (bee_control.realtime).
+  plus the real-time switches; rt.* are the wall-clock loop settings (bee_common.realtime).
 nodes:
   - name: plant_simulator
     package: bee_sim
@@ -29,8 +29,8 @@ nodes:
     params: [config/mapper.yaml]
     set: {node.realtime: true}
   - name: flight_recorder
-    package: bee_ilc
-    executable: recorder_node
+    package: bee_record
+    executable: flight_recorder_node
     params: [config/recorder.yaml]
     set: {use_sim_time: false}
   - name: ilc_server

@@ -5,9 +5,13 @@ import json
 import os
 import subprocess
 
+import pytest
+
 from conftest import ROOT
 
-from bee_ilc.bag_read import open_bag
+from bee_record.bag_read import open_bag
+
+pytestmark = pytest.mark.graph   # every test here starts node processes over DDS
 
 LOCKSTEP_TOPICS = ("/bee/sim/tick", "/bee/sim/mocap_sync", "/bee/control/wrench", "/bee/drive")
 

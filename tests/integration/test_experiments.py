@@ -1,6 +1,7 @@
 """The lab's experiments as users run them (./bee track | trim), and the ILC server's refusals."""
 from __future__ import annotations
 
+import pytest
 import json
 import shutil
 import subprocess
@@ -8,6 +9,8 @@ import subprocess
 import numpy as np
 
 from conftest import ROOT, wait_for
+
+pytestmark = pytest.mark.graph   # every test here starts node processes over DDS
 
 
 def _bee(args, env, timeout_s=900):

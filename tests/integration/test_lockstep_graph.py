@@ -10,8 +10,10 @@ import pytest
 
 from conftest import ROOT, wait_for
 
-from bee_ilc.bag_read import open_bag
-from bee_ilc.session import Session, SessionParams
+from bee_record.bag_read import open_bag
+from bee_experiments.session import Session, SessionParams
+
+pytestmark = pytest.mark.graph   # every test here starts node processes over DDS
 
 SETPOINT = (0.0, 0.0, 0.08)
 WINDOW_S = 0.004          # config/sim.yaml: 40 samples
@@ -66,7 +68,8 @@ def test_same_seed_same_bytes_other_seed_differs_window_length_does_not_matter(r
 def test_hover_10s_rms_and_every_sample_recorded(ros_env, tmp_path):
     from rclpy.serialization import deserialize_message
     from bee_msgs.msg import MocapSync
-    from bee_ilc import flight_data, report
+    from bee_ilc import flight_data
+    from bee_experiments import report
     duration = 10.0
     o = _hover(tmp_path, "hover/flight", seed=3, duration_s=duration)
     assert o.outcome == "timeout", o          # flew the whole duration (no crash, no abort)
@@ -88,7 +91,7 @@ def test_hover_10s_rms_and_every_sample_recorded(ros_env, tmp_path):
 
 
 def test_recorder_killed_mid_flight_leaves_a_recoverable_record(ros_env, tmp_path):
-    from bee_ilc.bag_recover import recover
+    from bee_record.bag_recover import recover
     from rosbags.rosbag2 import Reader
     with Session(ROOT, tmp_path, SessionParams(), log=lambda *_: None) as s:
         for spec in s.graph.specs:
@@ -116,7 +119,7 @@ def test_recorder_killed_mid_flight_leaves_a_recoverable_record(ros_env, tmp_pat
 
 def test_a_second_graph_on_the_domain_is_refused_by_name(launch, rclpy_node, ros_env):
     """Another graph's controller on our ROS_DOMAIN_ID would answer our ticks too: refuse the domain."""
-    from bee_ilc.flight_client import FlightClient, FlightGraphError
+    from bee_experiments.flight_client import FlightClient, FlightGraphError
     strays = [launch("bee_control", "controller_node", "--ros-args",
                      "--params-file", str(ROOT / "config" / "controller.yaml"), "-p", "use_sim_time:=true",
                      "-r", "__node:=controller") for _ in range(2)]
@@ -167,7 +170,7 @@ def test_repair_redraws_the_robot_reproducibly_and_drift_moves_it_between_flight
 def test_a_graph_joining_during_a_session_stops_the_next_flight(launch, rclpy_node, ros_env, tmp_path):
     """check_domain_is_ours watches only at start-up: a graph discovered later is refused before the
     next flight, by name, instead of answering our ticks."""
-    from bee_ilc.flight_client import FlightGraphError
+    from bee_experiments.flight_client import FlightGraphError
     with Session(ROOT, tmp_path / "s", SessionParams(), log=lambda *_: None) as s:
         first = s.flight("join/first", "hover", setpoint=SETPOINT, start_m=SETPOINT, duration_s=0.2, seed=1)
         assert first.outcome == "timeout"
@@ -190,7 +193,7 @@ def test_the_simulator_holds_the_lockstep_for_a_lagging_recorder(ros_env, rclpy_
     plays the recorder: its progress for the flight holds the simulator after window 25."""
     from bee_msgs.msg import FlightEvent, RecorderProgress, SimTick
     from bee_msgs.srv import StartFlight
-    from bee_control.qos import EVENT_QOS, STREAM_QOS
+    from bee_common.qos import EVENT_QOS, STREAM_QOS
     windows = []
     rclpy_node.create_subscription(SimTick, "/bee/sim/tick", lambda m: windows.append(m.window), STREAM_QOS)
     pub = rclpy_node.create_publisher(RecorderProgress, "/bee/recorder/progress", EVENT_QOS)

@@ -22,7 +22,7 @@ import yaml
 
 from conftest import ROOT, wait_for
 
-from bee_control.launch_graph import load_graph
+from bee_common.graph_runner import load_graph
 
 GRAPH = ROOT / "config" / "graphs" / "sim_realtime.yaml"
 NODES = ("plant_simulator", "mocap_emulator", "controller", "drive_mapper")
@@ -58,8 +58,8 @@ class Probe:
     """The test's view of the graph: events, drive blocks and controller states, plus the services."""
 
     def __init__(self, node) -> None:
-        from bee_control.qos import EVENT_QOS, STREAM_QOS
-        from bee_control.realtime_ros import drain_subscription
+        from bee_common.qos import EVENT_QOS, STREAM_QOS
+        from bee_common.realtime_ros import drain_subscription
         from bee_msgs.msg import ControllerState, DriveSignal, FlightEvent
         from bee_msgs.srv import SetMode, StartFlight
         self.node = node
@@ -170,8 +170,8 @@ def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_no
     probe.fly_hover("rt/controller_killed")
     mp = _mapper_params()
     mid = mp["v_mid_v"]
-    mapper_node = yaml.safe_load((ROOT / "config" / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]
-    node_p = mapper_node.get("node", {})
+    mapper_doc = yaml.safe_load((ROOT / "config" / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]
+    node_p = mapper_doc.get("node", {})
     timeout_s = node_p.get("watchdog_timeout_s", 5e-3)
     check_s = node_p.get("watchdog_check_s", 5e-4)
     # the 1 kHz command stream has gaps longer than the 5 ms watchdog timeout on this loaded machine

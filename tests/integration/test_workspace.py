@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import importlib
 import os
 import signal
 import subprocess
@@ -13,17 +14,18 @@ import pytest
 
 from conftest import ROOT, wait_for
 
-PACKAGES = ["bee_control", "bee_sim", "bee_ilc"]
+PACKAGES = ["bee_control", "bee_sim", "bee_record", "bee_ilc", "bee_experiments"]  # bee_common: none
 
 
-def entry_points(pkg: str) -> list[str]:
-    """Console-script names declared in the package's setup.py (parsed, not imported)."""
+def entry_points(pkg: str) -> dict[str, str]:
+    """Console-script name -> module of the package's setup.py (parsed, not imported)."""
     tree = ast.parse((ROOT / "ros2_ws" / "src" / pkg / "setup.py").read_text())
-    names = []
+    names = {}
     for node in ast.walk(tree):
         if isinstance(node, ast.Constant) and isinstance(node.value, str) and " = " in node.value \
                 and ":" in node.value:
-            names.append(node.value.split(" = ")[0].strip())
+            name, target = node.value.split(" = ")
+            names[name.strip()] = target.split(":")[0].strip()
     assert names, f"no console_scripts found in {pkg}/setup.py"
     return names
 
@@ -31,25 +33,28 @@ def entry_points(pkg: str) -> list[str]:
 @pytest.mark.parametrize("pkg", PACKAGES)
 def test_every_entry_point_is_installed_and_answers_help(pkg):
     install = ROOT / "ros2_ws" / "install" / pkg / "lib" / pkg
-    for exe in entry_points(pkg):
+    for exe, module in entry_points(pkg).items():
         path = install / exe
         assert path.is_file() and os.access(path, os.X_OK), f"{path} missing or not executable"
         out = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=60)
         assert out.returncode == 0, f"{exe} --help failed:\n{out.stdout}\n{out.stderr}"
         assert "Usage" in out.stdout or "usage" in out.stdout, f"{exe} --help printed no usage"
+        for group in getattr(importlib.import_module(module), "GROUPS", ()):   # nodes: every group they declare
+            assert f"{group.prefix}" in out.stdout, f"{exe} --help does not list the {group.prefix} parameters"
 
 
 def test_bee_run_resolves_through_the_ament_index():
     out = subprocess.run([str(ROOT / "bee"), "run", "bee_control", "drive_mapper_node", "--help"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "mapper.rail_v" in out.stdout or "mapper." in out.stdout
+    assert "mapper.v_rail_v" in out.stdout
     bad = subprocess.run([str(ROOT / "bee"), "run", "bee_control", "no_such_node"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0
     assert "no executable 'no_such_node'" in bad.stderr
 
 
+@pytest.mark.graph
 def test_out_of_range_parameter_is_refused_with_its_name(launch):
     node = launch("bee_sim", "plant_simulator_node", "--ros-args",
                   "--params-file", str(ROOT / "config" / "robot.yaml"),
@@ -61,6 +66,7 @@ def test_out_of_range_parameter_is_refused_with_its_name(launch):
     assert "range" in node.output()
 
 
+@pytest.mark.graph
 def test_window_off_the_truth_grid_is_refused_with_its_name(launch):
     node = launch("bee_sim", "plant_simulator_node", "--ros-args",
                   "--params-file", str(ROOT / "config" / "robot.yaml"),
@@ -70,6 +76,7 @@ def test_window_off_the_truth_grid_is_refused_with_its_name(launch):
     assert "sim.window_steps" in node.output() and "sim.truth_period_steps" in node.output()
 
 
+@pytest.mark.graph
 def test_unknown_parameter_is_refused_with_its_name(launch):
     node = launch("bee_control", "drive_mapper_node", "--ros-args",
                   "--params-file", str(ROOT / "config" / "mapper.yaml"),
@@ -79,18 +86,19 @@ def test_unknown_parameter_is_refused_with_its_name(launch):
     assert "mapper.rail_voltz" in node.output()
 
 
+@pytest.mark.graph
 def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path):
     """bee_control's mapper answers WrenchBlock with DriveSignal; bee_ilc's recorder records it
     after a StartRecording service call; the bag read back holds exactly what was sent."""
     from bee_msgs.msg import DriveSignal, WrenchBlock
     from bee_msgs.srv import StartRecording
     from std_srvs.srv import Trigger
-    from bee_control.qos import STREAM_QOS
-    from bee_ilc.bag_read import open_bag
+    from bee_common.qos import STREAM_QOS
+    from bee_record.bag_read import open_bag
 
     launch("bee_control", "drive_mapper_node", "--ros-args",
            "--params-file", str(ROOT / "config" / "mapper.yaml"))
-    launch("bee_ilc", "recorder_node", "--ros-args", "-p", f"recorder.root:={tmp_path}",
+    launch("bee_record", "flight_recorder_node", "--ros-args", "-p", f"recorder.root:={tmp_path}",
            "-p", "recorder.topics:=/bee/control/wrench,/bee/drive")
     got = []
     rclpy_node.create_subscription(DriveSignal, "/bee/drive", got.append, STREAM_QOS)
@@ -184,6 +192,7 @@ def _listed(node):
 GRAPH_NODES = ["plant_simulator", "mocap_emulator", "controller", "drive_mapper", "flight_recorder", "ilc_server"]
 
 
+@pytest.mark.graph
 def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node):
     proc = _bee_up(ros_env, "sim_lockstep.yaml")
     try:
@@ -208,6 +217,7 @@ def _stray_mapper(launch):
            "-r", "__node:=drive_mapper")
 
 
+@pytest.mark.graph
 def test_bee_up_refuses_a_domain_with_a_graph_on_it(launch, ros_env, rclpy_node):
     _stray_mapper(launch)
     wait_for(lambda: "drive_mapper" in _listed(rclpy_node), 30, "the stray mapper", spin=rclpy_node.spin_once)
@@ -220,6 +230,7 @@ def test_bee_up_refuses_a_domain_with_a_graph_on_it(launch, ros_env, rclpy_node)
     assert _listed(rclpy_node).count("drive_mapper") == 1
 
 
+@pytest.mark.graph
 def test_bee_up_stops_its_graph_when_another_appears_on_the_domain(launch, ros_env, rclpy_node):
     """Discovery can miss a running graph for seconds (or it starts later): the watch during the run
     stops this graph instead of letting two mappers drive one robot."""

@@ -15,7 +15,8 @@ import math
 from dataclasses import dataclass, field
 
 from bee_control.adaptive_tracking import AdaptiveEstimates
-from bee_control.estimator import Estimate, quat_to_rotation
+from bee_common.rotations import quat_to_rotation
+from bee_control.estimator import Estimate
 
 
 @dataclass

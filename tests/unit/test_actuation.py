@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.special import jv
 
-from bee_control.schema import from_mapping
+from bee_common.schema import from_mapping
 from bee_sim import actuation as act
 from bee_sim.actuation import (Actuation, ActuatorCalibration, drive_for_wrench, drive_voltages,
                                make_wing_wrench, max_thrust_n, stroke_averaged_body_wrench,

@@ -15,9 +15,10 @@ from bee_control.adaptive_tracking import (SAT_GAMMA_FLOOR, SAT_R33_FLOOR, SAT_T
                                            AdaptiveTrackingController, TrackingParams,
                                            estimated_jerk, lyapunov_v)
 from bee_control.cascaded import CascadedController, CascadedParams
-from bee_control.estimator import Estimate, quat_to_rotation
+from bee_common.rotations import quat_to_rotation
+from bee_control.estimator import Estimate
 from bee_control.reference import Feedforward2D, PolynomialTrajectory, ReferenceSample, Setpoint
-from bee_control.schema import override
+from bee_common.schema import override
 from nominal_model import ModelTruth, NominalModel, hover_attitude, run_closed_loop
 
 TRUTH = AdaptiveEstimates(0.8, 0.08, -0.06, (0.3e-6, -0.2e-6, 0.05e-6))
@@ -310,7 +311,7 @@ def test_printed_eq24_expansion_also_stabilises():
 
 
 def test_params_reject_bad_values():
-    from bee_control.schema import from_mapping
+    from bee_common.schema import from_mapping
     with pytest.raises(ValueError, match="gamma_measurement"):
         from_mapping(TrackingParams, {"gamma_measurement": "mean"})
     with pytest.raises(ValueError, match="lambda_1_per_s"):

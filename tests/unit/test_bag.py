@@ -16,8 +16,8 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg
 from std_msgs.msg import String
 
-from bee_ilc.bag import BagWriter, qos_profile_dict
-from bee_ilc.bag_read import BagError, open_bag
+from bee_record.bag import BagWriter, qos_profile_dict
+from bee_record.bag_read import BagError, open_bag
 from test_msg_definitions import expected_pose_stamped  # one copy of the rosbag2 schema order
 
 T0_NS = 1_700_000_000_000_000_000

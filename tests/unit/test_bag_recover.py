@@ -20,10 +20,11 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import String
 
-import bee_ilc.bag
-from bee_ilc.bag import BagWriter, qos_profile_dict
-from bee_ilc.bag_read import BagError, open_bag
-from bee_ilc.bag_recover import recover
+import bee_common.atomic_io
+import bee_record.bag
+from bee_record.bag import BagWriter, qos_profile_dict
+from bee_record.bag_read import BagError, open_bag
+from bee_record.bag_recover import recover
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T0_NS = 1_700_000_000_000_000_000
@@ -37,7 +38,7 @@ CHILD = textwrap.dedent("""
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
-    from bee_ilc.bag import BagWriter, qos_profile_dict
+    from bee_record.bag import BagWriter, qos_profile_dict
 
     bag_dir, n, t0, dt = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     w = BagWriter(bag_dir, flush_period_s=0.5, chunk_size=64 * 1024 * 1024)
@@ -68,7 +69,8 @@ def crashed(tmp_path_factory):
     script = root / "child.py"
     script.write_text(CHILD)
     bag_dir = root / "flight_crash"
-    env = dict(os.environ, PYTHONPATH=str(Path(bee_ilc.bag.__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(Path(m.__file__).resolve().parents[1])
+                                                  for m in (bee_record.bag, bee_common.atomic_io)))
     proc = subprocess.Popen([sys.executable, str(script), str(bag_dir), str(N_STEPS), str(T0_NS),
                              str(DT_NS)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             env=env, text=True)

@@ -9,7 +9,8 @@ import pytest
 from bee_control.adaptive_tracking import (AdaptiveEstimates, AdaptiveTrackingController,
                                            TrackingParams)
 from bee_control.cascaded import CascadedController, CascadedParams
-from bee_control.estimator import Estimate, quat_exp, quat_to_rotation
+from bee_common.rotations import quat_exp, quat_to_rotation
+from bee_control.estimator import Estimate
 from bee_control.reference import ReferenceSample, Setpoint
 from nominal_model import ModelTruth, NominalModel, hover_attitude, run_closed_loop
 

@@ -5,7 +5,7 @@ import collections
 
 import pytest
 
-from bee_control.realtime import Histogram
+from bee_common.realtime import Histogram
 from bee_sim.sim_realtime import DriveHold
 
 T0, DT = 1_000_000_000, 100_000

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from bee_control.estimator import (EstimatorParams, StateEstimator, observer_gains, quat_exp,
-                                   quat_mul, quat_to_rotation)
-from bee_control.schema import override
+from bee_common.rotations import quat_exp, quat_mul, quat_to_rotation
+from bee_control.estimator import EstimatorParams, StateEstimator, observer_gains
+from bee_common.schema import override
 
 T = 0.002  # mocap period
 

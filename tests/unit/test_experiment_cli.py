@@ -3,7 +3,7 @@ import subprocess
 
 import pytest
 
-from bee_ilc.experiments import parse_controllers
+from bee_experiments.experiments import parse_controllers
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 

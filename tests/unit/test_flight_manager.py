@@ -9,11 +9,12 @@ import pytest
 
 from bee_control.adaptive_tracking import (AdaptiveEstimates, AdaptiveTrackingController,
                                            ControlOutput, TrackingParams)
-from bee_control.estimator import Estimate, StateEstimator, quat_exp, quat_to_rotation
+from bee_common.rotations import quat_exp, quat_to_rotation
+from bee_control.estimator import Estimate, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
 from bee_control.reference import (FeedforwardTable, PolynomialTrajectory, SampledTrajectory,
                                    perch_start_time)
-from bee_control.schema import override
+from bee_common.schema import override
 from nominal_model import ModelTruth, NominalModel
 
 DT = 1e-4
@@ -315,8 +316,7 @@ def test_trim_store_roundtrip_and_atomic_replace(tmp_path):
 
 
 def test_trim_store_failed_write_keeps_the_old_file(tmp_path, monkeypatch):
-    import json as json_mod
-
+    from bee_common import atomic_io
     from bee_control import trim_store
     path = tmp_path / "trim.json"
     trim_store.save_trim(path, EST)
@@ -324,7 +324,7 @@ def test_trim_store_failed_write_keeps_the_old_file(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise OSError("disk full")
 
-    monkeypatch.setattr(json_mod, "dump", boom)
+    monkeypatch.setattr(atomic_io.os, "fsync", boom)   # the temp file's data never reaches the disk
     with pytest.raises(OSError, match="disk full"):
         trim_store.save_trim(path, AdaptiveEstimates(1.0))
     monkeypatch.undo()
@@ -365,7 +365,7 @@ def test_config_files_match_the_parameter_dataclasses():
     from bee_control.cascaded import CascadedParams
     from bee_control.estimator import EstimatorParams
     from bee_control.mapper import MapperParams
-    from bee_control.schema import from_mapping
+    from bee_common.schema import from_mapping
     root = Path(__file__).resolve().parents[2] / "config"
     ctrl = yaml.safe_load((root / "controller.yaml").read_text())["controller"]["ros__parameters"]
     for group, cls in (("estimator", EstimatorParams), ("tracking", TrackingParams),

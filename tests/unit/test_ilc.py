@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bee_control.schema import from_mapping
+from bee_common.schema import from_mapping
 from bee_ilc import ilc, model2d, trajectory as tr
 from bee_ilc.ilc import IlcParams, IlcProblem, StartConditions
 

@@ -10,7 +10,7 @@ import pytest
 from bee_control.mapper import (LIMIT_AMPLITUDE, LIMIT_BIAS, LIMIT_NONFINITE, LIMIT_RAIL,
                                 LIMIT_SLEW, LIMIT_SPLIT, LIMIT_THRUST, LIMIT_TORQUE,
                                 DriveMapper, MapperParams, carrier_peak)
-from bee_control.schema import override, to_mapping
+from bee_common.schema import override, to_mapping
 from bee_sim import actuation
 
 DT = 1e-4

@@ -1,4 +1,4 @@
-"""VICON bridge core: conversions from the real libmotioncapture objects, stamping, occlusion
+"""Mocap bridge core: conversions from the real libmotioncapture objects, stamping, occlusion
 counting, statistics, backoff, the pipe protocol, reconnect supervision and the bounded connect."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from bee_control.mocap_bridge import (BandWatch, BodyNames, Backoff, BridgeCore,
                                       RecordDecoder, SlidingWindow, capture_stamp_ns, connect_bounded,
                                       encode_record, library_config, normalised_quat, parse_mock_bodies,
                                       rigid_body_pose, server_address)
-from bee_control.schema import from_mapping
+from bee_common.schema import from_mapping
 
 # A unit quaternion with four distinct components, written w, x, y, z as the mock expects.
 QW, QX, QY, QZ = 0.7302967433, 0.1825741858, -0.3651483717, 0.5477225575

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from bee_control.schema import from_mapping
+from bee_common.schema import from_mapping
 from bee_sim.mocap_emulator import MocapEmulator, MocapParams
 
 CLEAN = MocapParams(dropout_prob=0.0, near_wall_loss_prob=0.0, outlier_prob=0.0)

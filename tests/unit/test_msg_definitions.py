@@ -13,7 +13,7 @@ from mcap_ros2.writer import Writer as Ros2McapWriter
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg
 
-from bee_ilc import msg_definitions as md
+from bee_record import msg_definitions as md
 
 SHARE = Path(sys.prefix) / "share"
 SEP = "\n" + "=" * 80 + "\n"

@@ -13,7 +13,7 @@ from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingCon
 from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
 from bee_control.mapper import DriveMapper, MapperParams
-from bee_control.schema import from_mapping
+from bee_common.schema import from_mapping
 from bee_control.window_loop import ModeRequest, WindowLoop
 from bee_ilc.open_loop_trim import MODE_OPEN_LOOP, OpenLoopTrimError, OpenLoopTrimParams, residual_torque
 from bee_sim.closed_loop import run_flight, spin_up_hover

@@ -8,7 +8,8 @@ from scipy.integrate import solve_ivp
 
 from bee_sim.actuation import drive_for_wrench, drive_voltages, max_thrust_n
 from bee_sim.contact import FloorParams, WallParams
-from bee_sim.plant import Plant, RobotParams, quat_from_rotation, rotation_from_quat
+from bee_common.rotations import quat_from_rotation, rotation_from_quat
+from bee_sim.plant import Plant, RobotParams
 
 DT = 1e-4
 NO_WALL, NO_FLOOR = WallParams(enabled=False), FloorParams(enabled=False)
@@ -211,7 +212,7 @@ def test_public_boundaries_raise_value_error():
     with pytest.raises(ValueError, match="state"):
         plant.derivative(0.0, np.zeros(5), (150.0, 150.0))
     with pytest.raises(ValueError, match="robot.mass_kg"):
-        from bee_control.schema import from_mapping
+        from bee_common.schema import from_mapping
         from_mapping(RobotParams, {"mass_kg": -1.0}, prefix="robot.")
 
 
@@ -230,7 +231,7 @@ def test_robot_yaml_is_complete_typed_and_matches_the_defaults():
 
     import yaml
 
-    from bee_control.schema import from_mapping
+    from bee_common.schema import from_mapping
     path = pathlib.Path(__file__).resolve().parents[2] / "config" / "robot.yaml"
     cfg = yaml.safe_load(path.read_text())["plant_simulator"]["ros__parameters"]
     robot = from_mapping(RobotParams, cfg["robot"], prefix="robot.", require_all=True)

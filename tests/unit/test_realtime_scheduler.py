@@ -1,4 +1,4 @@
-"""bee_control.realtime: absolute-deadline scheduler, histogram percentiles, loop statistics."""
+"""bee_common.realtime: absolute-deadline scheduler, histogram percentiles, loop statistics."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from bee_control.realtime import DeadlineScheduler, Histogram, LoopStats, Wake, sleep_until_ns
+from bee_common.realtime import DeadlineScheduler, Histogram, LoopStats, Wake, sleep_until_ns
 
 P = 100_000   # 100 us in ns
 

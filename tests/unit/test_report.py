@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from bee_ilc import ilc_state, report
+from bee_common import atomic_io
+from bee_experiments import report
 from bee_ilc.flight_data import FlightRecord
-from bee_ilc.report import (AttemptResult, AttemptTrajectory, CampaignSummary, ExperimentSummary, FlightSeries,
+from bee_experiments.report import (AttemptResult, AttemptTrajectory, CampaignSummary, ExperimentSummary, FlightSeries,
                             TrimFlightResult)
 from bee_ilc.trajectory import ReferenceTrajectory
 
@@ -279,7 +280,7 @@ def test_interrupted_summary_write_keeps_the_previous_summary(campaign, tmp_path
         if str(dst).endswith("summary.json"):
             raise KeyboardInterrupt
         return real_replace(src, dst)
-    monkeypatch.setattr(ilc_state.os, "replace", ctrl_c_on_summary)
+    monkeypatch.setattr(atomic_io.os, "replace", ctrl_c_on_summary)
     with pytest.raises(KeyboardInterrupt):
         report.write_campaign_report(d, SUMMARY, attempts[:2], ref, (), WALL_X_M, HOVER, figures=False)
     assert (d / "summary.json").read_bytes() == before

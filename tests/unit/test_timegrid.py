@@ -1,5 +1,5 @@
 """Sample times from the 10 kHz grid index: the same float for an instant however a run is cut into blocks."""
-from bee_control.timegrid import block_grid, sample_time
+from bee_common.timegrid import block_grid, sample_time
 
 DT = 1e-4
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bee_control.schema import override
+from bee_common.schema import override
 from bee_ilc import make_trajectory, model2d, trajectory as tr
 from bee_ilc.ilc_state import sha256_file
 

@@ -3,12 +3,13 @@
 <package format="3">
   <name>bee_control</name>
   <version>0.1.0</version>
-  <description>Adaptive tracking flight controller (10 kHz), drive-signal mapper and VICON bridge.</description>
+  <description>Adaptive tracking flight controller (10 kHz), drive-signal mapper and motion-capture bridge.</description>
   <maintainer email="beeflight@example.org">beeflight</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bee_msgs</exec_depend>
+  <exec_depend>bee_common</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

@@ -14,13 +14,13 @@ setup(
     zip_safe=True,
     maintainer="beeflight",
     maintainer_email="beeflight@example.org",
-    description="Adaptive tracking flight controller (10 kHz), drive-signal mapper and VICON bridge.",
+    description="Adaptive tracking flight controller (10 kHz), drive-signal mapper and motion-capture bridge.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             'controller_node = bee_control.controller_node:main',
-            'drive_mapper_node = bee_control.mapper_node:main',
-            'vicon_bridge_node = bee_control.vicon_bridge_node:main',
+            'drive_mapper_node = bee_control.drive_mapper_node:main',
+            'mocap_bridge_node = bee_control.mocap_bridge_node:main',
         ],
     },
 )

@@ -3,23 +3,20 @@
 <package format="3">
   <name>bee_ilc</name>
   <version>0.1.0</version>
-  <description>Flight recorder (rosbag2-layout MCAP), perching trajectory generation, ILC server and the perching campaign.</description>
+  <description>Perching trajectory generation, iterative learning control and the ILC server.</description>
   <maintainer email="beeflight@example.org">beeflight</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bee_msgs</exec_depend>
+  <exec_depend>bee_common</exec_depend>
   <exec_depend>bee_control</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>bee_record</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

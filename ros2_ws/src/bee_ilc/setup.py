@@ -14,14 +14,12 @@ setup(
     zip_safe=True,
     maintainer="beeflight",
     maintainer_email="beeflight@example.org",
-    description="Flight recorder (rosbag2-layout MCAP), perching trajectory generation, ILC server and the perching campaign.",
+    description="Perching trajectory generation, iterative learning control and the ILC server.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'recorder_node = bee_ilc.recorder_node:main',
-            'ilc_server_node = bee_ilc.ilc_node:main',
+            'ilc_server_node = bee_ilc.ilc_server_node:main',
             'make_trajectory = bee_ilc.make_trajectory:main',
-            'campaign = bee_ilc.campaign:main',
         ],
     },
 )

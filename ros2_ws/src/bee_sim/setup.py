@@ -18,7 +18,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'plant_simulator_node = bee_sim.sim_node:main',
+            'plant_simulator_node = bee_sim.plant_simulator_node:main',
             'mocap_emulator_node = bee_sim.mocap_emulator_node:main',
         ],
     },

@@ -46,7 +46,7 @@ import math
 
 from bee_control.estimator import Estimate
 from bee_control.reference import Feedforward2D, ReferenceSample
-from bee_control.schema import param
+from bee_common.schema import param
 
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)

@@ -27,7 +27,7 @@ from bee_control.adaptive_tracking import (SAT_ESTIMATE_BOUND, SAT_R33_FLOOR, SA
                                            ControlOutput, _check_inputs, zero_output)
 from bee_control.estimator import Estimate
 from bee_control.reference import Feedforward2D, ReferenceSample
-from bee_control.schema import param
+from bee_common.schema import param
 
 
 @dataclasses.dataclass(frozen=True)

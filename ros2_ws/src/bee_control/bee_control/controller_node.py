@@ -31,18 +31,19 @@ from pathlib import Path
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
-from bee_control import msg_util
+from bee_common import events, msg_util
+from bee_common.rotations import tilt_from_quat
 from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
 from bee_control.cascaded import CascadedController, CascadedParams
 from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
-from bee_control.node_support import (Diagnostics, Group, RateStats, consumer_missing, declare_group,
+from bee_common.node_support import (Diagnostics, Group, RateStats, consumer_missing, declare_groups,
                                       discovery_pending, reject_unknown_parameters, run_node)
-from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
-from bee_control.realtime import SchedulerParams
+from bee_common.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
+from bee_common.realtime import SchedulerParams
 from bee_control.reference import FeedforwardTable, PolynomialTrajectory, SampledTrajectory
-from bee_control.schema import param
-from bee_control.timegrid import block_grid
+from bee_common.schema import param
+from bee_common.timegrid import block_grid
 from bee_control.trim_store import TrimStoreError, load_trim, save_trim
 from bee_control.window_loop import ModeRequest, WindowLoop
 from bee_msgs.msg import ControllerState, Feedforward, FlightEvent, MocapSync, WrenchBlock
@@ -51,9 +52,6 @@ from bee_msgs.srv import SetMode
 MODE_CODES = {"idle": ControllerState.MODE_IDLE, "hover": ControllerState.MODE_HOVER,
               "trajectory": ControllerState.MODE_TRAJECTORY, "abort": ControllerState.MODE_ABORT,
               "open_loop": ControllerState.MODE_OPEN_LOOP}
-EVENT_CODES = {"armed": FlightEvent.ARMED, "hover_ready": FlightEvent.HOVER_READY,
-               "perch_start": FlightEvent.PERCH_START, "aborted": FlightEvent.ABORTED,
-               "trajectory_done": FlightEvent.TRAJECTORY_DONE, "open_loop_done": FlightEvent.OPEN_LOOP_DONE}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,7 +69,7 @@ class ControllerNodeParams:
     figure9_duration_s: float = param(1.5, 0.1, 30.0, "s", "duration of the 'figure9' trajectory (sec. 5.3)")
     frame_id: str = param("world", doc="frame of the state message")
     realtime: bool = param(False, doc="true: 10 kHz loop on the wall clock in its own thread, poses on "
-                           "arrival (VICON bridge or real-time emulator); false: lockstep with the simulator")
+                           "arrival (mocap bridge or real-time emulator); false: lockstep with the simulator")
     rt_period_s: float = param(1e-4, 2e-5, 1e-2, "s", "real time: control period (10 kHz, sec. 5.1)")
     state_every_steps: int = param(20, 1, 10000, "", "one ControllerState every this many "
                                    "steps (20 = 500 Hz)")
@@ -84,15 +82,16 @@ def _vec(v, xyz) -> None:
 class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
-        self.est_p = declare_group(self, "estimator.", EstimatorParams)
-        self.track_p = declare_group(self, "tracking.", TrackingParams)
-        self.casc_p = declare_group(self, "cascaded.", CascadedParams)
-        self.modes_p = declare_group(self, "modes.", FlightManagerParams)
-        self.p = declare_group(self, "node.", ControllerNodeParams)
-        self.rt_p = declare_group(self, "rt.", SchedulerParams)
+        groups = declare_groups(self, GROUPS)
+        self.est_p = groups["estimator"]
+        self.track_p = groups["tracking"]
+        self.casc_p = groups["cascaded"]
+        self.modes_p = groups["modes"]
+        self.p = groups["node"]
+        self.rt_p = groups["rt"]
         reject_unknown_parameters(self)
         if self.p.controller_type not in ("single_loop", "cascaded"):
-            from bee_control.node_support import ParameterError
+            from bee_common.node_support import ParameterError
             raise ParameterError(f"{self.get_name()}: parameter 'node.controller_type' must be "
                                  f"'single_loop' or 'cascaded', got {self.p.controller_type!r}")
         self.default_trim = AdaptiveEstimates(self.p.initial_t_o_mps2, self.p.initial_eps[0],
@@ -360,14 +359,14 @@ class ControllerNode(Node):
         ev = FlightEvent()
         ev.header.stamp = msg_util.ns_to_time(msg_util.s_to_ns(t_s))
         ev.header.frame_id = self.p.frame_id
-        ev.kind = EVENT_CODES.get(kind, FlightEvent.ABORTED)
+        ev.kind = events.CODES.get(kind, FlightEvent.ABORTED)
         ev.source = self.get_name()
         ev.flight_id = self.flight_id or ""
         ev.reason = reason
         if step is not None:
             _vec(ev.position_m, step.estimate.position_m)
             _vec(ev.velocity_mps, step.estimate.velocity_mps)
-            ev.tilt_rad = float(msg_util.tilt_from_quat(step.estimate.quat_xyzw))
+            ev.tilt_rad = float(tilt_from_quat(step.estimate.quat_xyzw))
         self.pub_event.publish(ev)
         if kind == "aborted":
             self.get_logger().warning(f"{self.flight_id}: aborted: {reason}")
@@ -385,9 +384,11 @@ class ControllerNode(Node):
 
 
 DESCRIPTION = "Adaptive tracking controller (section 3) at 10 kHz, with the cascaded baseline (figure 4)."
+# the node's parameter groups: declared from this table and listed by --help
 GROUPS = [Group("estimator.", EstimatorParams, "state estimator"), Group("tracking.", TrackingParams, "single loop"),
           Group("cascaded.", CascadedParams, "baseline"), Group("modes.", FlightManagerParams, "modes"),
-          Group("node.", ControllerNodeParams, "node")]
+          Group("node.", ControllerNodeParams, "node"),
+          Group("rt.", SchedulerParams, "real-time loop (wall clock)")]
 
 
 def main(args=None) -> int:

@@ -1,7 +1,7 @@
 """Real-time mode of the controller node: the 10 kHz loop on the wall clock, in its own thread.
 
 Used by :class:`bee_control.controller_node.ControllerNode` when ``node.realtime`` is true (no
-rclpy timer: :class:`bee_control.realtime.DeadlineScheduler`, absolute deadlines, sleep then spin).
+rclpy timer: :class:`bee_common.realtime.DeadlineScheduler`, absolute deadlines, sleep then spin).
 Per period, on the system clock (the clock of the poses' capture stamps):
 
 1. run what the executor thread handed over (mode requests, flight end) - the loop thread is the
@@ -29,8 +29,8 @@ import threading
 import time
 from typing import Callable
 
-from bee_control.node_support import RateStats
-from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
+from bee_common.node_support import RateStats
+from bee_common.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
                                   tune_thread)
 from bee_control.trim_store import save_trim
 from bee_control.window_loop import ModeRequest

@@ -28,7 +28,8 @@ from typing import Sequence
 
 import numpy as np
 
-from bee_control.schema import param
+from bee_common.rotations import quat_exp, quat_log, quat_mul, quat_to_rotation
+from bee_common.schema import param
 
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -92,55 +93,6 @@ class EstimatorStats:
     rejected_outlier: int
     rejected_invalid: int
     reacquired: int
-
-
-# ----------------------------------------------------------------------------------------
-# quaternion helpers (xyzw, plain floats)
-# ----------------------------------------------------------------------------------------
-def quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
-    """Hamilton product a*b of xyzw quaternions."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def quat_exp(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
-    """Unit quaternion of the rotation vector (rx, ry, rz) [rad]."""
-    a2 = rx * rx + ry * ry + rz * rz
-    if a2 < 1e-12:
-        s = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
-    else:
-        a = math.sqrt(a2)
-        s = math.sin(0.5 * a) / a
-        c = math.cos(0.5 * a)
-    return (rx * s, ry * s, rz * s, c)
-
-
-def quat_log(q: Sequence[float]) -> Vec3:
-    """Rotation vector [rad] of a unit xyzw quaternion (shortest, |angle| <= pi)."""
-    x, y, z, w = q
-    if w < 0.0:
-        x, y, z, w = -x, -y, -z, -w
-    n = math.sqrt(x * x + y * y + z * z)
-    if n < 1e-9:
-        return (2.0 * x, 2.0 * y, 2.0 * z)
-    k = 2.0 * math.atan2(n, w) / n
-    return (x * k, y * k, z * k)
-
-
-def quat_to_rotation(q: Sequence[float]) -> tuple[float, ...]:
-    """Row-major 9-tuple R (body to world) of a unit xyzw quaternion."""
-    x, y, z, w = q
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
 
 
 def observer_gains(n_states: int, pole: float) -> tuple[float, ...]:

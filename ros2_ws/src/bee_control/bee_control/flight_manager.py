@@ -21,10 +21,9 @@ from bee_control.adaptive_tracking import AdaptiveEstimates, ControlOutput, zero
 from bee_control.estimator import Estimate, StateEstimator
 from bee_control.reference import (FeedforwardTable, Reference, ReferenceSample,
                                    SampledTrajectory, Setpoint, perch_start_time)
-from bee_control.schema import param
+from bee_common.schema import param
 
 MODES = ("idle", "hover", "trajectory", "perch", "open_loop", "abort")
-EVENT_KINDS = ("armed", "hover_ready", "perch_start", "aborted", "trajectory_done", "open_loop_done")
 
 
 @dataclasses.dataclass(frozen=True)

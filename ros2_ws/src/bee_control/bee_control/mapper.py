@@ -32,8 +32,8 @@ import dataclasses
 import math
 from typing import Sequence
 
-from bee_control.schema import param
-from bee_control.timegrid import block_grid, sample_time
+from bee_common.schema import param
+from bee_common.timegrid import block_grid, sample_time
 
 # limit bits of DriveBlock.limit_flags
 LIMIT_RAIL = 1          # waveform would leave [0, V_rail]: amplitude reduced

@@ -42,7 +42,7 @@ import sys
 import time
 from typing import Callable, Protocol, Sequence
 
-from bee_control.schema import param
+from bee_common.schema import param
 
 MOCAP_TYPES = ("vicon", "optitrack", "qualisys", "vrpn", "mock")
 DEFAULT_PORTS = {"vicon": 801, "optitrack": 1510, "qualisys": 22222, "vrpn": 3883}
@@ -51,7 +51,7 @@ _MOCK_BODY = re.compile(r"^\s*([^(;]+?)\s*\(([^()]*)\)\s*$")
 
 @dataclasses.dataclass(frozen=True)
 class BridgeParams:
-    """Bridge configuration (``bridge.*`` parameters of vicon_bridge_node).  E estimate."""
+    """Bridge configuration (``bridge.*`` parameters of mocap_bridge_node).  E estimate."""
 
     type: str = param("vicon", doc="mocap system: vicon | optitrack | qualisys | vrpn | mock")
     hostname: str = param("localhost", doc="mocap server host name or IP (unused by mock)")

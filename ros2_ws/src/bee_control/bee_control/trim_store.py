@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
+from bee_common.atomic_io import atomic_write_text
 from bee_control.adaptive_tracking import AdaptiveEstimates
 
 FORMAT = "beeflight-trim"
@@ -34,28 +33,7 @@ def save_trim(path: str | Path, estimates: AdaptiveEstimates, note: str = "") ->
            "tau_o_nm": [float(t) for t in estimates.tau_o_nm]}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=2)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+    atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
 
 
 def load_trim(path: str | Path) -> AdaptiveEstimates:

@@ -17,7 +17,7 @@ import dataclasses
 from typing import Any, Callable, Container, Sequence
 
 from bee_control.flight_manager import FlightManager, Step
-from bee_control.timegrid import block_grid, sample_time
+from bee_common.timegrid import block_grid, sample_time
 
 
 @dataclasses.dataclass(frozen=True)

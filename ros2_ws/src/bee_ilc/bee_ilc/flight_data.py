@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
-from bee_ilc.bag_read import BagError, open_bag
+from bee_common.rotations import pitch_theta
+from bee_record.bag_read import BagError, open_bag
 
 G_MPS2 = 9.81
 TERMINAL_KINDS = ("contact", "bounced", "crashed", "landed", "perched")
@@ -68,9 +69,6 @@ class FlightRecord:
         return ended.reason if ended else "unknown (no ENDED event: crashed recorder?)"
 
 
-_KIND_NAMES = {1: "armed", 2: "hover_ready", 3: "perch_start", 4: "contact", 5: "perched",
-               6: "crashed", 7: "aborted", 8: "ended", 9: "bounced", 10: "landed", 11: "detached",
-               12: "trajectory_done", 13: "open_loop_done"}
 
 
 def _stamp(h) -> float:
@@ -80,6 +78,7 @@ def _stamp(h) -> float:
 def read_flight(bag_dir: str | Path) -> FlightRecord:
     """Read one flight record; BagError (a ValueError) when the bag is missing/truncated/wrong."""
     from rclpy.serialization import deserialize_message
+    from bee_common.events import name_of
     from bee_msgs.msg import ControllerState, FlightEvent
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
@@ -112,7 +111,7 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
         elif m.topic == "/bee/flight/event":
             e = deserialize_message(m.data, FlightEvent)
             flight_id = flight_id or e.flight_id
-            events.append(Event(_KIND_NAMES.get(e.kind, str(e.kind)), _stamp(e.header), e.reason,
+            events.append(Event(name_of(e.kind), _stamp(e.header), e.reason,
                                 (e.position_m.x, e.position_m.y, e.position_m.z), e.tilt_rad,
                                 e.normal_speed_mps, e.closest_x_m, e.source))
         else:
@@ -131,15 +130,6 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
         state_s_tau=arr(sst, 3), state_ref_pos=arr(sref, 3),
         state_est={k: arr(v) for k, v in est.items()},
         truth_t_s=arr(truth_t), truth_pos=arr(truth_p, 3), truth_quat=arr(truth_q, 4))
-
-
-def tilt_theta(quat_xyzw: np.ndarray) -> np.ndarray:
-    """theta about -J (eq. 43 convention) of each quaternion; (n,4) -> (n,)."""
-    q = np.asarray(quat_xyzw, dtype=float)
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    kx = 2.0 * (x * z + w * y)
-    kz = 1.0 - 2.0 * (x * x + y * y)
-    return np.arctan2(-kx, kz)
 
 
 PERCH_MODE = 4
@@ -205,7 +195,7 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
     if mt.size < 8:
         return None
     pos = rec.mocap_pos[inside]
-    theta = np.unwrap(tilt_theta(rec.mocap_quat[inside]))
+    theta = np.unwrap(pitch_theta(rec.mocap_quat[inside]))
     x = np.interp(t, mt, pos[:, 0]) - origin[0]
     z = np.interp(t, mt, pos[:, 2]) - origin[2]
     y = np.interp(t, mt, pos[:, 1])
@@ -255,5 +245,5 @@ def start_conditions(rec: FlightRecord, setpoint_x_m: float, inertia_weight=(1.0
     p = rec.mocap_pos[j0:j1]
     tt = rec.mocap_t_s[j0:j1]
     v = (p[-1] - p[0]) / max(1e-9, tt[-1] - tt[0])
-    tilt = float(abs(tilt_theta(rec.mocap_quat[j1 - 1:j1])[0]))
+    tilt = float(abs(pitch_theta(rec.mocap_quat[j1 - 1:j1])[0]))
     return StartConditions(float(p[-1, 0] - setpoint_x_m), s_norm, float(np.linalg.norm(v)), tilt)

@@ -42,7 +42,7 @@ from scipy.sparse.linalg import LinearOperator, eigsh
 from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
 from bee_control.estimator import Estimate
 from bee_control.reference import Feedforward2D, ReferenceSample
-from bee_control.schema import param
+from bee_common.schema import param
 from bee_ilc import model2d
 from bee_ilc.model2d import Model2dParams
 from bee_ilc.trajectory import ReferenceTrajectory, load_reference

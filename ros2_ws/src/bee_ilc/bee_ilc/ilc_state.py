@@ -18,11 +18,12 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 import zipfile
 from typing import Mapping, NamedTuple
 
 import numpy as np
+
+from bee_common.atomic_io import atomic_write_bytes
 
 INDEX_NAME = "index.json"
 FORMAT = "bee_ilc.ilc_state/1"
@@ -64,28 +65,6 @@ def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
             info.external_attr = 0o644 << 16
             zf.writestr(info, member.getvalue())
     return buf.getvalue()
-
-
-def atomic_write_bytes(path: str, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically: temp file in the same directory, fsync, rename, dir fsync."""
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
-    try:
-        os.chmod(tmp, 0o644)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    dfd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
 
 
 def write_npz_atomic(path: str, arrays: Mapping[str, np.ndarray]) -> str:

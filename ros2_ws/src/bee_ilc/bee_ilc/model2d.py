@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from bee_control.schema import param
+from bee_common.schema import param
 
 N_STATE = 7
 N_INPUT = 2

@@ -20,7 +20,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from bee_control.schema import param
+from bee_common.schema import param
 
 MODE_OPEN_LOOP = 6   # bee_msgs/ControllerState.MODE_OPEN_LOOP
 

@@ -28,7 +28,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.polynomial import Chebyshev, Polynomial
 
-from bee_control.schema import from_mapping, param
+from bee_common.schema import from_mapping, param
 from bee_ilc import model2d
 from bee_ilc.model2d import Model2dParams
 

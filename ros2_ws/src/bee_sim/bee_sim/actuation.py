@@ -43,7 +43,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from bee_control.schema import param
+from bee_common.schema import param
 
 WING_SIGN = (1.0, -1.0)  # s_w: left wing at +j, right wing at -j
 _8_OVER_3PI = 8.0 / (3.0 * math.pi)

@@ -31,7 +31,8 @@ from typing import Sequence
 
 import numpy as np
 
-from bee_control.schema import param
+from bee_common.rotations import tilt_of_rotation
+from bee_common.schema import param
 
 G_STD = 9.81
 
@@ -91,11 +92,6 @@ def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
 
 
-def tilt_of(rotation: Sequence[float]) -> float:
-    """Angle between body k and world K (rad), from the row-major rotation 9-tuple."""
-    return math.acos(max(-1.0, min(1.0, rotation[8])))
-
-
 def pad_facing_angle(rotation: Sequence[float]) -> float:
     """Angle between the pads' outward normal -k and the wall normal +I (rad); 0 = flush."""
     return math.acos(max(-1.0, min(1.0, -rotation[2])))
@@ -137,7 +133,7 @@ class ContactModel:
     # ------------------------------------------------------------------ helpers
     def _event(self, t, kind, p, v, rot, vn, detail) -> ContactEvent:
         return ContactEvent(t_s=float(t), kind=kind, position_m=tuple(float(c) for c in p),
-                            velocity_mps=tuple(float(c) for c in v), tilt_rad=tilt_of(rot),
+                            velocity_mps=tuple(float(c) for c in v), tilt_rad=tilt_of_rotation(rot),
                             normal_speed_mps=max(0.0, float(vn)), detail=detail)
 
     def _impulse(self, v, w_body, rm, r_w, n, restitution):
@@ -194,7 +190,7 @@ class ContactModel:
             if touching.size:
                 vn = -float(min((v + np.cross(rm @ w, offs[i]))[2] for i in touching))
                 pads_only = bool(np.all(touching < self.n_pads))
-                tilt = tilt_of(rotation)
+                tilt = tilt_of_rotation(rotation)
                 speed = float(np.linalg.norm(v))
                 ok = (pads_only and tilt <= self.floor.landing_max_tilt_rad
                       and speed <= self.floor.landing_max_speed_mps)

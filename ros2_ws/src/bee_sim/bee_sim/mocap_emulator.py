@@ -16,8 +16,8 @@ from typing import Sequence
 
 import numpy as np
 
-from bee_control.estimator import quat_exp, quat_mul
-from bee_control.schema import param
+from bee_common.rotations import quat_exp, quat_mul
+from bee_common.schema import param
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Mocap emulator node: VICON-like 500 Hz poses of the simulated robot on /bee/mocap/pose.
 
-Same topic and type as the VICON bridge (geometry_msgs/PoseStamped, stamp = capture time), with
+Same topic and type as the mocap bridge (geometry_msgs/PoseStamped, stamp = capture time), with
 seeded noise, latency, dropouts, tracking losses near the wall and rare outliers (the
 :class:`bee_sim.mocap_emulator.MocapEmulator` core).
 
@@ -12,7 +12,7 @@ Each flight reseeds the emulator from the flight seed, so a flight is reproducib
 
 Real time (``emulator.realtime: true``): every SimTick is a capture (the simulator ticks at the mocap
 rate); a delivered sample is held and published at capture + latency on the wall clock by a
-delivery thread (:func:`bee_control.realtime.sleep_until_ns`), stamped with its capture time (the
+delivery thread (:func:`bee_common.realtime.sleep_until_ns`), stamped with its capture time (the
 tick's system-clock stamp). No MocapSync. A sample whose delivery time has already passed when its
 tick arrives goes out at once and counts as ``late``.
 """
@@ -28,11 +28,11 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
-from bee_control import msg_util
-from bee_control.qos import STREAM_QOS
-from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
-from bee_control.realtime import Histogram, SchedulerParams, sleep_until_ns, tune_process, tune_thread
-from bee_control.schema import param
+from bee_common import msg_util
+from bee_common.qos import STREAM_QOS
+from bee_common.node_support import Diagnostics, Group, declare_groups, reject_unknown_parameters, run_node
+from bee_common.realtime import Histogram, SchedulerParams, sleep_until_ns, tune_process, tune_thread
+from bee_common.schema import param
 from bee_msgs.msg import MocapSync, SimTick
 
 from bee_sim.closed_loop import delivery_step
@@ -53,8 +53,9 @@ class EmulatorNodeParams:
 class MocapEmulatorNode(Node):
     def __init__(self) -> None:
         super().__init__("mocap_emulator")
-        self.mp = declare_group(self, "mocap.", MocapParams)
-        self.p = declare_group(self, "emulator.", EmulatorNodeParams)
+        groups = declare_groups(self, GROUPS)
+        self.mp = groups["mocap"]
+        self.p = groups["emulator"]
         reject_unknown_parameters(self)
         self.core = MocapEmulator(self.mp, np.random.default_rng(0))
         self.period_ns = msg_util.s_to_ns(self.mp.period_s)
@@ -220,6 +221,7 @@ class MocapEmulatorNode(Node):
 
 
 DESCRIPTION = "Mocap emulator: 500 Hz noisy, delayed, occasionally missing poses of the simulated robot."
+# the node's parameter groups: declared from this table and listed by --help
 GROUPS = [Group("mocap.", MocapParams, "mocap model"), Group("emulator.", EmulatorNodeParams, "node")]
 
 

@@ -26,7 +26,8 @@ from typing import Sequence
 
 import numpy as np
 
-from bee_control.schema import field_info, from_mapping, param, to_mapping
+from bee_common.rotations import quat_from_rotation, rotation_from_quat
+from bee_common.schema import field_info, from_mapping, param, to_mapping
 from bee_sim.actuation import (Actuation, ActuatorCalibration, drive_for_wrench, drive_voltages,
                                stroke_averaged_body_wrench)
 from bee_sim.contact import ContactEvent, ContactModel, FloorParams, WallParams, rotation_about
@@ -169,41 +170,6 @@ class TrueOffsets:
 
 
 # ----------------------------------------------------------------------------- rotation helpers
-def rotation_from_quat(q: Sequence[float]) -> tuple:
-    """Row-major rotation 9-tuple of the (normalised) xyzw quaternion."""
-    if len(q) != 4:
-        raise ValueError(f"quat_xyzw must have 4 elements, got {len(q)}")
-    x, y, z, w = (float(c) for c in q)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if not n > 1e-12 or not math.isfinite(n):
-        raise ValueError(f"quat_xyzw must be a finite non-zero quaternion, got {tuple(q)}")
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
-
-
-def quat_from_rotation(r: Sequence[float]) -> tuple:
-    """xyzw quaternion (w >= 0) of a row-major rotation 9-tuple (Shepperd's method)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-    tr = r00 + r11 + r22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = ((r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, 0.25 * s)
-    elif r00 > r11 and r00 > r22:
-        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
-        q = (0.25 * s, (r01 + r10) / s, (r02 + r20) / s, (r21 - r12) / s)
-    elif r11 > r22:
-        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
-        q = ((r01 + r10) / s, 0.25 * s, (r12 + r21) / s, (r02 - r20) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
-        q = ((r02 + r20) / s, (r12 + r21) / s, 0.25 * s, (r10 - r01) / s)
-    n = math.sqrt(sum(c * c for c in q))
-    sign = 1.0 if q[3] >= 0.0 else -1.0
-    return tuple(sign * c / n for c in q)
-
-
 def orthonormalize(r: Sequence[float]) -> tuple:
     """Nearest rotation by one Newton step of the polar decomposition, R <- R (3 I - R^T R) / 2."""
     m = np.asarray(r, dtype=float).reshape(3, 3)

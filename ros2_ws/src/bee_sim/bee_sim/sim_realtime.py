@@ -1,7 +1,7 @@
 """Real-time mode of the plant simulator: integrate at 10 kHz on the wall clock, in a thread.
 
-Used by :class:`bee_sim.sim_node.PlantSimulatorNode` when ``sim.realtime`` is true, with the same
-scheduler as the controller (:class:`bee_control.realtime.DeadlineScheduler`). During a flight,
+Used by :class:`bee_sim.plant_simulator_node.PlantSimulatorNode` when ``sim.realtime`` is true, with the same
+scheduler as the controller (:class:`bee_common.realtime.DeadlineScheduler`). During a flight,
 step ``i`` covers ``[t0 + i dt, t0 + (i + 1) dt)`` on the system clock and is integrated once that
 interval has passed (the state never runs ahead of the wall clock; a late wake-up integrates the
 missed steps in one block). Drive samples (``/bee/drive``, any block length) are applied at their
@@ -24,7 +24,7 @@ import os
 import threading
 import time
 
-from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
+from bee_common.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
                                   tune_thread)
 
 EXIT_LOOP_DIED = 70

@@ -5,7 +5,7 @@ A core declares its parameters as a frozen dataclass whose fields are made with
 
 * by the core itself (``from_mapping`` rejects unknown keys and out-of-range values,
   raising ``ValueError`` that names the parameter), and
-* by the nodes (``bee_control.node_support.declare_group`` turns every field into a
+* by the nodes (``bee_common.node_support.declare_group`` turns every field into a
   declared ROS parameter with type, description and range).
 
 Plain Python, no rclpy.

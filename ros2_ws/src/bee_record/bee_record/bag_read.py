@@ -7,7 +7,7 @@ the node deserialises with ``rclpy.serialization.deserialize_message``.
 
 Every problem with the path raises :class:`BagError` (a ValueError) saying what is wrong; a record
 whose writer crashed (no ``metadata.yaml`` or no MCAP summary) is reported as such, with the
-hint to run :func:`bee_ilc.bag_recover.recover`.
+hint to run :func:`bee_record.bag_recover.recover`.
 
 Plain Python + ``mcap`` + PyYAML, no rclpy.
 """
@@ -38,7 +38,7 @@ class BagMessage(NamedTuple):
 
 
 def recover_hint(bag_dir: Path) -> str:
-    return f"run bee_ilc.bag_recover.recover({str(bag_dir)!r}) to rebuild it"
+    return f"run bee_record.bag_recover.recover({str(bag_dir)!r}) to rebuild it"
 
 
 def check_bag_dir(bag_dir: str | Path) -> Path:

@@ -1,7 +1,7 @@
-# VICON bridge (bee_control vicon_bridge_node): motion-capture server -> /bee/mocap/pose.
+# Mocap bridge (bee_control mocap_bridge_node): motion-capture server -> /bee/mocap/pose.
 # Poses as the mocap emulator publishes them: stamp = capture time = arrival - system_latency_s
-# (system clock), metres, quaternion xyzw, frame id below.  `vicon_bridge_node --help` lists all.
-vicon_bridge:
+# (system clock), metres, quaternion xyzw, frame id below.  `mocap_bridge_node --help` lists all.
+mocap_bridge:
   ros__parameters:
     use_sim_time: false            # must stay false: stamps come from the system clock
     bridge:

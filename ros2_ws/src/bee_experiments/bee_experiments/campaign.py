@@ -1,7 +1,7 @@
 """Entry point ``campaign``: the perching campaign (same as ``./bee perch``)."""
 import sys
 
-from bee_ilc import experiments
+from bee_experiments import experiments
 
 
 def main(argv=None) -> int:

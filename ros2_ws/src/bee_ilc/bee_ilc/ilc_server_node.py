@@ -19,15 +19,15 @@ from pathlib import Path
 import numpy as np
 from rclpy.node import Node
 
-from bee_control.node_support import (Diagnostics, Group, ParameterError, declare_group,
+from bee_common.node_support import (Diagnostics, Group, ParameterError, declare_groups,
                                       reject_unknown_parameters, run_node)
-from bee_control.qos import LATCHED_QOS
-from bee_control.schema import param
+from bee_common.qos import LATCHED_QOS
+from bee_common.schema import param
 from bee_msgs.msg import Feedforward
 from bee_msgs.srv import ComputeFeedforward
 
 from bee_ilc import flight_data
-from bee_ilc.bag_read import BagError
+from bee_record.bag_read import BagError
 from bee_ilc.ilc import IlcParams, IlcProblem
 from bee_ilc.ilc_state import IlcStateError, IlcStore, sha256_file
 from bee_ilc.trajectory import load_reference
@@ -63,8 +63,9 @@ def resolve_record(root: Path, record_path: str) -> Path:
 class IlcServerNode(Node):
     def __init__(self) -> None:
         super().__init__("ilc_server")
-        self.p = declare_group(self, "server.", ServerParams)
-        self.ilc_params = declare_group(self, "ilc.", IlcParams)
+        groups = declare_groups(self, GROUPS)
+        self.p = groups["server"]
+        self.ilc_params = groups["ilc"]
         reject_unknown_parameters(self)
         ref_path = self.p.reference_path
         if not os.path.isfile(ref_path):
@@ -158,6 +159,7 @@ class IlcServerNode(Node):
 
 
 DESCRIPTION = "ILC server: flight record -> next feedforward (section 4.3), latched on /bee/ilc/feedforward."
+# the node's parameter groups: declared from this table and listed by --help
 GROUPS = [Group("server.", ServerParams, "server"), Group("ilc.", IlcParams, "ILC core")]
 
 

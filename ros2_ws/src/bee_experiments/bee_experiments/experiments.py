@@ -29,12 +29,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bee_control.launch_graph import GraphError, parse_sets
-from bee_control.schema import from_mapping, param, to_mapping
-from bee_ilc import flight_data, report
+from bee_common.graph_runner import GraphError, parse_sets
+from bee_common.schema import from_mapping, param, to_mapping
+from bee_ilc import flight_data
+from bee_experiments import report
 from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque_from_record
-from bee_ilc.ilc_state import atomic_write_bytes, sha256_file
-from bee_ilc.session import FlightGraphError, Session, SessionParams
+from bee_common import config
+from bee_common.atomic_io import atomic_write_bytes
+from bee_ilc.ilc_state import sha256_file
+from bee_experiments.session import FlightGraphError, Session, SessionParams
 from bee_ilc.trajectory import load_reference
 
 @dataclasses.dataclass(frozen=True)
@@ -68,13 +71,15 @@ class CampaignParams:
 
 
 def _load_campaign_params(sets: dict) -> CampaignParams:
-    doc = yaml.safe_load((ROOT_REPO / "config" / "campaign.yaml").read_text())
+    doc = yaml.safe_load((config.config_dir() / "campaign.yaml").read_text())
     values = dict(doc["campaign"]["ros__parameters"]["campaign"])
     values.update(sets.pop("campaign", {}))
     return from_mapping(CampaignParams, values, prefix="campaign.")
 
 
-ROOT_REPO = Path.cwd()
+def _config_root() -> Path:
+    """The directory holding config/ (bee_common.config): graph and parameter paths start there."""
+    return config.config_root()
 
 
 def _now_utc() -> str:
@@ -116,17 +121,17 @@ class Experiment:
         self.seed = int(args.seed)
         self.robot = str(args.robot)
         if args.resume:
-            self.out = Path(args.resume)
+            self.out = Path(args.resume).absolute()
         elif args.out:
-            self.out = Path(args.out)
+            self.out = Path(args.out).absolute()
         else:
             stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-            self.out = ROOT_REPO / "runs" / f"{kind}-{stamp}"
+            self.out = Path.cwd() / "runs" / f"{kind}-{stamp}"
         self.name = self.out.name
 
     def session(self) -> Session:
         sp = SessionParams(robot_file=self.robot)
-        return Session(ROOT_REPO, self.out, sp, self.node_sets, log=self.say)
+        return Session(_config_root(), self.out, sp, self.node_sets, log=self.say)
 
     def say(self, text: str) -> None:
         print(text, flush=True)
@@ -155,8 +160,8 @@ class PerchCampaign(Experiment):
         self.trim_phase_start = 0    # first flight number of the current trimming phase
         self.trim_wall_s = math.nan
         self.reference_path = params.reference_path
-        self.reference = load_reference(self.reference_path)
-        self.reference_sha = sha256_file(self.reference_path)
+        self.reference = load_reference(config.resolve(self.reference_path))
+        self.reference_sha = sha256_file(config.resolve(self.reference_path))
         self.resumed_from = ""
         self.stop_reason = ""
         if args.resume:
@@ -331,7 +336,7 @@ class PerchCampaign(Experiment):
     @functools.cached_property
     def ol_params(self) -> OpenLoopTrimParams:
         """The fit's inertia is the controller's (config/controller.yaml tracking.inertia_kgm2)."""
-        doc = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())
+        doc = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())
         inertia = doc["controller"]["ros__parameters"]["tracking"]["inertia_kgm2"]
         return OpenLoopTrimParams(inertia_kgm2=(float(inertia[0]), float(inertia[1])))
 
@@ -519,7 +524,7 @@ def main(argv: list[str] | None = None) -> int:
     except (GraphError, ValueError, OSError, KeyError) as exc:
         print(f"./bee {kind}: {exc}", file=sys.stderr)
         return 2
-    if not Path(args.robot).is_file():
+    if not config.resolve(args.robot).is_file():
         print(f"./bee {kind}: --robot {args.robot}: no such file", file=sys.stderr)
         return 2
     exp = PerchCampaign(args, params, sets) if kind == "perch" else FlightsExperiment(kind, args, params, sets)

@@ -1,4 +1,4 @@
-"""VICON bridge node: a motion-capture server (libmotioncapture) -> /bee/mocap/pose.
+"""Mocap bridge node: a motion-capture server (libmotioncapture) -> /bee/mocap/pose.
 
 Same topic, type and conventions as the mocap emulator (geometry_msgs/PoseStamped, STREAM_QOS):
 stamp = capture time = arrival - ``bridge.system_latency_s`` on the system clock, position in metres,
@@ -29,20 +29,21 @@ import time
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
-from bee_control import msg_util
+from bee_common import msg_util
 from bee_control.mocap_bridge import (BandWatch, BridgeCore, BridgeLoop, BridgeParams, MocapConnectError,
                                       PoseOut, connect_bounded, describe_server)
-from bee_control.node_support import (Diagnostics, Group, ParameterError, declare_group,
+from bee_common.node_support import (Diagnostics, Group, ParameterError, declare_groups,
                                       reject_unknown_parameters, run_node)
-from bee_control.qos import STREAM_QOS
+from bee_common.qos import STREAM_QOS
 
 EXIT_UNREACHABLE = 3
 
 
-class ViconBridgeNode(Node):
+class MocapBridgeNode(Node):
     def __init__(self) -> None:
-        super().__init__("vicon_bridge")
-        self.p = declare_group(self, "bridge.", BridgeParams)
+        super().__init__("mocap_bridge")
+        groups = declare_groups(self, GROUPS)
+        self.p = groups["bridge"]
         reject_unknown_parameters(self)
         if self.get_parameter("use_sim_time").value:
             raise ParameterError(f"{self.get_name()}: use_sim_time must be false: the bridge stamps "
@@ -61,7 +62,7 @@ class ViconBridgeNode(Node):
                                self._publish,
                                self._log, time.monotonic, self._stop.wait, self.lock)
         self._stats = None
-        self.diag = Diagnostics(self, "vicon_bridge", self._diag_values, level=self._diag_level)
+        self.diag = Diagnostics(self, "mocap_bridge", self._diag_values, level=self._diag_level)
         self._thread = threading.Thread(target=self._run, name="mocap_reader", daemon=True)
         self._thread.start()
 
@@ -115,9 +116,10 @@ class ViconBridgeNode(Node):
         self.loop.close()
 
 
-DESCRIPTION = ("VICON bridge: VICON / OptiTrack / Qualisys / VRPN / mock rigid body -> /bee/mocap/pose "
+DESCRIPTION = ("Mocap bridge: VICON / OptiTrack / Qualisys / VRPN / mock rigid body -> /bee/mocap/pose "
                "(capture-time stamps, metres, quaternion xyzw), with rate, staleness and occlusion "
                "diagnostics and reconnect with backoff.")
+# the node's parameter groups: declared from this table and listed by --help
 GROUPS = [Group("bridge.", BridgeParams, "motion-capture bridge")]
 
 
@@ -127,9 +129,9 @@ def main(args=None) -> int:
     # node_support.make_executor does not (it spins at 100 % CPU after Ctrl-C on this Jazzy).
     from rclpy.executors import SingleThreadedExecutor
     try:
-        return run_node(ViconBridgeNode, DESCRIPTION, GROUPS, args, executor_factory=SingleThreadedExecutor)
+        return run_node(MocapBridgeNode, DESCRIPTION, GROUPS, args, executor_factory=SingleThreadedExecutor)
     except MocapConnectError as exc:
-        print(f"[ERROR] vicon_bridge: {exc}", file=sys.stderr, flush=True)
+        print(f"[ERROR] mocap_bridge: {exc}", file=sys.stderr, flush=True)
         return EXIT_UNREACHABLE
 
 

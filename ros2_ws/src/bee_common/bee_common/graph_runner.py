@@ -273,7 +273,7 @@ class DomainWatch:
     def duplicates(self) -> list[str]:
         """Our nodes' names that more than one node uses (ours plus another graph's); the rmw's graph
         cache is updated by its own discovery thread, so no spinning is needed."""
-        from bee_control.node_support import duplicate_node_names
+        from bee_common.node_support import duplicate_node_names
         return [n for n in duplicate_node_names(self._node) if n.rsplit("/", 1)[-1] in self.names]
 
     def close(self) -> None:

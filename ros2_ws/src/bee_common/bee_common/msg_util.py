@@ -1,7 +1,6 @@
 """Small conversions between ROS messages and the cores' plain tuples (no per-sample numpy)."""
 from __future__ import annotations
 
-import math
 
 
 def time_to_ns(stamp) -> int:
@@ -31,10 +30,3 @@ def set_point(p, xyz) -> None:
 
 def set_quat(q, xyzw) -> None:
     q.x, q.y, q.z, q.w = float(xyzw[0]), float(xyzw[1]), float(xyzw[2]), float(xyzw[3])
-
-
-def tilt_from_quat(xyzw) -> float:
-    """Angle between body k and world K [rad] from a unit quaternion (xyzw)."""
-    x, y, _z, _w = xyzw
-    r33 = 1.0 - 2.0 * (x * x + y * y)
-    return math.acos(max(-1.0, min(1.0, r33)))

@@ -1,7 +1,8 @@
-"""vicon_bridge_node over DDS with the real libmotioncapture: its mock backend (poses, stamps, units,
+"""mocap_bridge_node over DDS with the real libmotioncapture: its mock backend (poses, stamps, units,
 rate, occlusions on /diagnostics) and an unreachable VICON server (bounded, named failure)."""
 from __future__ import annotations
 
+import pytest
 import math
 import socket
 import statistics
@@ -9,16 +10,18 @@ import time
 
 from conftest import ROOT, wait_for
 
+pytestmark = pytest.mark.graph   # every test here starts node processes over DDS
+
 LATENCY_S = 0.25  # large, so a stamp without (or with twice) the latency cannot pass
 QW, QX, QY, QZ = 0.7302967433, 0.1825741858, -0.3651483717, 0.5477225575
 BODIES = f"bee(0.05,-0.02,0.1,{QW},{QX},{QY},{QZ});other(1,2,3,1,0,0,0)"
 
 
 def bridge(launch, *overrides: str):
-    args = ["--ros-args", "--params-file", str(ROOT / "config" / "vicon.yaml")]
+    args = ["--ros-args", "--params-file", str(ROOT / "config" / "mocap_bridge.yaml")]
     for o in overrides:
         args += ["-p", f"bridge.{o}"]
-    return launch("bee_control", "vicon_bridge_node", *args, name="vicon_bridge")
+    return launch("bee_control", "mocap_bridge_node", *args, name="mocap_bridge")
 
 
 def diagnostics_probe(node):
@@ -27,7 +30,7 @@ def diagnostics_probe(node):
 
     def on_diag(msg):
         for st in msg.status:
-            if st.name == "vicon_bridge":
+            if st.name == "mocap_bridge":
                 got.append((st.level[0] if isinstance(st.level, bytes) else st.level, st.message,
                             {kv.key: kv.value for kv in st.values}))
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
@@ -36,7 +39,7 @@ def diagnostics_probe(node):
 
 def test_mock_poses_arrive_in_metres_xyzw_with_capture_stamps(launch, rclpy_node):
     from geometry_msgs.msg import PoseStamped
-    from bee_control.qos import STREAM_QOS
+    from bee_common.qos import STREAM_QOS
     poses = []
     rclpy_node.create_subscription(PoseStamped, "/bee/mocap/pose",
                                    lambda m: poses.append((time.time_ns(), m)), STREAM_QOS)
@@ -75,7 +78,7 @@ def test_mock_poses_arrive_in_metres_xyzw_with_capture_stamps(launch, rclpy_node
 
 def test_occluded_subject_publishes_nothing_counts_and_warns(launch, rclpy_node):
     from geometry_msgs.msg import PoseStamped
-    from bee_control.qos import STREAM_QOS
+    from bee_common.qos import STREAM_QOS
     poses = []
     rclpy_node.create_subscription(PoseStamped, "/bee/mocap/pose", poses.append, STREAM_QOS)
     diags = diagnostics_probe(rclpy_node)

@@ -28,7 +28,7 @@ import sys
 import time
 from typing import Callable, NamedTuple
 
-from bee_control.schema import param
+from bee_common.schema import param
 
 _PR_SET_TIMERSLACK = 29
 

@@ -19,7 +19,7 @@ a torn record after it, so every message up to the last flush is recovered.  It 
 A bag whose MCAP file is complete but lacks ``metadata.yaml`` (killed inside ``close``) only gets
 its ``metadata.yaml`` rebuilt.  A complete bag is left as it is, so ``recover`` is idempotent;
 an interrupted recovery can be rerun.  A path that is not a bag raises
-:class:`bee_ilc.bag_read.BagError` (a ValueError) saying why.
+:class:`bee_record.bag_read.BagError` (a ValueError) saying why.
 
 Plain Python + ``mcap`` + PyYAML, no rclpy.
 """
@@ -40,8 +40,9 @@ from mcap.records import (Attachment, Channel, DataEnd, Footer, Header, Message,
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from bee_ilc import bag
-from bee_ilc.bag_read import BagError, check_bag_dir, check_mcap_magic, read_summary
+from bee_common.atomic_io import fsync_dir
+from bee_record import bag
+from bee_record.bag_read import BagError, check_bag_dir, check_mcap_magic, read_summary
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
@@ -114,7 +115,7 @@ def _find_mcap(path: Path) -> Path:
     others = sorted(p.name for p in path.glob("*.mcap"))
     if others:
         raise BagError(f"{str(path)!r} holds {others} but not {mcap_path.name!r}: "
-                       "not a bag written by bee_ilc.bag.BagWriter")
+                       "not a bag written by bee_record.bag.BagWriter")
     raise BagError(f"{str(path)!r} is not a bag: no {mcap_path.name!r}")
 
 
@@ -278,7 +279,7 @@ def recover(bag_dir: str | Path, *, compression: str = "zstd",
         os.fsync(dst.fileno())
     backup = _keep_original(mcap_path)
     os.replace(tmp, mcap_path)
-    bag.fsync_dir(path)
+    fsync_dir(path)
     bag.write_metadata_yaml(path, metadata)
     return RecoveryReport(path, mcap_path, _counts_by_topic(topics), rewritten=True,
                           metadata_written=True, backup_path=backup,
@@ -287,11 +288,11 @@ def recover(bag_dir: str | Path, *, compression: str = "zstd",
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m bee_ilc.bag_recover BAG_DIR...``: recover records of crashed recorders."""
+    """``python -m bee_record.bag_recover BAG_DIR...``: recover records of crashed recorders."""
     import sys
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
-        print("usage: python -m bee_ilc.bag_recover BAG_DIR [BAG_DIR ...]")
+        print("usage: python -m bee_record.bag_recover BAG_DIR [BAG_DIR ...]")
         return 0 if args else 2
     code = 0
     for d in args:

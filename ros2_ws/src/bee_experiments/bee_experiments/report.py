@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
-from bee_ilc.ilc_state import atomic_write_bytes
+from bee_common.atomic_io import atomic_write_bytes
 
 if TYPE_CHECKING:
     from bee_ilc.flight_data import FlightRecord
@@ -466,7 +466,8 @@ def attempt_trajectory_from_record(rec: "FlightRecord", source: str = "mocap", b
                                    t_ref_max_s: float = math.inf) -> AttemptTrajectory | None:
     """The attempt's path on reference time from ``before_s`` before the perch start to ``t_ref_max_s``;
     None when the record has no perching segment or no samples of ``source`` ('mocap' | 'truth')."""
-    from bee_ilc.flight_data import perch_time_map, tilt_theta
+    from bee_common.rotations import pitch_theta
+    from bee_ilc.flight_data import perch_time_map
     if source not in ("mocap", "truth"):
         raise ValueError(f"source must be 'mocap' or 'truth', got {source!r}")
     tm = perch_time_map(rec)
@@ -478,7 +479,7 @@ def attempt_trajectory_from_record(rec: "FlightRecord", source: str = "mocap", b
     sel = (t_ref >= tm[1] - before_s) & (t_ref <= t_ref_max_s)
     if sel.sum() < 2:
         return None
-    return AttemptTrajectory(t_ref[sel], pos[sel, 0], pos[sel, 2], np.unwrap(tilt_theta(quat[sel])), source)
+    return AttemptTrajectory(t_ref[sel], pos[sel, 0], pos[sel, 2], np.unwrap(pitch_theta(quat[sel])), source)
 
 
 def trim_flight_from_record(rec: "FlightRecord", index: int, t_from_s: float = 0.0) -> TrimFlightResult:

@@ -13,10 +13,11 @@ import time
 from pathlib import Path
 from typing import Mapping
 
-from bee_control.launch_graph import Graph, GraphError, load_graph
-from bee_control.schema import param
+from bee_common.graph_runner import Graph, GraphError, load_graph
+from bee_common.schema import param
 
-from bee_ilc.flight_client import KIND_NAMES, FlightClient, FlightGraphError
+from bee_common.events import name_of
+from bee_experiments.flight_client import FlightClient, FlightGraphError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,7 +140,7 @@ class Session:
 def summarise_events(flight_id: str, record_path: str, events, wall_s: float) -> FlightOutcome:
     by_kind = {}
     for e in events:
-        by_kind.setdefault(KIND_NAMES.get(e.kind, str(e.kind)), []).append(e)
+        by_kind.setdefault(name_of(e.kind), []).append(e)
     ended = by_kind.get("ended", [None])[-1]
     armed = by_kind.get("armed", [None])[0]
     contact = (by_kind.get("contact") or [None])[0]

@@ -9,19 +9,12 @@ import os
 import time
 from typing import Callable, Sequence
 
-from bee_control.node_support import duplicate_node_names
-from bee_control.qos import EVENT_QOS, LATCHED_QOS
+from bee_common.node_support import duplicate_node_names
+from bee_common.qos import EVENT_QOS, LATCHED_QOS
 from bee_msgs.msg import Feedforward, FlightEvent
 from bee_msgs.srv import ComputeFeedforward, SetMode, StartFlight, StartRecording
 from std_srvs.srv import Trigger
 
-KIND_NAMES = {FlightEvent.ARMED: "armed", FlightEvent.HOVER_READY: "hover_ready",
-              FlightEvent.PERCH_START: "perch_start", FlightEvent.CONTACT: "contact",
-              FlightEvent.PERCHED: "perched", FlightEvent.CRASHED: "crashed",
-              FlightEvent.ABORTED: "aborted", FlightEvent.ENDED: "ended",
-              FlightEvent.BOUNCED: "bounced", FlightEvent.LANDED: "landed",
-              FlightEvent.DETACHED: "detached", FlightEvent.TRAJECTORY_DONE: "trajectory_done",
-              FlightEvent.OPEN_LOOP_DONE: "open_loop_done"}
 
 LOCKSTEP_LINKS = (("/bee/sim/tick", "sub"), ("/bee/sim/mocap_sync", "sub"),
                   ("/bee/control/wrench", "sub"), ("/bee/drive", "sub"))

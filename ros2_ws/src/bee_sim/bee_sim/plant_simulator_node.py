@@ -34,12 +34,13 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from bee_control import msg_util
-from bee_control.qos import EVENT_QOS, STREAM_QOS
-from bee_control.node_support import (Diagnostics, Group, consumer_missing, declare_group, discovery_pending,
+from bee_common import events, msg_util
+from bee_common.rotations import tilt_from_quat
+from bee_common.qos import EVENT_QOS, STREAM_QOS
+from bee_common.node_support import (Diagnostics, Group, consumer_missing, declare_groups, discovery_pending,
                                       reject_unknown_parameters, run_node)
-from bee_control.realtime import SchedulerParams
-from bee_control.schema import param
+from bee_common.realtime import SchedulerParams
+from bee_common.schema import param
 from bee_msgs.msg import DriveSignal, FlightEvent, RecorderProgress, SimTick
 from bee_msgs.srv import StartFlight
 from geometry_msgs.msg import Pose
@@ -51,9 +52,8 @@ from bee_sim.closed_loop import spin_up_hover
 from bee_sim.plant import Plant, RobotParams
 
 
-EVENT_KINDS = {"contact": FlightEvent.CONTACT, "perched": FlightEvent.PERCHED,
-               "bounced": FlightEvent.BOUNCED, "detached": FlightEvent.DETACHED,
-               "crashed": FlightEvent.CRASHED, "landed": FlightEvent.LANDED}
+# the contact model's events published as FlightEvents (the others are the plant's own detail)
+CONTACT_EVENTS = frozenset({"contact", "perched", "bounced", "detached", "crashed", "landed"})
 TERMINAL = {"perched", "crashed", "landed"}
 
 
@@ -102,14 +102,15 @@ def _fmt(values) -> str:
 class PlantSimulatorNode(Node):
     def __init__(self) -> None:
         super().__init__("plant_simulator")
-        self.robot = declare_group(self, "robot.", RobotParams)
-        self.wall = declare_group(self, "wall.", WallParams)
-        self.floor = declare_group(self, "floor.", FloorParams)
-        self.p = declare_group(self, "sim.", SimParams)
-        self.rt_p = declare_group(self, "rt.", SchedulerParams)
+        groups = declare_groups(self, GROUPS)
+        self.robot = groups["robot"]
+        self.wall = groups["wall"]
+        self.floor = groups["floor"]
+        self.p = groups["sim"]
+        self.rt_p = groups["rt"]
         reject_unknown_parameters(self)
         if self.p.window_steps % self.p.truth_period_steps:
-            from bee_control.node_support import ParameterError
+            from bee_common.node_support import ParameterError
             raise ParameterError(f"{self.get_name()}: parameter 'sim.window_steps' ({self.p.window_steps}) must "
                                  f"be a multiple of 'sim.truth_period_steps' ({self.p.truth_period_steps})")
         self.plant = Plant(self.robot, self.wall, self.floor, dt_s=self.p.dt_s,
@@ -138,7 +139,7 @@ class PlantSimulatorNode(Node):
             from bee_sim.sim_realtime import RealtimePlantRunner
             self.rt = RealtimePlantRunner(self, self.rt_p, self.p.rt_late_after_s)
         if self.rt is not None:   # 10 kHz one-sample blocks: take every queued one per dispatch
-            from bee_control.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
+            from bee_common.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
             self.sub_drive = drain_subscription(self, DriveSignal, "/bee/drive", self.on_drive, REALTIME_INPUT_QOS)
         else:
             self.sub_drive = self.create_subscription(DriveSignal, "/bee/drive", self.on_drive, STREAM_QOS)
@@ -289,7 +290,7 @@ class PlantSimulatorNode(Node):
         st = self.plant.state
         f.closest_x_m = max(f.closest_x_m, st.position_m[0])
         for ev in events:
-            kind = EVENT_KINDS.get(ev.kind)
+            kind = events.CODES[ev.kind] if ev.kind in CONTACT_EVENTS else None
             if kind is None:
                 continue
             f.events += 1
@@ -407,7 +408,7 @@ class PlantSimulatorNode(Node):
         msg_util.set_point(ev.position_m, st.position_m if position is None else position)
         vel = st.velocity_mps if velocity is None else velocity
         ev.velocity_mps.x, ev.velocity_mps.y, ev.velocity_mps.z = (float(c) for c in vel)
-        ev.tilt_rad = float(msg_util.tilt_from_quat(st.quat_xyzw) if tilt is None else tilt)
+        ev.tilt_rad = float(tilt_from_quat(st.quat_xyzw) if tilt is None else tilt)
         ev.normal_speed_mps = float(normal_speed or 0.0)
         ev.closest_x_m = float(self.flight.closest_x_m) if self.flight and math.isfinite(
             self.flight.closest_x_m) else float(st.position_m[0])
@@ -427,8 +428,10 @@ class PlantSimulatorNode(Node):
 
 
 DESCRIPTION = "Plant simulator: true robot dynamics driven by the piezo drive signal; owns the lockstep clock."
+# the node's parameter groups: declared from this table and listed by --help
 GROUPS = [Group("robot.", RobotParams, "true robot"), Group("wall.", WallParams, "wall"),
-          Group("floor.", FloorParams, "floor"), Group("sim.", SimParams, "simulation")]
+          Group("floor.", FloorParams, "floor"), Group("sim.", SimParams, "simulation"),
+          Group("rt.", SchedulerParams, "real-time loop (wall clock)")]
 
 
 def main(args=None) -> int:

@@ -16,7 +16,7 @@ Start / stop:
 * with ``recorder.auto_from_events`` the ARMED / ENDED flight events do the same by flight id.
 
 A recorder killed mid-flight leaves a file readable up to its last flush (``flush_period_s``);
-``bee_ilc.bag_recover`` rewrites it into a complete bag.
+``bee_record.bag_recover`` rewrites it into a complete bag.
 """
 from __future__ import annotations
 
@@ -30,14 +30,14 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from std_srvs.srv import Trigger
 
-from bee_control.node_support import (Diagnostics, Group, declare_group, discovery_pending,
+from bee_common.node_support import (Diagnostics, Group, declare_groups, discovery_pending,
                                       reject_unknown_parameters, run_node)
-from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
-from bee_control.schema import param
+from bee_common.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
+from bee_common.schema import param
 from bee_msgs.msg import FlightEvent, RecorderProgress, SimTick
 from bee_msgs.srv import StartRecording
 
-from bee_ilc.bag import BagWriter, qos_profile_dict
+from bee_record.bag import BagWriter, qos_profile_dict
 
 # topic -> (type, qos)
 TOPICS = {
@@ -82,12 +82,13 @@ class RecorderParams:
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("flight_recorder")
-        self.p = declare_group(self, "recorder.", RecorderParams)
+        groups = declare_groups(self, GROUPS)
+        self.p = groups["recorder"]
         reject_unknown_parameters(self)
         wanted = [t.strip() for t in self.p.topics.split(",") if t.strip()]
         unknown = [t for t in wanted if t not in TOPICS]
         if unknown:
-            from bee_control.node_support import ParameterError
+            from bee_common.node_support import ParameterError
             raise ParameterError(f"{self.get_name()}: parameter 'recorder.topics' names unknown "
                                  f"topic(s) {unknown}; known: {list(TOPICS)}")
         self.root = Path(self.p.root)
@@ -221,6 +222,7 @@ class RecorderNode(Node):
 
 
 DESCRIPTION = "Flight recorder: raw CDR of every flight topic into one rosbag2-layout MCAP bag per flight."
+# the node's parameter groups: declared from this table and listed by --help
 GROUPS = [Group("recorder.", RecorderParams, "recorder")]
 
 

@@ -1,7 +1,7 @@
 """The thin ROS shell shared by every beeflight node: parameters, diagnostics, main().
 
 * :func:`declare_group` declares every field of a core's parameter dataclass
-  (:mod:`bee_control.schema`) as a typed ROS parameter with description and range, and
+  (:mod:`bee_common.schema`) as a typed ROS parameter with description and range, and
   builds the dataclass from the values; a bad value raises :class:`ParameterError`
   naming the parameter and the allowed range.
 * :func:`reject_unknown_parameters` refuses keys of the parameter file that no
@@ -17,7 +17,7 @@ import sys
 import time
 from typing import Any, Callable, Iterable, Sequence
 
-from bee_control import schema
+from bee_common import schema
 
 EXIT_PARAMETER_ERROR = 2
 

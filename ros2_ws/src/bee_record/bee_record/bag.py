@@ -2,7 +2,7 @@
 
 A bag is a directory ``<name>/`` holding ``<name>_0.mcap`` and, once closed, ``metadata.yaml``
 (version 9).  The MCAP file has profile ``ros2``, one ``ros2msg`` schema per type (full definition,
-see :mod:`bee_ilc.msg_definitions`), one ``cdr`` channel per topic whose metadata carries
+see :mod:`bee_record.msg_definitions`), one ``cdr`` channel per topic whose metadata carries
 ``offered_qos_profiles`` (YAML string) and ``topic_type_hash``, zstd/lz4-compressed chunks with
 message indexes, a summary with statistics, and a ``rosbag2`` Metadata record with
 ``serialized_metadata`` written at open and at close (as rosbag2's MCAP storage plugin does).
@@ -11,7 +11,7 @@ Messages keep ``log_time`` = receive time and ``publish_time`` = source time (ns
 Crash behaviour: the header is on disk as soon as the writer is constructed, and the open chunk
 is written out (``mcap.Writer.flush``) every ``flush_period_s`` of *log* time, so a writer killed
 with SIGKILL loses at most the messages since the last flush (plus the summary, footer and
-``metadata.yaml``; :func:`bee_ilc.bag_recover.recover` rebuilds those).  ``metadata.yaml`` is only
+``metadata.yaml``; :func:`bee_record.bag_recover.recover` rebuilds those).  ``metadata.yaml`` is only
 written by :meth:`BagWriter.close`, so its presence means "closed cleanly or recovered".
 Flushes reach the OS (they survive a killed process) but are not fsync'ed (not a power loss).
 
@@ -30,10 +30,11 @@ from typing import Any, Iterable, Mapping, Sequence
 import yaml
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from bee_ilc import msg_definitions
+from bee_common.atomic_io import atomic_write_text
+from bee_record import msg_definitions
 
 if not hasattr(Writer, "flush"):  # periodic flushing is what bounds crash loss
-    raise ImportError("bee_ilc.bag needs mcap >= 1.6 (mcap.writer.Writer.flush)")
+    raise ImportError("bee_record.bag needs mcap >= 1.6 (mcap.writer.Writer.flush)")
 
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
@@ -41,7 +42,7 @@ STORAGE_IDENTIFIER = "mcap"
 PROFILE = "ros2"
 MESSAGE_ENCODING = "cdr"
 ROSBAG2_METADATA_NAME = "rosbag2"
-LIBRARY = f"bee_ilc.bag; {LIBRARY_IDENTIFIER}"
+LIBRARY = f"bee_record.bag; {LIBRARY_IDENTIFIER}"
 
 # RMW_DURATION_INFINITE as rosbag2 writes it: {sec: 9223372036, nsec: 854775807}.
 INFINITE_DURATION = (9223372036, 854775807)
@@ -187,31 +188,10 @@ def dump_yaml(data: Any) -> str:
     return yaml.safe_dump(data, sort_keys=False, default_flow_style=False, allow_unicode=True)
 
 
-def fsync_dir(path: Path) -> None:
-    """fsync a directory so a rename inside it is durable (no-op where unsupported)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def write_metadata_yaml(bag_dir: Path, metadata: Mapping[str, Any]) -> Path:
     """Write ``bag_dir/metadata.yaml`` atomically (temp file, fsync, rename); returns its path."""
     target = Path(bag_dir) / "metadata.yaml"
-    tmp = Path(bag_dir) / ".metadata.yaml.tmp"
-    text = dump_yaml({"rosbag2_bagfile_information": dict(metadata)})
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, target)
-    fsync_dir(Path(bag_dir))
+    atomic_write_text(target, dump_yaml({"rosbag2_bagfile_information": dict(metadata)}))
     return target
 
 

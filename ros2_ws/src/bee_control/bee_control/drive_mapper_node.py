@@ -27,12 +27,12 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from bee_control import mapper as core_bits
-from bee_control import msg_util
+from bee_common import msg_util
 from bee_control.mapper import DriveMapper, MapperParams
-from bee_control.qos import EVENT_QOS, STREAM_QOS
-from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
-from bee_control.realtime import Histogram, SchedulerParams, tune_process, tune_thread
-from bee_control.schema import param
+from bee_common.qos import EVENT_QOS, STREAM_QOS
+from bee_common.node_support import Diagnostics, Group, declare_groups, reject_unknown_parameters, run_node
+from bee_common.realtime import Histogram, SchedulerParams, tune_process, tune_thread
+from bee_common.schema import param
 from bee_msgs.msg import DriveSignal, FlightEvent, WrenchBlock
 
 # core limit bit -> DriveSignal bit (the core's split / torque / non-finite bits have none)
@@ -62,8 +62,9 @@ class MapperNodeParams:
 class DriveMapperNode(Node):
     def __init__(self) -> None:
         super().__init__("drive_mapper")
-        self.mp = declare_group(self, "mapper.", MapperParams)
-        self.p = declare_group(self, "node.", MapperNodeParams)
+        groups = declare_groups(self, GROUPS)
+        self.mp = groups["mapper"]
+        self.p = groups["node"]
         reject_unknown_parameters(self)
         self.core = DriveMapper(self.mp)
         self.seq = 0
@@ -73,7 +74,7 @@ class DriveMapperNode(Node):
         self.pub_drive = self.create_publisher(DriveSignal, "/bee/drive", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
         if self.p.realtime:   # 10 kHz one-sample blocks: take every queued one per dispatch
-            from bee_control.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
+            from bee_common.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
             drain_subscription(self, WrenchBlock, "/bee/control/wrench", self.on_wrench, REALTIME_INPUT_QOS)
         else:
             self.create_subscription(WrenchBlock, "/bee/control/wrench", self.on_wrench, STREAM_QOS)
@@ -170,6 +171,7 @@ class DriveMapperNode(Node):
 
 
 DESCRIPTION = "Drive-signal mapper: thrust and body torques -> two piezo drive voltages at 10 kHz, with hard limits."
+# the node's parameter groups: declared from this table and listed by --help
 GROUPS = [Group("mapper.", MapperParams, "mapping and limits"), Group("node.", MapperNodeParams, "node")]
 
 

@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>bee_experiments</name>
+  <version>0.1.0</version>
+  <description>Flight experiments: the perching campaign, hover / track / trim sessions, flight client and reports.</description>
+  <maintainer email="beeflight@example.org">beeflight</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>bee_msgs</exec_depend>
+  <exec_depend>bee_common</exec_depend>
+  <exec_depend>bee_control</exec_depend>
+  <exec_depend>bee_sim</exec_depend>
+  <exec_depend>bee_record</exec_depend>
+  <exec_depend>bee_ilc</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
