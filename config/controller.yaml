@@ -7,8 +7,8 @@ controller:
     # --- state estimator (sec. 5.1: filtered derivatives of 500 Hz mocap)
     estimator:
       sample_period_s: 0.002  # nominal motion-capture period (VICON 500 Hz, sec. 5.1) [s]
-      position_bandwidth_radps: 50.0  # translational observer poles (4 repeated) at exp(-bw*T); acceleration error ~6 (w/bw)^2 (2.4 % at 1 Hz); noise gains per unit position noise: 0.67 (pos), 100 1/s (vel), 6900 1/s^2 (acc) [rad/s]
-      attitude_bandwidth_radps: 50.0  # attitude observer poles (4 repeated); rate noise ~100 1/s x attitude noise (0.1 rad/s per mrad) [rad/s]
+      position_bandwidth_radps: 50.0  # translational observer poles (4 repeated) at exp(-bw*T); acceleration error ~6 (w/bw)^2 (2.4 % at 1 Hz); noise gains per unit position noise at 50 rad/s: ~37 1/s (vel), ~1200 1/s^2 (acc) (100 1/s and 6900 1/s^2 at 100 rad/s) [rad/s]
+      attitude_bandwidth_radps: 50.0  # attitude observer poles (4 repeated); rate noise ~38 1/s x attitude noise at 50 rad/s (0.04 rad/s per mrad) [rad/s]
       predict_to_query_time: true  # latency compensation: predict from the capture stamp to the query time
       max_stale_s: 0.1  # estimate invalid when the last accepted sample is older [s]
       position_gate_m: 0.005  # innovation gate on position at the nominal period [m]
@@ -35,7 +35,7 @@ controller:
       upsilon: [0.003, 0.01, 0.01]  # Upsilon (eq. 39), adaptive gain for [T_o, eps_i, eps_j]
       psi: [7.0e-08, 7.0e-08, 2.0e-08]  # Psi (eq. 38): Psi/K_tau = 1 1/s torque-offset adaptation, 6x below the slowest lateral pole [N m s / rad]
       delta: [700.0, 100.0, 100.0]  # Delta (eq. 39): predictor rates Upsilon*Delta = 2.1, 1, 1 1/s
-      alpha_per_s: 20.0  # f_alpha corner of the predictor (eq. 34), well below the 100 rad/s estimator bandwidth, above the adaptation rates [1/s]
+      alpha_per_s: 20.0  # f_alpha corner of the predictor (eq. 34), well below the 50 rad/s estimator bandwidth, above the adaptation rates [1/s]
       predictor_warmup_s: 0.25  # predictor term off until the f_alpha^2 filters, started from a steady-state guess, have settled (5/alpha) [s]
       t_o_bounds_mps2: [-4.0, 4.0]  # projection bounds of T_o_hat [m/s^2]
       eps_bound_rad: 0.3  # projection bound |eps_hat| (sec. 6.1 ~0.2) [rad]

@@ -4,7 +4,6 @@ Perfect state from the model (no mocap, no noise), 10 kHz, RK4 plant with held i
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -318,4 +317,3 @@ def test_params_reject_bad_values():
         from_mapping(TrackingParams, {"lambda_1_per_s": -1.0})
     with pytest.raises(ValueError, match="initial estimates"):
         AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates(math.nan))
-    assert dataclasses.is_dataclass(TrackingParams())

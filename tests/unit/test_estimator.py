@@ -204,7 +204,8 @@ def test_invalid_samples_are_rejected(pos, quat, stamp):
 def test_noise_levels_match_design():
     rng = np.random.default_rng(7)
     sig_p, sig_q = 5e-5, 1e-3
-    est = StateEstimator()
+    # the noise gains below are those of 100 rad/s observers (the default is 50 rad/s): set it
+    est = StateEstimator(EstimatorParams(position_bandwidth_radps=100.0, attitude_bandwidth_radps=100.0))
     vel, acc, om = [], [], []
     for k in range(3000):
         t = k * T

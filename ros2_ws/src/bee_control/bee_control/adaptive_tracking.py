@@ -310,12 +310,7 @@ class AdaptiveTrackingController:
                  initial: AdaptiveEstimates | None = None) -> None:
         self.params = params or TrackingParams()
         p = self.params
-        self._k = (p.gravity_mps2, p.gamma_per_s, p.inertia_kgm2, p.k_gamma_per_s,
-                   p.big_lambda_1_per_s, p.big_lambda_2_per_s2, p.lambda_1_per_s,
-                   p.lambda_2_per_s2, p.lambda_3_per_s3, p.k_tau_kgm2ps, p.upsilon, p.delta,
-                   p.psi, p.thrust_max_mps2, p.torque_max_nm, p.gamma_min_mps2,
-                   p.gamma_measurement == "projection", p.r33_min, p.exact_thrust_inverse,
-                   p.gamma_dot_terms, p.yaw_accel_from_estimate, p.max_dt_s, p.mass_kg)
+        self._projection = p.gamma_measurement == "projection"
         self._bounds = (p.t_o_bounds_mps2[0], p.t_o_bounds_mps2[1], p.eps_bound_rad,
                         *p.tau_o_bound_nm)
         self.reset(initial)
@@ -358,8 +353,15 @@ class AdaptiveTrackingController:
         t_prev = self._t_prev
         if t_prev is not None and t_s < t_prev:
             return zero_output(self._est_obj, "time went backwards")
-        (g, gamma, inertia, k_g, big_l1, big_l2, l1, l2, l3, kt, ups, dl, ps, t_max, tm,
-         gam_min, projection, r33_min, exact, gdot_on, yaw_est, max_dt, mass) = self._k
+        p = self.params   # gains by name (a positional unpack would swap them silently if reordered)
+        g, gamma, inertia = p.gravity_mps2, p.gamma_per_s, p.inertia_kgm2
+        k_g, big_l1, big_l2 = p.k_gamma_per_s, p.big_lambda_1_per_s, p.big_lambda_2_per_s2
+        l1, l2, l3 = p.lambda_1_per_s, p.lambda_2_per_s2, p.lambda_3_per_s3
+        kt, ups, dl, ps = p.k_tau_kgm2ps, p.upsilon, p.delta, p.psi
+        t_max, tm, gam_min = p.thrust_max_mps2, p.torque_max_nm, p.gamma_min_mps2
+        projection, r33_min, exact = self._projection, p.r33_min, p.exact_thrust_inverse
+        gdot_on, yaw_est = p.gamma_dot_terms, p.yaw_accel_from_estimate
+        max_dt, mass = p.max_dt_s, p.mass_kg
         ji, jj, jk = inertia
         r = est.rotation
         w = est.omega_body_radps
@@ -503,7 +505,7 @@ class AdaptiveTrackingController:
                              + dt2 + eps_v[0] + eps_v[1] + eps_v[2]):
             self._y = None  # filter states may hold the bad value: restart them
             self._t_prev = None
-            return zero_output(self._est_obj, _check_inputs(t_s, est, ref, ff)
+            return zero_output(self._est_obj, check_inputs(t_s, est, ref, ff)
                                or "non-finite control output")
         m0, m1, m2 = tm
         if tau0 > m0:
@@ -555,7 +557,7 @@ class AdaptiveTrackingController:
         return hit
 
 
-def _check_inputs(t_s: float, est: Estimate, ref: ReferenceSample,
+def check_inputs(t_s: float, est: Estimate, ref: ReferenceSample,
                   ff: Feedforward2D | None) -> str:
     """'' when every number is finite and the estimate valid, else the reason."""
     if not est.valid:

@@ -24,7 +24,7 @@ import math
 
 from bee_control.adaptive_tracking import (SAT_ESTIMATE_BOUND, SAT_R33_FLOOR, SAT_THRUST_MAX,
                                            SAT_THRUST_MIN, SAT_TORQUE, AdaptiveEstimates,
-                                           ControlOutput, _check_inputs, zero_output)
+                                           ControlOutput, check_inputs, zero_output)
 from bee_control.estimator import Estimate
 from bee_control.reference import Feedforward2D, ReferenceSample
 from bee_common.schema import param
@@ -86,7 +86,7 @@ class CascadedController:
     def update(self, t_s: float, est: Estimate, ref: ReferenceSample,
                ff: Feedforward2D | None = None) -> ControlOutput:
         """One control step; ``ff`` is added like in the single-loop controller."""
-        reason = _check_inputs(t_s, est, ref, ff)
+        reason = check_inputs(t_s, est, ref, ff)
         if reason:
             return zero_output(self.estimates, reason)
         if self._t_prev is not None and t_s < self._t_prev:

@@ -31,7 +31,8 @@ from pathlib import Path
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
-from bee_common import events, msg_util
+from bee_common import msg_util
+from bee_common.events import CODES as EVENT_CODES
 from bee_common.rotations import tilt_from_quat
 from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
 from bee_control.cascaded import CascadedController, CascadedParams
@@ -322,8 +323,8 @@ class ControllerNode(Node):
         s.header.frame_id = self.p.frame_id
         mode = step.mode
         if mode == "perch":
-            s.mode = ControllerState.MODE_PERCH if step.reference is not None and \
-                step.mode_reason == "perching" else ControllerState.MODE_PERCH_WAIT
+            s.mode = ControllerState.MODE_PERCH if step.reference is not None and step.perch_running \
+                else ControllerState.MODE_PERCH_WAIT
         else:
             s.mode = MODE_CODES.get(mode, ControllerState.MODE_IDLE)
         s.mode_reason = step.mode_reason
@@ -331,6 +332,9 @@ class ControllerNode(Node):
         s.traj_time_s = float(step.traj_time_s) if s.mode in (ControllerState.MODE_PERCH,
                                                               ControllerState.MODE_TRAJECTORY) else math.nan
         s.ff_iteration = self.loop.ff_iteration
+        if step.feedforward is not None:
+            s.ff_thrust_mps2 = float(step.feedforward.d_thrust_mps2)
+            s.ff_tau_bar_radps2 = float(step.feedforward.d_tau_bar_radps2)
         if step.reference is not None:
             _vec(s.ref_position_m, step.reference.position_m)
             _vec(s.ref_velocity_mps, step.reference.velocity_mps)
@@ -359,7 +363,7 @@ class ControllerNode(Node):
         ev = FlightEvent()
         ev.header.stamp = msg_util.ns_to_time(msg_util.s_to_ns(t_s))
         ev.header.frame_id = self.p.frame_id
-        ev.kind = events.CODES.get(kind, FlightEvent.ABORTED)
+        ev.kind = EVENT_CODES.get(kind, FlightEvent.ABORTED)
         ev.source = self.get_name()
         ev.flight_id = self.flight_id or ""
         ev.reason = reason

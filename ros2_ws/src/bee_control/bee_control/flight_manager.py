@@ -19,7 +19,7 @@ from typing import Any, Callable, Sequence
 
 from bee_control.adaptive_tracking import AdaptiveEstimates, ControlOutput, zero_output
 from bee_control.estimator import Estimate, StateEstimator
-from bee_control.reference import (FeedforwardTable, Reference, ReferenceSample,
+from bee_control.reference import (Feedforward2D, FeedforwardTable, Reference, ReferenceSample,
                                    SampledTrajectory, Setpoint, perch_start_time)
 from bee_common.schema import param
 
@@ -65,7 +65,9 @@ class FlightManagerParams:
 class Step:
     """Result of one :meth:`FlightManager.step`. ``reference`` is None when not flying;
     ``traj_time_s`` is the trajectory time (0 outside trajectory/perch flight);
-    ``events`` holds (kind, reason) pairs raised during this step."""
+    ``events`` holds (kind, reason) pairs raised during this step; ``perch_running``: in perch mode,
+    the perching trajectory is being flown (False while hovering for the gate); ``feedforward``: the
+    ILC correction applied at this step (None without one)."""
     output: ControlOutput
     mode: str
     mode_reason: str
@@ -73,6 +75,8 @@ class Step:
     reference: ReferenceSample | None
     traj_time_s: float
     events: tuple[tuple[str, str], ...] = ()
+    perch_running: bool = False
+    feedforward: Feedforward2D | None = None
 
 
 class FlightManager:
@@ -212,7 +216,8 @@ class FlightManager:
             if self._mode == "abort":
                 return Step(zero_output(self._trim, self._reason), "abort", self._reason, est,
                             None, 0.0, tuple(events))
-        return Step(out, self._mode, self._reason, est, ref, traj_t, tuple(events))
+        return Step(out, self._mode, self._reason, est, ref, traj_t, tuple(events),
+                    perch_running=self._mode == "perch" and self._perch_running, feedforward=ff)
 
     # ------------------------------------------------------------------------------------
     def _safety(self, est: Estimate) -> str:

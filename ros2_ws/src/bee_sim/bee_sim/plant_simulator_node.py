@@ -34,7 +34,8 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from bee_common import events, msg_util
+from bee_common import msg_util
+from bee_common.events import CODES as EVENT_CODES
 from bee_common.rotations import tilt_from_quat
 from bee_common.qos import EVENT_QOS, STREAM_QOS
 from bee_common.node_support import (Diagnostics, Group, consumer_missing, declare_groups, discovery_pending,
@@ -290,7 +291,7 @@ class PlantSimulatorNode(Node):
         st = self.plant.state
         f.closest_x_m = max(f.closest_x_m, st.position_m[0])
         for ev in events:
-            kind = events.CODES[ev.kind] if ev.kind in CONTACT_EVENTS else None
+            kind = EVENT_CODES[ev.kind] if ev.kind in CONTACT_EVENTS else None
             if kind is None:
                 continue
             f.events += 1
