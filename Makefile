@@ -6,7 +6,8 @@ PYTHON ?= python3
 VENV := .venv
 VENV_STAMP := $(VENV)/.installed
 BUILD_STAMP := ros2_ws/install/.built
-SRC_FILES := $(shell find ros2_ws/src -type f \( -name '*.msg' -o -name '*.srv' -o -name 'CMakeLists.txt' -o -name 'package.xml' -o -name 'setup.cfg' -o -name 'setup.py' -o -path '*/resource/*' \) 2>/dev/null) $(shell find config -type f 2>/dev/null)
+# config/ is installed file by file (symlinks): rebuild when files are added or removed (the directories change)
+SRC_FILES := $(shell find ros2_ws/src -type f \( -name '*.msg' -o -name '*.srv' -o -name 'CMakeLists.txt' -o -name 'package.xml' -o -name 'setup.cfg' -o -name 'setup.py' -o -path '*/resource/*' \) 2>/dev/null) config config/graphs
 
 .PHONY: help setup build test test-fast perch bench clean
 
