@@ -71,9 +71,11 @@ def main() -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
 
-    from bee_control.launch_graph import Graph, load_graph, parse_sets
-    from bee_control.qos import STREAM_QOS
-    from bee_ilc.flight_client import FlightClient, FlightGraphError
+    from bee_msgs.msg import FlightEvent
+
+    from bee_common.graph_runner import Graph, load_graph, parse_sets
+    from bee_common.qos import STREAM_QOS
+    from bee_experiments.flight_client import FlightClient, FlightGraphError
 
     _, specs = load_graph(ROOT / args.graph)
     drop = {n for n in args.without.split(",") if n}
@@ -155,8 +157,8 @@ def main() -> int:
     last = {n: v[-1][1] for n, v in diags.items()}
     f = lambda d, k: float(d.get(k, "nan"))  # noqa: E731
     kinds = {1: "armed", 7: "aborted", 8: "ended", 6: "crashed", 10: "landed"}
-    t_armed = next((e.header.stamp.sec + e.header.stamp.nanosec * 1e-9 for e in events if e.kind == 1), math.nan)
-    shown = [e for e in events if not (e.kind == 7 and e.source == "drive_mapper")]
+    t_armed = next((e.header.stamp.sec + e.header.stamp.nanosec * 1e-9 for e in events if e.kind == FlightEvent.ARMED), math.nan)
+    shown = [e for e in events if not (e.kind == FlightEvent.ABORTED and e.source == "drive_mapper")]
     trips = len(events) - len(shown)
     print(f"\nflight: {wall:.1f} s wall; events (t from start): "
           + "; ".join(f"{e.header.stamp.sec + e.header.stamp.nanosec * 1e-9 - t_armed:.2f} s "

@@ -4,7 +4,7 @@ description: >
   (no /clock), mocap emulator delivering at capture + latency, the controller's 10 kHz loop in its
   own thread, the drive mapper with its watchdog, flight recorder and ILC server; each its own
   process, all on the system clock (use_sim_time false). Same parameter files as sim_lockstep.yaml
-  plus the real-time switches; rt.* are the wall-clock loop settings (bee_control.realtime).
+  plus the real-time switches; rt.* are the wall-clock loop settings (bee_common.realtime).
 nodes:
   - name: plant_simulator
     package: bee_sim
@@ -31,8 +31,8 @@ nodes:
     # commands come in 1 ms blocks; the ramp still starts within timeout + check = 6 ms
     set: {node.realtime: true, node.watchdog_check_s: 0.001}
   - name: flight_recorder
-    package: bee_ilc
-    executable: recorder_node
+    package: bee_record
+    executable: flight_recorder_node
     params: [config/recorder.yaml]
     # the controller streams blocks between flights, so the graph is never quiet: close 0.3 s after stop
     set: {use_sim_time: false, recorder.close_after_s: 0.3}

@@ -24,7 +24,7 @@ import yaml
 
 from conftest import ROOT, wait_for
 
-from bee_control.launch_graph import load_graph
+from bee_common.graph_runner import load_graph
 
 GRAPH = ROOT / "config" / "graphs" / "sim_realtime.yaml"
 NODES = ("plant_simulator", "mocap_emulator", "controller", "drive_mapper")
@@ -60,8 +60,8 @@ class Probe:
     """The test's view of the graph: events, drive blocks and controller states, plus the services."""
 
     def __init__(self, node) -> None:
-        from bee_control.qos import EVENT_QOS, STREAM_QOS
-        from bee_control.realtime_ros import drain_subscription
+        from bee_common.qos import EVENT_QOS, STREAM_QOS
+        from bee_common.realtime_ros import drain_subscription
         from bee_msgs.msg import ControllerState, DriveSignal, FlightEvent
         from bee_msgs.srv import SetMode, StartFlight
         self.node = node

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from bee_control.estimator import (EstimatorParams, StateEstimator, observer_gains, quat_exp,
-                                   quat_mul, quat_to_rotation)
-from bee_control.schema import override
+from bee_common.rotations import quat_exp, quat_mul, quat_to_rotation
+from bee_control.estimator import EstimatorParams, StateEstimator, observer_gains
+from bee_common.schema import override
 
 T = 0.002  # mocap period
 
@@ -204,7 +204,8 @@ def test_invalid_samples_are_rejected(pos, quat, stamp):
 def test_noise_levels_match_design():
     rng = np.random.default_rng(7)
     sig_p, sig_q = 5e-5, 1e-3
-    est = StateEstimator()
+    # the noise gains below are those of 100 rad/s observers (the default is 50 rad/s): set it
+    est = StateEstimator(EstimatorParams(position_bandwidth_radps=100.0, attitude_bandwidth_radps=100.0))
     vel, acc, om = [], [], []
     for k in range(3000):
         t = k * T

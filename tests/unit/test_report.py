@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from bee_ilc import ilc_state, report
+from bee_common import atomic_io
+from bee_experiments import report
 from bee_ilc.flight_data import FlightRecord
-from bee_ilc.report import (AttemptResult, AttemptTrajectory, CampaignSummary, ExperimentSummary, FlightSeries,
+from bee_experiments.report import (AttemptResult, AttemptTrajectory, CampaignSummary, ExperimentSummary, FlightSeries,
                             TrimFlightResult)
 from bee_ilc.trajectory import ReferenceTrajectory
 
@@ -247,7 +248,7 @@ def test_every_summary_field_is_documented_and_every_documented_field_is_written
         writer(tmp_path / kind, s, data)
         produced |= _keys(report.load_summary(tmp_path / kind / "summary.json"))
     # a real-time run: every loop figure the session collects (names as Session.flight makes them)
-    from bee_ilc.session import REALTIME_FIGURES
+    from bee_experiments.session import REALTIME_FIGURES
     loop = {"flight_id": "hover/single/flight00", **{k: 1.0 for k in REALTIME_FIGURES}}
     s = ExperimentSummary("hover", "rt", "2025", 1.0, True, "ok", 1, "robot.yaml", 0.2, clock="realtime",
                           realtime_loop=[loop])
@@ -287,7 +288,7 @@ def test_interrupted_summary_write_keeps_the_previous_summary(campaign, tmp_path
         if str(dst).endswith("summary.json"):
             raise KeyboardInterrupt
         return real_replace(src, dst)
-    monkeypatch.setattr(ilc_state.os, "replace", ctrl_c_on_summary)
+    monkeypatch.setattr(atomic_io.os, "replace", ctrl_c_on_summary)
     with pytest.raises(KeyboardInterrupt):
         report.write_campaign_report(d, SUMMARY, attempts[:2], ref, (), WALL_X_M, HOVER, figures=False)
     assert (d / "summary.json").read_bytes() == before
@@ -442,7 +443,7 @@ def test_open_loop_trimming_flights_reach_summary_and_story(tmp_path):
 
 
 def test_a_run_without_usable_flights_still_reports_its_facts_and_loop_figures(tmp_path):
-    from bee_ilc.session import REALTIME_FIGURES
+    from bee_experiments.session import REALTIME_FIGURES
     loop = {"flight_id": "hover/single_loop/flight00", **{k: float("nan") for k in REALTIME_FIGURES}}
     loop.update(underruns=85.0, blocks=85.0, underrun_share=1.0)
     s = ExperimentSummary("hover", "rt", "2025", 1.0, False, "hover/single_loop/flight00: crashed", 1,

@@ -1,10 +1,10 @@
 """Real-time mode of the controller node: the 10 kHz control law on the wall clock, in blocks.
 
 Used by :class:`bee_control.controller_node.ControllerNode` when ``node.realtime`` is true (no
-rclpy timer: :class:`bee_control.realtime.DeadlineScheduler` on the system clock, absolute
+rclpy timer: :class:`bee_common.realtime.DeadlineScheduler` on the system clock, absolute
 deadlines). The control law still runs every 100 us sample, but the loop wakes once per block of
 ``B = node.rt_block_samples`` samples and computes the block whose first sample is due
-``node.rt_lead_s`` later (:class:`bee_control.realtime.BlockSchedule`; docs/interfaces.md, real-time
+``node.rt_lead_s`` later (:class:`bee_common.realtime.BlockSchedule`; docs/interfaces.md, real-time
 block protocol). Per wake-up:
 
 1. run what the executor thread handed over (mode requests, flight end) - the loop thread is the
@@ -42,8 +42,8 @@ import threading
 import time
 from typing import Callable
 
-from bee_control.node_support import RateStats
-from bee_control.realtime import (BlockSchedule, DeadlineScheduler, Histogram, LoopStats, SchedulerParams,
+from bee_common.node_support import RateStats
+from bee_common.realtime import (BlockSchedule, DeadlineScheduler, Histogram, LoopStats, SchedulerParams,
                                   start_loop_thread, tune_thread)
 from bee_control.trim_store import save_trim
 from bee_control.window_loop import ModeRequest

@@ -1,7 +1,7 @@
 """Real-time mode of the plant simulator: the drive output's 10 kHz sample clock and the plant on it.
 
-Used by :class:`bee_sim.sim_node.PlantSimulatorNode` when ``sim.realtime`` is true, with the same
-scheduler as the controller (:class:`bee_control.realtime.DeadlineScheduler`, here on the system
+Used by :class:`bee_sim.plant_simulator_node.PlantSimulatorNode` when ``sim.realtime`` is true, with the same
+scheduler as the controller (:class:`bee_common.realtime.DeadlineScheduler`, here on the system
 clock). During a flight, step ``i`` covers ``[t0 + i dt, t0 + (i + 1) dt)`` of the system clock and is
 integrated once that interval has passed (the state never runs ahead of the wall clock); the
 integrator wakes every ``sim.rt_wake_steps`` steps and integrates the steps that have passed.
@@ -29,7 +29,7 @@ import os
 import threading
 import time
 
-from bee_control.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
+from bee_common.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
                                   tune_thread)
 
 EXIT_LOOP_DIED = 70
