@@ -15,6 +15,13 @@ FLIGHT_COMMANDS = {
     "trim": "closed-loop trimming flights until the adaptive estimates settle (figure 16)",
 }
 
+LAB_COMMANDS = {
+    "topic": "list | echo TOPIC | hz TOPIC: look at a running graph (ros2 topic ...)",
+    "service": "call NAME TYPE 'YAML' (ros2 service call)",
+    "bag": "info DIR: a record's topics, counts, times; metadata.yaml vs the MCAP file (ros2 bag info)",
+    "preflight": "mocap rate/staleness, controller loop rate, watchdog, drive at zero, disk: PASS/FAIL",
+}
+
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
@@ -23,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in FLIGHT_COMMANDS:
         from bee_ilc import experiments
         return experiments.main(argv)
+    if argv and argv[0] in LAB_COMMANDS:
+        from bee_tools import cli
+        return cli.main(argv)
     parser = argparse.ArgumentParser(prog="./bee", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
     p_run = sub.add_parser("run", help="like `ros2 run <pkg> <exe> [--ros-args ...]`")
@@ -35,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     p_up.add_argument("--domain-check-s", type=float, default=2.0, metavar="S",
                       help="listen this long for nodes with the graph's names already on ROS_DOMAIN_ID "
                            "and refuse to start if there are (0 = no check; default 2)")
-    for name, help_text in FLIGHT_COMMANDS.items():
+    for name, help_text in {**FLIGHT_COMMANDS, **LAB_COMMANDS}.items():
         sub.add_parser(name, help=help_text, add_help=False)
     args = parser.parse_args(argv)
     if args.cmd == "up":
