@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     p_up.add_argument("graph")
     p_up.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                       help="override a node parameter (repeatable)")
+    p_up.add_argument("--enable", action="append", default=[], metavar="NODE",
+                      help="also start an optional node of the graph (enabled: false), e.g. foxglove_bridge")
     p_up.add_argument("--domain-check-s", type=float, default=2.0, metavar="S",
                       help="listen this long for nodes with the graph's names already on ROS_DOMAIN_ID "
                            "and refuse to start if there are (0 = no check; default 2)")
@@ -49,11 +51,15 @@ def main(argv: list[str] | None = None) -> int:
         sub.add_parser(name, help=help_text, add_help=False)
     args = parser.parse_args(argv)
     if args.cmd == "up":
-        from bee_control.launch_graph import run_graph
+        from bee_control.launch_graph import GraphError, run_graph
         graph = Path(args.graph)
         if not graph.exists() and (ROOT / "config" / "graphs" / args.graph).exists():
             graph = ROOT / "config" / "graphs" / args.graph
-        return run_graph(graph, ROOT, args.set, args.domain_check_s)
+        try:
+            return run_graph(graph, ROOT, args.set, args.domain_check_s, args.enable)
+        except GraphError as exc:
+            print(f"./bee up: {exc}", file=sys.stderr)
+            return 2
     return 2
 
 

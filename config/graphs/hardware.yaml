@@ -23,3 +23,9 @@ nodes:
     executable: recorder_node
     params: [config/recorder.yaml]
     set: {use_sim_time: false}
+  - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
+    package: bee_tools
+    executable: foxglove_bridge_node
+    params: [config/foxglove.yaml]
+    required: false
+    enabled: false

@@ -31,3 +31,9 @@ nodes:
     executable: ilc_server_node
     params: [config/ilc.yaml]
     set: {use_sim_time: true}
+  - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
+    package: bee_tools
+    executable: foxglove_bridge_node
+    params: [config/foxglove.yaml]
+    required: false
+    enabled: false

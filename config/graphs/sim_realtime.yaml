@@ -37,3 +37,9 @@ nodes:
     package: bee_ilc
     executable: ilc_server_node
     params: [config/ilc.yaml]
+  - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
+    package: bee_tools
+    executable: foxglove_bridge_node
+    params: [config/foxglove.yaml]
+    required: false
+    enabled: false

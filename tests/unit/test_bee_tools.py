@@ -275,3 +275,34 @@ def test_bag_info_refuses_what_is_no_bag(tmp_path, make, match):
     make(d)
     with pytest.raises(bag_info.BagInfoError, match=match):
         bag_info.inspect(d)
+
+
+# ----------------------------------------------------------------------------- foxglove bridge core, optional nodes
+def test_bridge_topic_selection_and_throttle():
+    from bee_tools.foxglove_node import Throttle, select_topics, topic_set
+    available = {"/a": ["x/msg/A"], "/b": ["x/msg/B"], "/rosout": ["r/msg/L"], "/two": ["x/msg/A", "x/msg/B"]}
+    exclude = topic_set("/rosout")
+    assert select_topics(available, set(), exclude, set()) == [("/a", "x/msg/A"), ("/b", "x/msg/B")]
+    assert select_topics(available, topic_set("b, /rosout"), exclude, set()) == [("/b", "x/msg/B")]
+    assert select_topics(available, set(), exclude, {"/a"}) == [("/b", "x/msg/B")]
+    t = Throttle(100.0)                     # 10 ms
+    sent = [now for now in range(0, 100_000_000, 1_000_000) if t.allow(now)]   # 1 kHz for 100 ms
+    assert sent == list(range(0, 100_000_000, 10_000_000))
+    assert all(Throttle(0.0).allow(n) for n in (0, 0, 1))
+
+
+def test_optional_graph_nodes_start_only_when_enabled(tmp_path):
+    from bee_control.launch_graph import GraphError, load_graph
+    from conftest import ROOT
+    for g in ("hardware", "sim_realtime", "sim_lockstep"):
+        _, specs = load_graph(ROOT / "config" / "graphs" / f"{g}.yaml")
+        assert "foxglove_bridge" not in [s.name for s in specs]
+        _, specs = load_graph(ROOT / "config" / "graphs" / f"{g}.yaml", enable=["foxglove_bridge"])
+        fox = next(s for s in specs if s.name == "foxglove_bridge")
+        assert fox.package == "bee_tools" and fox.required is False
+    with pytest.raises(GraphError, match=r"--enable names node\(s\) not in the graph: \['nope'\]"):
+        load_graph(ROOT / "config" / "graphs" / "hardware.yaml", enable=["nope"])
+    bad = tmp_path / "g.yaml"
+    bad.write_text("nodes:\n  - {name: a, package: p, executable: e, enabled: maybe}\n")
+    with pytest.raises(GraphError, match="'enabled' must be true or false"):
+        load_graph(bad)

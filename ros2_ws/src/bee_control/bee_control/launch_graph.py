@@ -18,6 +18,7 @@ Graph description::
         params: [config/robot.yaml, config/sim.yaml]   # relative to the repo root
         set: {use_sim_time: true}      # -p overrides
         required: true                 # default true
+        enabled: false                 # optional node, started only when asked (--enable NAME)
 """
 from __future__ import annotations
 
@@ -73,6 +74,7 @@ class NodeSpec:
     set: dict = dataclasses.field(default_factory=dict)
     required: bool = True
     env: dict = dataclasses.field(default_factory=dict)
+    enabled: bool = True
 
     def command(self, root: Path, extra_set: Mapping[str, object] | None = None) -> list[str]:
         exe = resolve_executable(self.package, self.executable)
@@ -92,8 +94,9 @@ class NodeSpec:
 _NODE_KEYS = {f.name for f in dataclasses.fields(NodeSpec)}
 
 
-def load_graph(path: str | Path) -> tuple[str, list[NodeSpec]]:
-    """Parse and check a graph description; errors name the file and the offending entry."""
+def load_graph(path: str | Path, enable: Sequence[str] = ()) -> tuple[str, list[NodeSpec]]:
+    """Parse and check a graph description; errors name the file and the offending entry.
+    Nodes marked ``enabled: false`` are left out unless named in ``enable``."""
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
@@ -117,7 +120,14 @@ def load_graph(path: str | Path) -> tuple[str, list[NodeSpec]]:
         if entry["name"] in names:
             raise GraphError(f"graph {path}: duplicate node name '{entry['name']}'")
         names.add(entry["name"])
+        if not isinstance(entry.get("enabled", True), bool):
+            raise GraphError(f"graph {path}: node '{entry['name']}': 'enabled' must be true or false")
         specs.append(NodeSpec(**entry))
+    unknown = sorted(set(enable) - names)
+    if unknown:
+        raise GraphError(f"graph {path}: --enable names node(s) not in the graph: {unknown} "
+                         f"(optional nodes: {sorted(s.name for s in specs if not s.enabled) or 'none'})")
+    specs = [s for s in specs if s.enabled or s.name in enable]
     return str(doc.get("graph", path.stem)), specs
 
 
@@ -288,12 +298,13 @@ def _domain_message(names: Sequence[str], tail: str) -> str:
             f"another ROS_DOMAIN_ID ({tail})")
 
 
-def run_graph(graph_file: str | Path, root: Path, sets: Sequence[str] = (), domain_check_s: float = 2.0) -> int:
+def run_graph(graph_file: str | Path, root: Path, sets: Sequence[str] = (), domain_check_s: float = 2.0,
+              enable: Sequence[str] = ()) -> int:
     """``./bee up``: run a graph until Ctrl-C or until a required node dies. Refuses (exit 1) a ROS domain
     on which nodes with the graph's names already run: two controllers would both drive the robot. The
     check before start listens ``domain_check_s``; one found later (slow discovery, or a graph started
     afterwards) stops this graph (exit 1). ``domain_check_s`` 0 skips both."""
-    name, specs = load_graph(graph_file)
+    name, specs = load_graph(graph_file, enable)
     graph = Graph(specs, root, overrides=parse_sets(sets))
     watch = DomainWatch([s.name for s in specs]) if domain_check_s > 0 else None
     try:

@@ -92,6 +92,8 @@ def _run(args) -> int:
         return _preflight(args)
     from bee_tools import ros_tools
     out = sys.stdout
+    if args.cmd == "service":
+        srv, request = ros_tools.service_request(args.type, args.values)
     with ros_tools.Probe() as probe:
         if args.cmd == "topic" and args.verb == "list":
             for name, types in ros_tools.topic_list(probe, max_s=args.wait_s):
@@ -105,7 +107,7 @@ def _run(args) -> int:
         if args.cmd == "topic" and args.verb == "hz":
             return ros_tools.hz(probe, args.topic, args.window, args.duration, args.timeout_s, out)
         if args.cmd == "service" and args.verb == "call":
-            return ros_tools.service_call(probe, args.name, args.type, args.values, args.timeout_s, out)
+            return ros_tools.service_call(probe, args.name, args.type, srv, request, args.timeout_s, out)
     return EXIT_BAD_INPUT  # pragma: no cover - argparse requires a verb
 
 

@@ -168,7 +168,7 @@ def parse_yaml_mapping(text: str | None, what: str = "values") -> dict:
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        first = str(exc).replace("\n", " ")
+        first = " ".join(str(exc).split())
         raise MsgError(f"{what}: not valid YAML ({first})") from None
     if doc is None:
         return {}

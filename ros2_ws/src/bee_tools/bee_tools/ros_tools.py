@@ -105,11 +105,13 @@ def topic_type(probe: Probe, topic: str, timeout_s: float) -> str:
     return t
 
 
-def matching_qos(probe: Probe, topic: str, depth: int = 100):
+def matching_qos(probe, topic: str, depth: int = 100):
     """A subscription QoS every current publisher of ``topic`` can serve (as ros2 topic echo):
-    reliable only if all are, transient local only if all are (latched topics replay)."""
+    reliable only if all are, transient local only if all are (latched topics replay).
+    ``probe``: a Probe or an rclpy node."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    pubs = probe.node.get_publishers_info_by_topic(topic)
+    node = getattr(probe, "node", probe)
+    pubs = node.get_publishers_info_by_topic(topic)
     reliable = bool(pubs) and all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
     latched = bool(pubs) and all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
     return QoSProfile(depth=depth,
@@ -167,14 +169,19 @@ def hz(probe: Probe, topic: str, window: int, duration_s: float | None, timeout_
     return 0 if rates.count >= 2 else 1
 
 
-def service_call(probe: Probe, name: str, type_name: str, values_yaml: str, timeout_s: float,
-                 out: IO[str]) -> int:
-    """``ros2 service call NAME TYPE 'YAML'``: fill the request, wait for the server, print both."""
+def service_request(type_name: str, values_yaml: str):
+    """(service class, filled request) for ``service call``; ToolError for an unknown type or bad YAML.
+    Needs no graph, so bad input is refused before any discovery."""
     try:
         srv = msg_types.resolve(type_name, "srv")
-        request = msg_types.fill(srv.Request(), msg_types.parse_yaml_mapping(values_yaml, "request"))
+        return srv, msg_types.fill(srv.Request(), msg_types.parse_yaml_mapping(values_yaml, "request"))
     except msg_types.MsgError as exc:
         raise ToolError(str(exc)) from None
+
+
+def service_call(probe: Probe, name: str, type_name: str, srv, request, timeout_s: float,
+                 out: IO[str]) -> int:
+    """``ros2 service call NAME TYPE 'YAML'``: wait for the server, call, print request and response."""
     name = name if name.startswith("/") else "/" + name
     client = probe.node.create_client(srv, name)
     if not probe.spin_until(client.service_is_ready, timeout_s):
