@@ -306,3 +306,33 @@ def test_optional_graph_nodes_start_only_when_enabled(tmp_path):
     bad.write_text("nodes:\n  - {name: a, package: p, executable: e, enabled: maybe}\n")
     with pytest.raises(GraphError, match="'enabled' must be true or false"):
         load_graph(bad)
+
+
+def test_foxglove_layout_file_is_the_generated_one_and_plots_existing_fields():
+    import json
+    import re
+    from conftest import ROOT
+    from bee_tools import foxglove_layout
+    text = (ROOT / "config" / "foxglove_layout.json").read_text()
+    assert text == foxglove_layout.layout_json(), "run python -m bee_tools.foxglove_layout config/foxglove_layout.json"
+
+    def values(node):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k == "value" and isinstance(v, str):
+                    yield v
+                yield from values(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from values(v)
+    plotted = set(values(json.loads(text)))
+    assert plotted == {f"{t}.{f}" for t, f in foxglove_layout.MESSAGE_PATHS.values()}
+    for topic, field in foxglove_layout.MESSAGE_PATHS.values():
+        msg = msg_types.resolve(foxglove_layout.TOPIC_TYPES[topic])()
+        for part in field.split("."):
+            m = re.fullmatch(r"(\w+)(\[\d+\])?", part)
+            assert m.group(1) in msg.get_fields_and_field_types(), (topic, field)
+            msg = getattr(msg, m.group(1))
+    doc = (ROOT / "docs" / "interfaces.md").read_text()
+    for topic, type_name in foxglove_layout.TOPIC_TYPES.items():
+        assert f"`{topic}` | {type_name.replace('/msg/', '/')}" in doc    # the graph's topics and types
