@@ -13,7 +13,7 @@ import pytest
 
 from conftest import ROOT, wait_for
 
-PACKAGES = ["bee_control", "bee_sim", "bee_ilc"]
+PACKAGES = ["bee_control", "bee_sim", "bee_ilc", "bee_tools"]
 
 
 def entry_points(pkg: str) -> list[str]:
