@@ -15,6 +15,8 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- from PyPI (pinned in requirements.txt, no rosdep keys): mcap (bag info), foxglove-sdk (the bridge);
+       websockets and mcap-ros2-support only for the tests -->
 
   <test_depend>python3-pytest</test_depend>
 
