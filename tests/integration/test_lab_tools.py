@@ -102,15 +102,17 @@ def test_preflight_table_and_exit_status_on_a_live_graph(launch, ros_env, tmp_pa
     relaxed = ["--set", "mocap_rate_min_hz=50", "--set", "mocap_rate_max_hz=150", "--set", "mocap_stale_max_s=0.1",
                "--set", "controller_rate_min_hz=100", "--set", f"records_root={tmp_path / 'records'}"]
 
+    # every row but "commands reach the mapper" can pass here: on 2 shared cores the Python 10 kHz loop misses
+    # the 5 ms watchdog now and then (the row that says so); retried because a starved process can miss a window
+    must_pass = ("mocap pose rate", "mocap staleness", "controller loop rate", "mapper watchdog", "drive at zero",
+                 "disk space for records")
+
     def ready():
         r = bee(ros_env, "preflight", *relaxed)
         rows = _rows(r.stdout)
-        return (r, rows) if rows.get("controller loop rate") == "PASS" and rows.get("drive at zero") == "PASS" \
-            else None
-    r, rows = wait_for(ready, 90.0, "preflight with the controller's loop rate and the drive at zero", poll_s=0.5)
-    assert rows["mocap pose rate"] == "PASS" and rows["mocap staleness"] == "PASS", r.stdout
-    assert rows["mapper watchdog"] == "PASS" and "armed, timeout 5.0 ms" in r.stdout
-    assert rows["disk space for records"] == "PASS"
+        return (r, rows) if all(rows.get(k) == "PASS" for k in must_pass) else None
+    r, rows = wait_for(ready, 90.0, f"preflight passing {must_pass}", poll_s=0.5)
+    assert "armed, timeout 5.0 ms" in r.stdout and "over" in r.stdout
     assert len(rows) == 7 and r.stdout.rstrip().splitlines()[-1].startswith("preflight: ")
     assert r.returncode == (0 if all(v == "PASS" for v in rows.values()) else 1)
 
