@@ -57,6 +57,11 @@ def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_e
         assert d["pose"]["position"]["z"] == pytest.approx(MOCK_Z_M, abs=1e-6)
         assert d["pose"]["orientation"]["w"] == pytest.approx(1.0)
     one_line_error(bee(ros_env, "topic", "echo", "/bee/nothing", "--once", "--timeout-s", "1"))
+    r = bee(ros_env, "topic", "echo", "/bee/mocap/pose", "--once", "--field", "pose.position.z")
+    assert r.returncode == 0 and yaml.safe_load(r.stdout.split("---")[0]) == pytest.approx(MOCK_Z_M, abs=1e-6), r
+    r = bee(ros_env, "topic", "info", "/bee/mocap/pose")
+    assert r.returncode == 0 and "Type: geometry_msgs/msg/PoseStamped" in r.stdout and "Publisher count: 1" in r.stdout
+    assert "/vicon_bridge  reliability reliable" in r.stdout, r.stdout
 
     r = bee(ros_env, "topic", "hz", "/bee/mocap/pose", "--duration", "3")
     assert r.returncode == 0, r.stderr
@@ -67,6 +72,9 @@ def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_e
     assert 0.5 * MOCK_HZ < rates[-1] < 1.2 * MOCK_HZ, r.stdout
     assert re.search(r"min: [0-9.]+s max: [0-9.]+s std dev: [0-9.]+s window: \d+", r.stdout)
 
+    r = bee(ros_env, "service", "list")
+    assert "/bee/ilc/compute_feedforward [bee_msgs/srv/ComputeFeedforward]" in r.stdout, r.stdout
+    assert "get_parameters" not in r.stdout
     r = bee(ros_env, "service", "call", "/bee/ilc/compute_feedforward", "bee_msgs/srv/ComputeFeedforward",
             "{record_path: no/such/record}", "--timeout-s", "30")
     assert r.returncode == 0, r.stderr

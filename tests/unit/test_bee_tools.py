@@ -94,6 +94,10 @@ def test_to_yaml_round_trips_and_shortens_long_arrays_unless_full():
     full = yaml.safe_load(msg_types.to_yaml(m, full=True))
     again = msg_types.fill(DriveSignal(), full)        # what echo prints, service call reads
     assert serialize_message(again) == serialize_message(m)
+    assert yaml.safe_load(msg_types.to_yaml(m, field="header.frame_id")) == "x"
+    assert yaml.safe_load(msg_types.to_yaml(m, field="header")) == {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "x"}
+    with pytest.raises(msg_types.MsgError, match="no field 'header.frame' \\(at 'frame'; fields there: stamp, frame_id"):
+        msg_types.to_yaml(m, field="header.frame")
     nan = yaml.safe_load(msg_types.to_yaml(DriveSignal(dt_s=math.nan)))
     assert math.isnan(nan["dt_s"])
 

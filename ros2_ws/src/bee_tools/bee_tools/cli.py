@@ -1,8 +1,10 @@
 """``./bee topic | service | bag | preflight``: the lab's look at a running graph without the ros2 CLI.
 
     topic list                          names and types (ros2 topic list -t)
-    topic echo TOPIC [--once|-n N] [--full]   messages as YAML, long arrays shortened (ros2 topic echo)
+    topic info TOPIC                    type, publishers, subscribers and their QoS (ros2 topic info -v)
+    topic echo TOPIC [--once|-n N] [--full] [--field A.B]  messages as YAML, long arrays shortened (ros2 topic echo)
     topic hz TOPIC [--window N] [--duration S]  rate, min/max/std of the periods (ros2 topic hz)
+    service list                        names and types (ros2 service list -t)
     service call NAME TYPE ['YAML']     (ros2 service call)
     bag info DIR                        metadata.yaml and the MCAP file, and where they disagree (ros2 bag info)
     preflight [--config FILE] [--set key=value]  one PASS/FAIL table; exit 1 if any check fails
@@ -40,13 +42,19 @@ def _parser() -> argparse.ArgumentParser:
     t_echo.add_argument("--once", action="store_true", help="one message, then exit")
     t_echo.add_argument("-n", "--count", type=int, default=None, metavar="N", help="N messages, then exit")
     t_echo.add_argument("--full", action="store_true", help="print arrays whole (default: first 10 entries)")
+    t_echo.add_argument("--field", default=None, metavar="A.B", help="only this field, e.g. pose.position")
     t_echo.add_argument("--timeout-s", type=float, default=5.0, help="wait this long for a publisher (default 5)")
+    t_info = topic.add_parser("info", help="type, publishers and subscribers with their QoS (ros2 topic info -v)")
+    t_info.add_argument("topic")
+    t_info.add_argument("--timeout-s", type=float, default=5.0, help="wait this long for a publisher (default 5)")
     t_hz = topic.add_parser("hz", help="message rate (ros2 topic hz)")
     t_hz.add_argument("topic")
     t_hz.add_argument("--window", type=int, default=10000, metavar="N", help="periods over the last N messages")
     t_hz.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     t_hz.add_argument("--timeout-s", type=float, default=5.0, help="wait this long for a publisher (default 5)")
-    service = sub.add_parser("service", help="call").add_subparsers(dest="verb", required=True)
+    service = sub.add_parser("service", help="list | call").add_subparsers(dest="verb", required=True)
+    s_list = service.add_parser("list", help="services and their types (ros2 service list -t)")
+    s_list.add_argument("--wait-s", type=float, default=3.0, help="discovery: at most this long (default 3)")
     s_call = service.add_parser("call", help="call a service (ros2 service call NAME TYPE 'YAML')")
     s_call.add_argument("name")
     s_call.add_argument("type", help="e.g. bee_msgs/srv/ComputeFeedforward")
@@ -92,7 +100,7 @@ def _run(args) -> int:
         return _preflight(args)
     from bee_tools import ros_tools
     out = sys.stdout
-    if args.cmd == "service":
+    if args.cmd == "service" and args.verb == "call":
         srv, request = ros_tools.service_request(args.type, args.values)
     with ros_tools.Probe() as probe:
         if args.cmd == "topic" and args.verb == "list":
@@ -103,7 +111,13 @@ def _run(args) -> int:
             count = 1 if args.once else args.count
             if count is not None and count < 1:
                 raise ros_tools.ToolError("-n must be >= 1")
-            return ros_tools.echo(probe, args.topic, count, args.full, args.timeout_s, out)
+            return ros_tools.echo(probe, args.topic, count, args.full, args.timeout_s, out, args.field)
+        if args.cmd == "topic" and args.verb == "info":
+            return ros_tools.topic_info(probe, args.topic, args.timeout_s, out)
+        if args.cmd == "service" and args.verb == "list":
+            for name, types in ros_tools.service_list(probe, max_s=args.wait_s):
+                out.write(f"{name} [{', '.join(types)}]\n")
+            return EXIT_OK
         if args.cmd == "topic" and args.verb == "hz":
             return ros_tools.hz(probe, args.topic, args.window, args.duration, args.timeout_s, out)
         if args.cmd == "service" and args.verb == "call":

@@ -232,7 +232,25 @@ _Dumper.add_representer(float, _float_repr)
 _Dumper.add_representer(_Elided, lambda d, v: d.represent_scalar("tag:yaml.org,2002:str", str(v), style="'"))
 
 
-def to_yaml(msg: Any, full: bool = False, max_items: int = 10) -> str:
-    """Block YAML of ``msg`` as ``ros2 topic echo`` shows it (long arrays shortened unless ``full``)."""
-    return yaml.dump(to_plain(msg, None if full else max_items), Dumper=_Dumper, sort_keys=False,
-                     default_flow_style=False, allow_unicode=True, width=100)
+def field_of(msg: Any, field: str) -> Any:
+    """The part of ``msg`` at the dotted ``field`` ('pose.position.z'; no array indices);
+    MsgError naming the first unknown name."""
+    value = msg
+    for part in field.split("."):
+        if not hasattr(value, "get_fields_and_field_types") or part not in value.get_fields_and_field_types():
+            known = ", ".join(value.get_fields_and_field_types()) if hasattr(value, "get_fields_and_field_types") \
+                else "none (not a message)"
+            raise MsgError(f"{type_name_of(msg)} has no field '{field}' (at '{part}'; fields there: {known})")
+        value = getattr(value, part)
+    return value
+
+
+def to_yaml(msg: Any, full: bool = False, max_items: int = 10, field: str | None = None) -> str:
+    """Block YAML of ``msg`` as ``ros2 topic echo`` shows it (long arrays shortened unless ``full``);
+    ``field``: only that part (as ``ros2 topic echo --field``)."""
+    data = to_plain(msg, None if full else max_items)
+    if field:
+        field_of(msg, field)                      # names the unknown part
+        for part in field.split("."):
+            data = data[part]
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=False, allow_unicode=True, width=100)

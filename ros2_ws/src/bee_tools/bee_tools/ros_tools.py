@@ -86,6 +86,45 @@ def topic_list(probe: Probe, settle_s: float = 0.5, max_s: float = 3.0) -> list[
     return last or []
 
 
+def topic_info(probe: Probe, topic: str, timeout_s: float, out: IO[str]) -> int:
+    """``ros2 topic info -v``: type, then each publisher and subscriber with its QoS."""
+    topic = topic if topic.startswith("/") else "/" + topic
+    type_name = topic_type(probe, topic, timeout_s)
+
+    def endpoints():
+        pubs = probe.node.get_publishers_info_by_topic(topic)
+        subs = [i for i in probe.node.get_subscriptions_info_by_topic(topic) if i.node_name != probe.node.get_name()]
+        return pubs, subs
+    # an endpoint can be discovered before its participant's node names: wait (bounded) for those
+    probe.spin_until(lambda: all(i.node_name != "_NODE_NAME_UNKNOWN_" for ep in endpoints() for i in ep),
+                     timeout_s)
+    pubs, subs = endpoints()
+    out.write(f"Type: {type_name}\nPublisher count: {len(pubs)}\nSubscription count: {len(subs)}\n")
+    for kind, infos in (("Publisher", pubs), ("Subscription", subs)):
+        for i in infos:
+            q = i.qos_profile
+            history = "" if q.history.name == "UNKNOWN" else f", history {q.history.name.lower()} {q.depth}"
+            out.write(f"{kind}: {i.node_namespace.rstrip('/')}/{i.node_name}  reliability {q.reliability.name.lower()}, "
+                      f"durability {q.durability.name.lower()}{history}\n")
+    return 0
+
+
+def service_list(probe: Probe, settle_s: float = 0.5, max_s: float = 3.0) -> list[tuple[str, list[str]]]:
+    """Services and types (``ros2 service list -t``), without every node's parameter services."""
+    hidden = ("/describe_parameters", "/get_parameters", "/get_parameter_types", "/list_parameters",
+              "/set_parameters", "/set_parameters_atomically", "/get_type_description")
+    last, since = None, time.monotonic()
+    deadline = since + max_s
+    while time.monotonic() < deadline:
+        now = sorted((n, sorted(t)) for n, t in probe.node.get_service_names_and_types() if not n.endswith(hidden))
+        if now != last:
+            last, since = now, time.monotonic()
+        elif now and time.monotonic() - since >= settle_s:
+            break
+        probe.spin(0.05)
+    return last or []
+
+
 def topic_type(probe: Probe, topic: str, timeout_s: float) -> str:
     """The type of ``topic`` (published by someone); ToolError naming the known topics if none
     appears within ``timeout_s``."""
@@ -126,17 +165,24 @@ def _resolve_msg(type_name: str):
         raise ToolError(str(exc)) from None
 
 
-def echo(probe: Probe, topic: str, count: int | None, full: bool, timeout_s: float, out: IO[str]) -> int:
-    """Print ``count`` messages (None: until Ctrl-C) of ``topic`` as YAML, '---' after each."""
+def echo(probe: Probe, topic: str, count: int | None, full: bool, timeout_s: float, out: IO[str],
+         field: str | None = None) -> int:
+    """Print ``count`` messages (None: until Ctrl-C) of ``topic`` as YAML, '---' after each;
+    ``field`` ('pose.position'): only that part of each message."""
     topic = topic if topic.startswith("/") else "/" + topic
     cls = _resolve_msg(topic_type(probe, topic, timeout_s))
+    if field:
+        try:
+            msg_types.field_of(cls(), field)
+        except msg_types.MsgError as exc:
+            raise ToolError(str(exc)) from None
     got = [0]
 
     def on_msg(msg) -> None:
         if count is not None and got[0] >= count:
             return
         got[0] += 1
-        out.write(msg_types.to_yaml(msg, full=full))
+        out.write(msg_types.to_yaml(msg, full=full, field=field))
         out.write("---\n")
         out.flush()
     probe.node.create_subscription(cls, topic, on_msg, matching_qos(probe, topic))
