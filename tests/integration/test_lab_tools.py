@@ -85,6 +85,7 @@ def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_e
         one_line_error(bee(ros_env, "service", "call", "/bee/ilc/compute_feedforward",
                            "bee_msgs/srv/ComputeFeedforward", *bad))
     one_line_error(bee(ros_env, "service", "call", "/bee/ilc/compute_feedforward", "bee_msgs/srv/Nope", "{}"))
+    assert "invalid service name" in one_line_error(bee(ros_env, "service", "call", "bad name!", "std_srvs/srv/Trigger"))
     assert "not available" in one_line_error(
         bee(ros_env, "service", "call", "/bee/nothing", "std_srvs/srv/Trigger", "--timeout-s", "1"), code=1)
 

@@ -76,7 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from bee_tools.ros_tools import NoAnswer, ToolError
     try:
+        from rclpy.exceptions import InvalidServiceNameException, InvalidTopicNameException
+    except ImportError:  # pragma: no cover - rclpy is a dependency
+        InvalidServiceNameException = InvalidTopicNameException = ToolError
+    try:
         return _run(args)
+    except (InvalidServiceNameException, InvalidTopicNameException) as exc:
+        print(f"./bee {args.cmd}: {str(exc).splitlines()[0].rstrip(':').lower()}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except ToolError as exc:
         print(f"./bee {args.cmd}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
