@@ -81,13 +81,18 @@ def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_e
     answer = yaml.safe_load(r.stdout)
     assert answer["request"] == {"record_path": "no/such/record"}
     assert answer["response"]["accepted"] is False and "no/such/record" in answer["response"]["reason"]
-    for bad in (["{record_path: [unclosed"], ["{recordpath: x}"]):
-        one_line_error(bee(ros_env, "service", "call", "/bee/ilc/compute_feedforward",
-                           "bee_msgs/srv/ComputeFeedforward", *bad))
-    one_line_error(bee(ros_env, "service", "call", "/bee/ilc/compute_feedforward", "bee_msgs/srv/Nope", "{}"))
-    assert "invalid service name" in one_line_error(bee(ros_env, "service", "call", "bad name!", "std_srvs/srv/Trigger"))
     assert "not available" in one_line_error(
         bee(ros_env, "service", "call", "/bee/nothing", "std_srvs/srv/Trigger", "--timeout-s", "1"), code=1)
+
+
+def test_bad_service_requests_are_one_line_exit_2_before_any_discovery(ros_env):
+    for bad, says in ((["{record_path: [unclosed"], "not valid YAML"), (["{recordpath: x}"], "no field 'recordpath'"),
+                      (["{record_path: 3}"], "'record_path' is a string")):
+        assert says in one_line_error(bee(ros_env, "service", "call", "/bee/ilc/compute_feedforward",
+                                          "bee_msgs/srv/ComputeFeedforward", *bad))
+    assert "has no srv 'Nope'" in one_line_error(
+        bee(ros_env, "service", "call", "/bee/ilc/compute_feedforward", "bee_msgs/srv/Nope", "{}"))
+    assert "invalid service name" in one_line_error(bee(ros_env, "service", "call", "bad name!", "std_srvs/srv/Trigger"))
 
 
 def _rows(table: str) -> dict[str, str]:
