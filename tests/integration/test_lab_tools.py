@@ -172,9 +172,9 @@ def test_foxglove_bridge_serves_decodable_pose_messages(launch, ros_env):
                  str(ROOT / "config" / "foxglove.yaml"), "-p", "bridge.port:=0", name="foxglove_bridge")
     port = int(wait_for(lambda: re.search(r"serving ws://127\.0\.0\.1:(\d+)", fox.output()), 60.0,
                         "the bridge's port in its log").group(1))
-    # connect once the pose channel exists (as Foxglove does, a user opening a running bridge): with
-    # foxglove-sdk 0.30.3, a subscribe sent right after a channel's very first advertisement can be
-    # refused as "unknown channel"
+    # connect once the pose channel exists, as a user opening a running bridge does (seen once with
+    # foxglove-sdk 0.30.3: a subscribe sent right after a channel's first advertisement was refused as
+    # "unknown channel"; not reproduced in 3 runs since, nor with the SDK alone)
     wait_for(lambda: "serving /bee/mocap/pose [geometry_msgs/msg/PoseStamped]" in fox.output(), 60.0,
              "the bridge serving the pose topic")
     with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=30) as ws:
