@@ -16,8 +16,8 @@ FLIGHT_COMMANDS = {
 }
 
 LAB_COMMANDS = {
-    "topic": "list | echo TOPIC | hz TOPIC: look at a running graph (ros2 topic ...)",
-    "service": "call NAME TYPE 'YAML' (ros2 service call)",
+    "topic": "list | info TOPIC | echo TOPIC | hz TOPIC: look at a running graph (ros2 topic ...)",
+    "service": "list | call NAME TYPE 'YAML' (ros2 service ...)",
     "bag": "info DIR: a record's topics, counts, times; metadata.yaml vs the MCAP file (ros2 bag info)",
     "preflight": "mocap rate/staleness, controller loop rate, watchdog, drive at zero, disk: PASS/FAIL",
 }
@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "run":
         return cmd_run(argv[1:])
     if argv and argv[0] in FLIGHT_COMMANDS:
-        from bee_ilc import experiments
+        from bee_experiments import experiments
         return experiments.main(argv)
     if argv and argv[0] in LAB_COMMANDS:
         from bee_tools import cli
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         sub.add_parser(name, help=help_text, add_help=False)
     args = parser.parse_args(argv)
     if args.cmd == "up":
-        from bee_control.launch_graph import GraphError, run_graph
+        from bee_common.graph_runner import GraphError, run_graph
         graph = Path(args.graph)
         if not graph.exists() and (ROOT / "config" / "graphs" / args.graph).exists():
             graph = ROOT / "config" / "graphs" / args.graph
@@ -67,7 +67,7 @@ def cmd_run(argv: list[str]) -> int:
     if len(argv) < 2 or argv[0] in ("-h", "--help"):
         print("usage: ./bee run <package> <executable> [args ...] [--ros-args ...]")
         return 0 if argv and argv[0] in ("-h", "--help") else 2
-    from bee_control.launch_graph import GraphError, resolve_executable
+    from bee_common.graph_runner import GraphError, resolve_executable
     try:
         exe = resolve_executable(argv[0], argv[1])
     except GraphError as exc:

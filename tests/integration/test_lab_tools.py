@@ -17,9 +17,9 @@ import yaml
 
 from conftest import ROOT, wait_for
 
-MOCK = ["--ros-args", "--params-file", str(ROOT / "config" / "vicon.yaml"), "-p", "bridge.type:=mock",
+MOCK = ["--ros-args", "--params-file", str(ROOT / "config" / "mocap_bridge.yaml"), "-p", "bridge.type:=mock",
         "-p", "bridge.rate_min_hz:=50.0", "-p", "bridge.rate_max_hz:=150.0"]
-MOCK_HZ = 100.0            # libmotioncapture's mock backend (config/vicon.yaml mock_frequency_hz)
+MOCK_HZ = 100.0            # libmotioncapture's mock backend (config/mocap_bridge.yaml mock_frequency_hz)
 MOCK_Z_M = 0.1             # its default body bee(0, 0, 0.1, identity)
 
 
@@ -38,7 +38,7 @@ def one_line_error(r: subprocess.CompletedProcess, code: int = 2) -> str:
 
 @pytest.mark.graph
 def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_env):
-    launch("bee_control", "vicon_bridge_node", *MOCK, name="vicon_bridge")
+    launch("bee_control", "mocap_bridge_node", *MOCK, name="mocap_bridge")
     launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
            name="ilc_server")
 
@@ -61,7 +61,7 @@ def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_e
     assert r.returncode == 0 and yaml.safe_load(r.stdout.split("---")[0]) == pytest.approx(MOCK_Z_M, abs=1e-6), r
     r = bee(ros_env, "topic", "info", "/bee/mocap/pose")
     assert r.returncode == 0 and "Type: geometry_msgs/msg/PoseStamped" in r.stdout and "Publisher count: 1" in r.stdout
-    assert "/vicon_bridge  reliability reliable" in r.stdout, r.stdout
+    assert "/mocap_bridge  reliability reliable" in r.stdout, r.stdout
 
     r = bee(ros_env, "topic", "hz", "/bee/mocap/pose", "--duration", "3")
     assert r.returncode == 0, r.stderr
@@ -85,6 +85,7 @@ def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_e
         bee(ros_env, "service", "call", "/bee/nothing", "std_srvs/srv/Trigger", "--timeout-s", "1"), code=1)
 
 
+@pytest.mark.graph    # the invalid name is refused by rclpy, after init: on the test's own domain
 def test_bad_service_requests_are_one_line_exit_2_before_any_discovery(ros_env):
     for bad, says in ((["{record_path: [unclosed"], "not valid YAML"), (["{recordpath: x}"], "no field 'recordpath'"),
                       (["{record_path: 3}"], "'record_path' is a string")):
@@ -107,7 +108,7 @@ def _rows(table: str) -> dict[str, str]:
 
 @pytest.mark.graph
 def test_preflight_table_and_exit_status_on_a_live_graph(launch, ros_env, tmp_path):
-    launch("bee_control", "vicon_bridge_node", *MOCK, name="vicon_bridge")
+    launch("bee_control", "mocap_bridge_node", *MOCK, name="mocap_bridge")
     launch("bee_control", "controller_node", "--ros-args", "--params-file", str(ROOT / "config" / "controller.yaml"),
            "-p", "node.realtime:=true", name="controller")
     launch("bee_control", "drive_mapper_node", "--ros-args", "--params-file", str(ROOT / "config" / "mapper.yaml"),
@@ -143,7 +144,7 @@ def test_preflight_table_and_exit_status_on_a_live_graph(launch, ros_env, tmp_pa
 def test_bag_info_cli_on_clean_crashed_and_non_bags(tmp_path):
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import serialize_message
-    from bee_ilc.bag import BagWriter, qos_profile_dict
+    from bee_record.bag import BagWriter, qos_profile_dict
     w = BagWriter(tmp_path / "flight", flush_period_s=1e9)
     w.add_topic("/bee/mocap/pose", "geometry_msgs/msg/PoseStamped", [qos_profile_dict()])
     for i in range(50):
@@ -167,7 +168,7 @@ def test_foxglove_bridge_serves_decodable_pose_messages(launch, ros_env):
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
     from websockets.sync.client import connect
-    launch("bee_control", "vicon_bridge_node", *MOCK, name="vicon_bridge")
+    launch("bee_control", "mocap_bridge_node", *MOCK, name="mocap_bridge")
     fox = launch("bee_tools", "foxglove_bridge_node", "--ros-args", "--params-file",
                  str(ROOT / "config" / "foxglove.yaml"), "-p", "bridge.port:=0", name="foxglove_bridge")
     port = int(wait_for(lambda: re.search(r"serving ws://127\.0\.0\.1:(\d+)", fox.output()), 60.0,

@@ -206,7 +206,7 @@ def test_existing_parent(tmp_path):
 def _write_bag(path, n_pose=30, n_status=3, close=True, crash_copy=None):
     from geometry_msgs.msg import PoseStamped
     from std_msgs.msg import String
-    from bee_ilc.bag import BagWriter, qos_profile_dict
+    from bee_record.bag import BagWriter, qos_profile_dict
     w = BagWriter(path, flush_period_s=1e9)
     w.add_topic("/pose", "geometry_msgs/msg/PoseStamped", [qos_profile_dict()])
     w.add_topic("/status", "std_msgs/msg/String", [qos_profile_dict()])
@@ -243,7 +243,7 @@ def test_bag_info_reports_a_crashed_record_counted_by_scanning(tmp_path):
     assert not info.ok and info.metadata is None and "crashed_0.mcap" in info.crashed_files
     assert {t.name: t.count for t in info.mcap.topics.values()} == {"/pose": 30, "/status": 3}
     text = bag_info.format_info(info)
-    assert "no metadata.yaml" in text and "crashed recorder" in text and "bee_ilc.bag_recover" in text
+    assert "no metadata.yaml" in text and "crashed recorder" in text and "bee_record.bag_recover" in text
     torn = tmp_path / "torn"
     torn.mkdir()
     data = (tmp_path / "crashed" / "crashed_0.mcap").read_bytes()
@@ -296,7 +296,7 @@ def test_bridge_topic_selection_and_throttle():
 
 
 def test_optional_graph_nodes_start_only_when_enabled(tmp_path):
-    from bee_control.launch_graph import GraphError, load_graph
+    from bee_common.graph_runner import GraphError, load_graph
     from conftest import ROOT
     for g in ("hardware", "sim_realtime", "sim_lockstep"):
         _, specs = load_graph(ROOT / "config" / "graphs" / f"{g}.yaml")

@@ -9,8 +9,8 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bee_msgs</exec_depend>
-  <exec_depend>bee_control</exec_depend>
-  <exec_depend>bee_ilc</exec_depend>
+  <exec_depend>bee_common</exec_depend>
+  <exec_depend>bee_record</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

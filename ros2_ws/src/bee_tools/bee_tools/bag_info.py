@@ -22,7 +22,7 @@ from mcap.records import Channel, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-RECOVER_HINT = "python -m bee_ilc.bag_recover"
+RECOVER_HINT = "python -m bee_record.bag_recover"
 
 
 class BagInfoError(ValueError):

@@ -26,10 +26,6 @@ EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 COMMANDS = ("topic", "service", "bag", "preflight")
 
 
-def _root() -> Path:
-    return Path(os.environ.get("BEE_ROOT") or Path.cwd())
-
-
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="./bee", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -65,7 +61,8 @@ def _parser() -> argparse.ArgumentParser:
     b_info = bag.add_parser("info", help="a record's duration, times, topics (ros2 bag info)")
     b_info.add_argument("path", help="bag directory (or one .mcap file)")
     pre = sub.add_parser("preflight", help="mocap, controller, watchdog, drive, disk: PASS/FAIL table")
-    pre.add_argument("--config", default=None, help="thresholds file (default config/preflight.yaml)")
+    pre.add_argument("--config", default=None, help="thresholds file (default: preflight.yaml of the stack's "
+                     "config/, bee_common.config)")
     pre.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a threshold, e.g. --set mocap_rate_min_hz=90 (repeatable)")
     return ap
@@ -144,9 +141,13 @@ def _bag_info(path: str) -> int:
 
 
 def _preflight(args) -> int:
+    from bee_common import config as bee_config
     from bee_tools import preflight, ros_tools
-    root = _root()
-    config = Path(args.config) if args.config else root / "config" / "preflight.yaml"
+    try:
+        root = bee_config.config_root()
+        config = Path(args.config) if args.config else bee_config.config_dir() / "preflight.yaml"
+    except bee_config.ConfigNotFound as exc:
+        raise ros_tools.ToolError(str(exc)) from None
     overrides = {}
     for item in args.set:
         if "=" not in item:

@@ -2,7 +2,7 @@
 
 Uses the ``foxglove-sdk`` package's WebSocket server (``foxglove.websocket.v1``). Every selected
 topic becomes one channel with message encoding ``cdr`` and its full ``ros2msg`` schema (the same
-text the recorder writes into MCAP files, :mod:`bee_ilc.msg_definitions`), so Foxglove decodes the
+text the recorder writes into MCAP files, :mod:`bee_record.msg_definitions`), so Foxglove decodes the
 raw DDS bytes itself; nothing is deserialised here. Topics are found by discovery
 (``bridge.topics`` empty = all of them, re-checked every ``bridge.discovery_period_s``), each
 subscribed with a QoS its publishers serve (latched topics replay). ``bridge.max_rate_hz`` caps
@@ -17,8 +17,8 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
-from bee_control.schema import param
+from bee_common.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
+from bee_common.schema import param
 
 try:
     from rclpy.node import Node
@@ -92,7 +92,7 @@ class FoxgloveBridgeNode(Node):
         self._discover()
 
     def _discover(self) -> None:
-        from bee_ilc import msg_definitions
+        from bee_record import msg_definitions
         from bee_tools.ros_tools import matching_qos
         from rclpy.qos import QoSProfile
         available = {n: t for n, t in self.get_topic_names_and_types() if self.get_publishers_info_by_topic(n)}

@@ -14,7 +14,7 @@ from typing import Any, Sequence
 
 import yaml
 
-from bee_control.schema import from_mapping, param
+from bee_common.schema import from_mapping, param
 from bee_tools.rate import RateStats
 
 
@@ -34,7 +34,7 @@ class PreflightParams:
                                           "the mapper's watchdog must cut the drive within this")
     drive_topic: str = param("/bee/drive", doc="the drive stream (DriveSignal)")
     drive_idle_max_v: float = param(1e-3, 0.0, 300.0, "V", "largest deviation of the drive from its zero (the mapper's mid-rail v_mid_v) before a flight")
-    records_root: str = param("runs/flights", doc="where records go (recorder.root; relative: to the repo)")
+    records_root: str = param("runs/flights", doc="where records go (recorder.root; relative: to the directory holding config/)")
     records_min_free_mb: float = param(1000.0, 0.0, 1e9, "MB",
                                        "free space needed below records_root (a 10 s record is ~10-30 MB)")
 
