@@ -1,5 +1,6 @@
 """Tests of the perching trajectory optimiser (eq. 46-50, sec. 5.4) and the reference file."""
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -60,13 +61,59 @@ def test_command_output_shows_hand_and_optimised_values(generated):
     assert f"{100 * ref.state2d[-1, 0]:.2f} cm" in lines["optimised"]
 
 
+# What "the same trajectory" means physically, per array (absolute, SI): a micrometre of position, a
+# microradian of tilt, a mm/s of velocity, a mm/s^2 of acceleration/thrust (mocap noise is ~0.1 mm, the
+# tracking error ~mm). The derivatives above acceleration scale with the trajectory's fastest time constant
+# (1/gamma = 6.7 ms from config/trajectory.yaml): 1 mm/s^2 / 6.7 ms ~ 0.15 m/s^3, once more ~ 25 m/s^4, rounded
+# down. The optimiser's output on another CPU / BLAS / thread count differs from the committed file by ~1e-12
+# (20 of 19503 accel elements by 2.6e-12 m/s^2 were seen), eight orders of magnitude below these.
+_X, _V, _A, _TH = 1e-6, 1e-3, 1e-3, 1e-6
+SAME_TRAJECTORY_ATOL = {
+    "t_s": 1e-9,
+    "position_m": _X, "velocity_mps": _V, "accel_mps2": _A, "jerk_mps3": 0.1, "snap_mps4": 10.0,
+    "tilt_rad": _TH,
+    "u_ff": np.array([_A, 1e-3]),                                    # thrust m/s^2, tau_bar rad/s^2
+    "state2d": np.array([_X, _V, _X, _V, _TH, 1e-3, _A]),            # x, xd, z, zd, theta, theta_d, Gamma
+}
+
+
+def assert_same_trajectory(a, b) -> None:
+    """Equal within SAME_TRAJECTORY_ATOL (no relative part: the bounds are physical, not numerical)."""
+    assert set(SAME_TRAJECTORY_ATOL) == set(tr.REFERENCE_ARRAYS)
+    for k in tr.REFERENCE_ARRAYS:
+        x, y = np.asarray(getattr(a, k)), np.asarray(getattr(b, k))
+        assert x.shape == y.shape, (k, x.shape, y.shape)
+        err = np.abs(x - y)
+        bad = ~(err <= SAME_TRAJECTORY_ATOL[k])                      # NaN counts as different
+        assert not bad.any(), f"{k}: {int(bad.sum())} elements differ, worst {np.nanmax(err):.3g}"
+
+
 def test_committed_reference_is_reproducible_from_config(generated):
     _, ref, path = generated
     committed = tr.load_reference(str(COMMITTED))
-    for k in tr.REFERENCE_ARRAYS:
-        np.testing.assert_allclose(getattr(committed, k), getattr(ref, k), rtol=1e-9, atol=1e-12, err_msg=k)
-    assert committed.meta["cost"] == ref.meta["cost"]
+    assert_same_trajectory(committed, ref)
+    assert committed.meta["cost"] == ref.meta["cost"]                # config values, exact
     assert committed.meta["poly"] == ref.meta["poly"]
+
+
+def test_same_trajectory_tolerates_rounding_across_machines_not_physics():
+    """The comparison above passes another machine's rounding and fails a physical difference."""
+    committed = tr.load_reference(str(COMMITTED))
+
+    def perturbed(k: str, delta: float, n: int = 20):
+        arr = np.array(getattr(committed, k), dtype=float)
+        flat = arr.reshape(-1)
+        idx = np.linspace(0, flat.size - 1, n).astype(int)
+        flat[idx] += delta
+        return dataclasses.replace(committed, **{k: arr})
+
+    for k in tr.REFERENCE_ARRAYS:                                    # what was seen: 2.6e-12 on 20 elements
+        assert_same_trajectory(committed, perturbed(k, 2.6e-12 * max(1.0, np.abs(getattr(committed, k)).max())))
+    for k, delta in (("position_m", 5e-6), ("accel_mps2", 5e-3), ("state2d", 1e-2), ("tilt_rad", 1e-4)):
+        with pytest.raises(AssertionError, match=k):
+            assert_same_trajectory(committed, perturbed(k, delta))
+    with pytest.raises(AssertionError, match="u_ff"):
+        assert_same_trajectory(committed, perturbed("u_ff", float("nan"), 1))
 
 
 def test_reference_file_layout_and_start_at_hover(generated):
