@@ -17,7 +17,24 @@ FLIGHT_COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Every outcome is an exit status and at most a line on stderr: an unexpected exception becomes one line,
+    its traceback goes to a log file (the output folder's error.log for the flight commands)."""
     argv = sys.argv[1:] if argv is None else argv
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:      # noqa: BLE001 - the last line of defence; details in the log
+        from bee_ilc.experiments import report_internal_error
+        out = None
+        if argv and argv[0] in FLIGHT_COMMANDS:
+            for flag in ("--out", "--resume"):
+                if flag in argv[:-1]:
+                    out = argv[argv.index(flag) + 1]
+        return report_internal_error(out, f"./bee {argv[0] if argv else ''}".strip(), exc)
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] == "run":
         return cmd_run(argv[1:])
     if argv and argv[0] in FLIGHT_COMMANDS:

@@ -21,6 +21,7 @@ import datetime
 import functools
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -430,7 +431,7 @@ class FlightsExperiment(Experiment):
     def run(self) -> int:
         p = self.p
         controllers = parse_controllers(self.args.controller or p.controllers)
-        flights, trims = [], []
+        flights, trims, unusable = [], [], []
         ok, messages = True, []
         with self.session() as s:
             if self.kind == "track":
@@ -456,29 +457,39 @@ class FlightsExperiment(Experiment):
                         o = s.flight(fid, "hover", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                                      duration_s=dur, seed=seed, scatter_m=p.start_scatter_m, linger_s=0.0,
                                      controller_type=ctype)
-                    rec = flight_data.read_flight(o.record_path)
                     if o.outcome != "timeout":
                         ok = False
-                        messages.append(f"{fid}: {o.outcome} {o.aborted_reason}")
-                    if self.kind == "trim":
-                        trims.append(report.trim_flight_from_record(rec, i, p.rms_from_s))
-                        t = trims[-1]
-                        self.say(f"{fid}: {o.outcome}; RMS {np.round(t.rms_error_m * 1000, 2)} mm; tau_o_hat "
-                                 f"({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm")
-                    else:
+                        messages.append(f"{fid}: {o.outcome} {o.aborted_reason}".strip())
+                    t_from = p.rms_from_s if self.kind in ("hover", "trim") else 0.0
+                    try:
+                        rec = flight_data.read_flight(o.record_path)
+                        if self.kind == "trim":
+                            trims.append(report.trim_flight_from_record(rec, i, p.rms_from_s))
+                            t = trims[-1]
+                            self.say(f"{fid}: {o.outcome}; RMS {np.round(t.rms_error_m * 1000, 2)} mm; tau_o_hat "
+                                     f"({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm")
+                            continue
                         t_origin = rec.state_t_s[0] if self.kind == "hover" else \
                             (rec.state_t_s[np.flatnonzero(np.isfinite(rec.state_traj_time_s))[0]]
                              if np.isfinite(rec.state_traj_time_s).any() else rec.state_t_s[0])
                         fs = self._series(rec, "single" if ctype == "single_loop" else ctype, i, t_origin)
-                        flights.append(fs)
-                        t_from = p.rms_from_s if self.kind == "hover" else 0.0
                         rms = report.rms_per_axis(fs.t_s, fs.position_m, fs.reference_m, t_from)
-                        self.say(f"{fid}: {o.outcome}; RMS error X/Y/Z = {rms[0] * 1000:.2f} / "
-                                 f"{rms[1] * 1000:.2f} / {rms[2] * 1000:.2f} mm (wall {o.wall_s:.1f} s)")
+                    except ValueError as exc:     # crashed / aborted before the error window: no RMS
+                        why = ("no controller reference recorded" if "reference" in str(exc)
+                               else "ended before the error window")
+                        unusable.append({"flight": fid, "outcome": o.outcome, "reason": o.aborted_reason or why,
+                                         "flown_s": o.sim_s, "record_path": o.record_path})
+                        self.say(f"{fid}: {o.outcome}{' (' + o.aborted_reason + ')' if o.aborted_reason else ''} "
+                                 f"after {o.sim_s:.2f} s; no RMS error (the window starts at {t_from:g} s)")
+                        continue
+                    flights.append(fs)
+                    self.say(f"{fid}: {o.outcome}; RMS error X/Y/Z = {rms[0] * 1000:.2f} / "
+                             f"{rms[1] * 1000:.2f} / {rms[2] * 1000:.2f} mm (wall {o.wall_s:.1f} s)")
         summary = report.ExperimentSummary(
             experiment=self.kind, name=self.name, started_utc=self.started_utc, wall_clock_s=self.elapsed(),
             success=ok, message="; ".join(messages) or "all flights completed", seed=self.seed, robot=self.robot,
-            t_from_s=p.rms_from_s if self.kind == "hover" else 0.0, config=to_mapping(p))
+            t_from_s=p.rms_from_s if self.kind in ("hover", "trim") else 0.0, config=to_mapping(p),
+            unusable_flights=unusable)
         writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
         if writer:
             writer(self.out, summary, flights)
@@ -489,8 +500,15 @@ class FlightsExperiment(Experiment):
 
 
 # ---------------------------------------------------------------------------------- CLI
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line refusals (``./bee hover: argument --seed: invalid int value: 'x'``)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (--help for the options)\n")
+
+
 def _parser(kind: str) -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=f"./bee {kind}", description=__doc__.split("\n\n")[0])
+    ap = _Parser(prog=f"./bee {kind}", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=1, help="seed of every random choice (default 1)")
     ap.add_argument("--out", help="output directory (default runs/<kind>-<time>)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -504,6 +522,108 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     return ap
 
 
+SEED_MAX = 2 ** 31 - 1      # flight seeds are seed * 1000 + k in int64 ROS parameters
+OPTION_KINDS = {"resume": ("perch",), "max_iterations": ("perch",), "duration": ("hover", "trim"),
+                "controller": ("hover", "track")}
+
+
+def _range(cls, name: str) -> tuple[float, float]:
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return f.metadata["lo"], f.metadata["hi"]
+
+
+def _robot_groups(robot_file: str, sim_sets: dict) -> dict:
+    """The simulator's robot / wall / floor groups of ``robot_file`` with --set plant_simulator.* applied,
+    each checked against its schema; ValueError naming the file or the parameter."""
+    from bee_sim.contact import FloorParams, WallParams
+    from bee_sim.plant import RobotParams
+    try:
+        doc = yaml.safe_load(Path(robot_file).read_text())
+        values = doc["plant_simulator"]["ros__parameters"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise ValueError(f"--robot {robot_file}: not a robot parameter file "
+                         f"(plant_simulator.ros__parameters; {type(exc).__name__})") from None
+    out = {}
+    for group, cls in (("robot", RobotParams), ("wall", WallParams), ("floor", FloorParams)):
+        g = dict(values.get(group, {}) or {})
+        g.update({k[len(group) + 1:]: v for k, v in sim_sets.items() if k.startswith(group + ".")})
+        try:
+            out[group] = from_mapping(cls, g, prefix=f"{group}.")
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"--robot {robot_file} with --set plant_simulator.*: {exc}") from None
+    return out
+
+
+def check_options(kind: str, args, p: CampaignParams, sets: dict, graph_nodes: set[str]) -> None:
+    """Refuse arguments that cannot work before anything starts: ValueError, one line naming the option and
+    what is allowed. ``p`` are the campaign settings after --set campaign.*, ``sets`` the node overrides."""
+    for opt, kinds in OPTION_KINDS.items():
+        if getattr(args, opt) is not None and kind not in kinds:
+            raise ValueError(f"--{opt.replace('_', '-')} applies to ./bee {' / '.join(kinds)} only")
+    if not 0 <= args.seed <= SEED_MAX:
+        raise ValueError(f"--seed {args.seed}: must be in [0, {SEED_MAX}]")
+    unknown = sorted(set(sets) - graph_nodes)
+    if unknown:
+        raise ValueError(f"--set {unknown[0]}.*: no node '{unknown[0]}' in the flight graph "
+                         f"(nodes: {', '.join(sorted(graph_nodes))}; campaign.* for the experiment)")
+    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out}: exists and is not a directory")
+    if args.resume is not None:
+        if args.out is not None:
+            raise ValueError("--resume continues in its own directory: give --resume or --out, not both")
+        if not (Path(args.resume) / "progress.json").is_file():
+            raise ValueError(f"--resume {args.resume}: no progress.json there (not a campaign directory)")
+    if args.max_iterations is not None:
+        lo, hi = _range(CampaignParams, "max_iterations")
+        if not lo <= args.max_iterations <= hi:
+            raise ValueError(f"--max-iterations {args.max_iterations}: must be in [{lo:g}, {hi:g}]")
+    if kind in ("hover", "trim"):
+        name = "hover_flight_s" if kind == "hover" else "trim_flight_s"
+        lo, hi = _range(CampaignParams, name)
+        if args.duration is not None:
+            d = args.duration
+            if not (math.isfinite(d) and d > p.rms_from_s and lo <= d <= hi):
+                raise ValueError(f"--duration {d:g}: must exceed campaign.rms_from_s = {p.rms_from_s:g} s (the RMS "
+                                 f"window starts there) and lie in [{lo:g}, {hi:g}] s")
+        elif getattr(p, name) <= p.rms_from_s:
+            raise ValueError(f"campaign.{name} = {getattr(p, name):g} s: must exceed campaign.rms_from_s = "
+                             f"{p.rms_from_s:g} s (the RMS window starts there)")
+    if kind in ("hover", "track"):
+        parse_controllers(args.controller or p.controllers)
+    if p.trim_flights_min > p.trim_flights_max:
+        raise ValueError(f"campaign.trim_flights_min = {p.trim_flights_min}: must not exceed "
+                         f"campaign.trim_flights_max = {p.trim_flights_max}")
+    if kind == "perch":
+        if p.perches_required > p.attempts_per_iteration:
+            raise ValueError(f"campaign.perches_required = {p.perches_required}: must not exceed "
+                             f"campaign.attempts_per_iteration = {p.attempts_per_iteration} (success impossible)")
+        if p.linger_s >= p.attempt_timeout_s:
+            raise ValueError(f"campaign.linger_s = {p.linger_s:g} s: must be shorter than "
+                             f"campaign.attempt_timeout_s = {p.attempt_timeout_s:g} s")
+        if not Path(p.reference_path).is_file():
+            raise ValueError(f"campaign.reference_path {p.reference_path}: no such file")
+        try:
+            load_reference(p.reference_path)
+        except Exception as exc:   # noqa: BLE001 - any unreadable file is refused, naming the setting
+            raise ValueError(f"campaign.reference_path {p.reference_path}: not a perching reference "
+                             f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+        if p.hover_setpoint_m[0] >= p.wall_x_m:
+            raise ValueError(f"campaign.hover_setpoint_m X = {p.hover_setpoint_m[0]:g} m: must be in front of "
+                             f"the wall, campaign.wall_x_m = {p.wall_x_m:g} m")
+    if not Path(args.robot).is_file():
+        raise ValueError(f"--robot {args.robot}: no such file")
+    groups = _robot_groups(args.robot, dict(sets.get("plant_simulator", {})))
+    if kind == "perch" and not math.isclose(groups["wall"].x_m, p.wall_x_m, abs_tol=1e-6):
+        raise ValueError(f"campaign.wall_x_m = {p.wall_x_m:g} m: the robot file {args.robot} puts the wall at "
+                         f"wall.x_m = {groups['wall'].x_m:g} m (they must match)")
+
+
+def _graph_nodes() -> set[str]:
+    from bee_control.launch_graph import load_graph
+    _, specs = load_graph(ROOT_REPO / SessionParams().graph)
+    return {s.name for s in specs}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in ("perch", "hover", "track", "trim"):
@@ -514,13 +634,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sets = parse_sets(args.set)
         params = _load_campaign_params(sets)
-        if kind in ("hover", "track"):
-            parse_controllers(args.controller or params.controllers)   # refused before the graph starts
+        check_options(kind, args, params, sets, _graph_nodes())      # refused before the graph starts
     except (GraphError, ValueError, OSError, KeyError) as exc:
         print(f"./bee {kind}: {exc}", file=sys.stderr)
-        return 2
-    if not Path(args.robot).is_file():
-        print(f"./bee {kind}: --robot {args.robot}: no such file", file=sys.stderr)
         return 2
     exp = PerchCampaign(args, params, sets) if kind == "perch" else FlightsExperiment(kind, args, params, sets)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
@@ -533,3 +649,35 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exp, PerchCampaign):
             exp._save_progress()
         return 1
+    except Exception as exc:      # no traceback reaches a user: one line, the traceback in the output folder
+        log = report_internal_error(exp.out, f"./bee {kind}", exc)
+        if isinstance(exp, PerchCampaign):
+            try:
+                exp._save_progress()
+            except Exception:     # noqa: BLE001 - the error above is the one to report
+                pass
+        return log
+
+
+def report_internal_error(out_dir, prog: str, exc: BaseException) -> int:
+    """Write the traceback to ``out_dir/error.log`` (or the system temp dir), print one line; exit status 3."""
+    import tempfile
+    import traceback
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    where = None
+    for d in ([Path(out_dir)] if out_dir else []) + [Path(tempfile.gettempdir())]:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            where = d / ("error.log" if d != Path(tempfile.gettempdir()) else f"bee-error-{os.getpid()}.log")
+            with open(where, "a") as f:
+                f.write(f"{_now_utc()} {prog}\n{text}\n")
+            break
+        except OSError:
+            where = None
+    first = str(exc).splitlines()[0] if str(exc) else ""
+    print(f"{prog}: internal error: {type(exc).__name__}: {first}"
+          + (f" (traceback in {where})" if where else ""), file=sys.stderr)
+    return INTERNAL_ERROR_EXIT
+
+
+INTERNAL_ERROR_EXIT = 3

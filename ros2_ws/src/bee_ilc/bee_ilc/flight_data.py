@@ -18,7 +18,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from bee_ilc.bag_read import BagError, open_bag
 
@@ -215,6 +214,7 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
         win = n if n % 2 == 1 else n - 1
     if win <= polyorder:
         return None
+    from scipy.signal import savgol_filter     # here, not at import: scipy.signal costs ~1.7 s to import
     d = lambda s, k: savgol_filter(s, win, polyorder, deriv=k, delta=grid_dt_s, mode="interp")  # noqa: E731
     xs, xd, xdd = d(x, 0), d(x, 1), d(x, 2)
     zs, zd, zdd = d(z, 0), d(z, 1), d(z, 2)

@@ -18,7 +18,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from bee_control.schema import param
 
@@ -68,6 +67,7 @@ def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau
     if use.size < params.min_samples:
         raise OpenLoopTrimError(f"{use.size} mocap samples in the open-loop flight after {params.skip_s} s "
                                 f"(need {params.min_samples})")
+    from scipy.spatial.transform import Rotation   # here: scipy.spatial costs ~0.8 s to import
     rot = Rotation.from_quat(mq[use])
     phi = (rot[0].inv() * rot).as_rotvec()          # body-frame rotation since the first sample
     angle = np.linalg.norm(phi, axis=1)

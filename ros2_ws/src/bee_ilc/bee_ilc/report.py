@@ -342,6 +342,9 @@ class ExperimentSummary:
     robot: str
     t_from_s: float = 0.0
     config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    # flights with no error statistics: {"flight", "outcome", "reason", "flown_s", "record_path"} each
+    # (crashed / aborted before the RMS window opened, or no controller reference recorded)
+    unusable_flights: Sequence[Mapping[str, Any]] = ()
 
     def __post_init__(self) -> None:
         if self.experiment not in EXPERIMENTS:
@@ -363,6 +366,7 @@ class ExperimentSummary:
             s = _pooled_stats([f for f in flights if f.controller == c], self.t_from_s)
             controllers[c] = {"flights": sum(f.controller == c for f in flights), "n_samples": s.n_samples,
                               "mean_error_m": s.mean_m, "std_error_m": s.std_m, "rms_error_m": s.rms_m}
+        meta["unusable_flights"] = [dict(u) for u in self.unusable_flights]
         d = {"format": SUMMARY_FORMAT, "kind": self.experiment, **meta, "flights": per_flight,
              "controllers": controllers, "trim": _trim_dict(trim_flights) if trim_flights else None,
              "files": list(files)}
@@ -694,6 +698,8 @@ def _experiment_md(summary: ExperimentSummary, title: str) -> list[str]:
 
 
 def _series_md(summary: ExperimentSummary, flights: Sequence[FlightSeries]) -> list[str]:
+    if not flights:
+        return []
     d = summary.to_json_dict(flights)
     c = lambda v: f"{100 * v:.2f}" if v is not None else "-"  # noqa: E731
     rows = [(CONTROLLER_LABELS.get(k, k), str(v["flights"]), *(c(x) for x in v["rms_error_m"]),
@@ -707,19 +713,33 @@ def _series_md(summary: ExperimentSummary, flights: Sequence[FlightSeries]) -> l
                              "record"), rows), ""]
 
 
+def _unusable_md(summary: ExperimentSummary) -> list[str]:
+    if not summary.unusable_flights:
+        return []
+    rows = [(str(u.get("flight", "")), str(u.get("outcome", "")), str(u.get("reason", "")) or "-",
+             f"{u['flown_s']:.2f}" if _finite(u.get("flown_s")) else "-",
+             f"`{u['record_path']}`" if u.get("record_path") else "-") for u in summary.unusable_flights]
+    return ["## Flights without error statistics", "",
+            f"These flights ended before the error window (t >= {summary.t_from_s:g} s) or recorded no reference; "
+            "no RMS is given for them.", "",
+            _md_table(("flight", "outcome", "reason", "flown [s]", "record"), rows), ""]
+
+
 def _write_experiment(out: Path, summary: ExperimentSummary, md: list[str], figs: list[Path],
                       flights: Sequence[FlightSeries] = (), trim_flights: Sequence[TrimFlightResult] = ()
                       ) -> list[Path]:
-    md = md + ["## Figures", ""] + [f"![{_FIGURE_TITLES.get(p.name, p.stem)}]({p.name})" for p in figs]
+    md = md + _unusable_md(summary)
+    if figs:
+        md += ["## Figures", ""] + [f"![{_FIGURE_TITLES.get(p.name, p.stem)}]({p.name})" for p in figs]
     written = figs + [_write_text(out / "report.md", "\n".join(md) + "\n")]
     d = summary.to_json_dict(flights, trim_flights, files=[p.name for p in written] + ["summary.json"])
     return written + [_write_json(out / "summary.json", d)]
 
 
-def _check_flights(flights: Sequence[FlightSeries], t_from_s: float) -> list[FlightSeries]:
-    flights = list(flights)
-    if not flights:
-        raise ValueError("flights must hold at least one FlightSeries")
+def _check_flights(flights: Sequence[FlightSeries], summary: ExperimentSummary) -> list[FlightSeries]:
+    flights, t_from_s = list(flights), summary.t_from_s
+    if not flights and not summary.unusable_flights:
+        raise ValueError("flights must hold at least one FlightSeries (or the summary unusable flights)")
     for f in flights:
         _error_window(f.t_s, f.position_m, f.reference_m, t_from_s)   # ValueError if the window is empty
     return flights
@@ -728,9 +748,9 @@ def _check_flights(flights: Sequence[FlightSeries], t_from_s: float) -> list[Fli
 def write_hover_report(out_dir: str | Path, summary: ExperimentSummary,
                        flights: Sequence[FlightSeries]) -> list[Path]:
     """Hover flights (sec. 5.2, figure 8): hover.png, report.md, summary.json (last); returns the paths."""
-    flights = _check_flights(flights, summary.t_from_s)
+    flights = _check_flights(flights, summary)
     out = _prepare(out_dir)
-    figs = [_render(out / "hover.png", _fig_hover, flights, summary.t_from_s)]
+    figs = [_render(out / "hover.png", _fig_hover, flights, summary.t_from_s)] if flights else []
     return _write_experiment(out, summary, _experiment_md(summary, "Hover") + _series_md(summary, flights),
                              figs, flights)
 
@@ -738,9 +758,9 @@ def write_hover_report(out_dir: str | Path, summary: ExperimentSummary,
 def write_track_report(out_dir: str | Path, summary: ExperimentSummary,
                        flights: Sequence[FlightSeries]) -> list[Path]:
     """Trajectory following (sec. 5.3, figures 9-11): track.png, report.md, summary.json; returns the paths."""
-    flights = _check_flights(flights, summary.t_from_s)
+    flights = _check_flights(flights, summary)
     out = _prepare(out_dir)
-    figs = [_render(out / "track.png", _fig_track, flights, summary.t_from_s)]
+    figs = [_render(out / "track.png", _fig_track, flights, summary.t_from_s)] if flights else []
     return _write_experiment(out, summary, _experiment_md(summary, "Trajectory following")
                              + _series_md(summary, flights), figs, flights)
 
@@ -749,9 +769,11 @@ def write_trim_report(out_dir: str | Path, summary: ExperimentSummary,
                       trim_flights: Sequence[TrimFlightResult]) -> list[Path]:
     """Trimming flights (sec. 6.1, figure 16): trim_estimates.png, report.md, summary.json; returns the paths."""
     trim_flights = list(trim_flights)
-    if not trim_flights:
-        raise ValueError("trim_flights must hold at least one TrimFlightResult")
+    if not trim_flights and not summary.unusable_flights:
+        raise ValueError("trim_flights must hold at least one TrimFlightResult (or the summary unusable flights)")
     out = _prepare(out_dir)
+    if not trim_flights:
+        return _write_experiment(out, summary, _experiment_md(summary, "Trimming"), [])
     figs = [_render(out / "trim_estimates.png", _fig_trim, trim_flights)]
     rows = [(str(f.index), f"{f.duration_s:.2f}", *(f"{100 * v:.2f}" for v in f.rms_error_m),
              f"{1e6 * f.tau_o_x_nm[0]:+.3f} -> {1e6 * f.tau_o_x_nm[-1]:+.3f}",
