@@ -4,14 +4,18 @@ Every WrenchBlock is mapped sample by sample by the :class:`bee_control.mapper.D
 (amplitude for thrust, differential amplitude for roll, bias for pitch, split-cycle for yaw, hard
 limits) and answered with one DriveSignal block of the same length and stamp.
 
-Watchdog (real-time mode): when no command arrives for ``node.watchdog_timeout_s`` of wall time the
-drive ramps to zero and an ``aborted`` FlightEvent says why. The ramp goes out in blocks of
-``watchdog_check_s`` samples, stamped on the system clock from the later of now and the end of the
-previous block (the samples lie ahead of the consumer, never in its past), flagged
-``DriveSignal.WATCHDOG``, until a command arrives again; a check that runs late first advances the
-ramp over the uncovered time, so the drive reaches zero ``amplitude / ramp_down_rate_vps`` after the
-trip however the checks are scheduled. In lockstep the simulator cannot advance
-without a command, so the watchdog is the simulator's stall detection instead.
+Watchdog (real-time mode, :class:`bee_control.watchdog.Watchdog`): when no command arrives for
+``node.watchdog_timeout_s`` of wall time the drive ramps to zero and an ``aborted`` FlightEvent says why.
+The ramp goes out in blocks of ``watchdog_check_s`` samples flagged ``DriveSignal.WATCHDOG`` until a
+command arrives again. In lockstep the simulator cannot advance without a command, so the watchdog is
+the simulator's stall detection instead.
+
+Bad input never stops this node (it owns the watchdog): a WrenchBlock that cannot be mapped (arrays of
+unequal length, dt_s not finite / not > 0 / coarser than 1 kHz, an invalid stamp) is refused and answered
+with a ramp-down block of its length (flagged WATCHDOG), the rest of that flight is ramped down too, an
+``aborted`` FlightEvent names the reason, and /diagnostics counts it (``bad_blocks_total``). Non-finite
+samples are mapped as zero thrust and torque (``nonfinite_samples_total``); stamps that go back or repeat
+are mapped and counted (``stamps_back_total``, ``stamps_repeated_total``).
 
 ``DriveSignal.limit_flags`` carries the message's own bits (rail, amplitude, bias, slew, thrust,
 watchdog), translated from the core's; the core's split, torque and non-finite limits have no bit
@@ -33,6 +37,7 @@ from bee_control.qos import EVENT_QOS, STREAM_QOS
 from bee_control.node_support import Diagnostics, Group, declare_group, reject_unknown_parameters, run_node
 from bee_control.realtime import Histogram, SchedulerParams, tune_process, tune_thread
 from bee_control.schema import param
+from bee_control.watchdog import MAX_BLOCK_SAMPLES, Watchdog, wrench_block_problem
 from bee_msgs.msg import DriveSignal, FlightEvent, WrenchBlock
 
 # core limit bit -> DriveSignal bit (the core's split / torque / non-finite bits have none)
@@ -69,7 +74,8 @@ class DriveMapperNode(Node):
         self.seq = 0
         self.limit_hits = 0
         self.stats = {"blocks_in": 0, "blocks_out": 0, "samples_out": 0, "limit_hits_total": 0,
-                      "watchdog_trips": 0}
+                      "watchdog_trips": 0, "bad_blocks_total": 0, "stamps_back_total": 0,
+                      "stamps_repeated_total": 0}
         self.pub_drive = self.create_publisher(DriveSignal, "/bee/drive", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
         if self.p.realtime:   # 10 kHz one-sample blocks: take every queued one per dispatch
@@ -78,13 +84,12 @@ class DriveMapperNode(Node):
         else:
             self.create_subscription(WrenchBlock, "/bee/control/wrench", self.on_wrench, STREAM_QOS)
         self._flight_id = None
-        self._last_cmd_wall = None
-        self._tripped = False
-        self._dt_s = 1e-4
-        self._next_ns = 0                 # real time: end of the last published block (system clock)
+        self._refused_flight = None        # flight whose drive is ramped down after a refused block
+        self._last_stamp_ns = None
         self.cmd_age = Histogram()        # real time: drive publish time - command stamp
         # time a full ramp takes: the largest amplitude or bias at ramp_down_rate_vps
-        self._ramp_s = max(self.mp.max_amplitude_v, self.mp.max_bias_v) / self.mp.ramp_down_rate_vps
+        full_ramp_s = max(self.mp.max_amplitude_v, self.mp.max_bias_v) / self.mp.ramp_down_rate_vps
+        self.watchdog = Watchdog(self.p.watchdog_timeout_s, self.p.watchdog_check_s, full_ramp_s)
         if self.p.realtime:
             self.create_timer(self.p.watchdog_check_s, self._watchdog,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -94,6 +99,7 @@ class DriveMapperNode(Node):
 
     def _diag(self) -> dict:
         d = dict(self.stats)
+        d["nonfinite_samples_total"] = self.core.flag_counts["nonfinite"]
         if self.p.realtime:
             d.update(self.cmd_age.summary("flight_cmd_age"))
         return d
@@ -106,21 +112,52 @@ class DriveMapperNode(Node):
             self._flight_id = msg.flight_id
             self.core.reset()
             self.cmd_age.reset()
-        self._last_cmd_wall = time.monotonic()
-        self._tripped = False
-        t0_s = msg_util.time_to_ns(msg.header.stamp) * 1e-9
-        self._dt_s = msg.dt_s
+            self._last_stamp_ns = None
         n = len(msg.thrust_n)
-        if msg.armed:
-            block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_nm,
-                                        msg.torque_y_nm, msg.torque_z_nm)
+        problem = wrench_block_problem(n, len(msg.torque_x_nm), len(msg.torque_y_nm), len(msg.torque_z_nm),
+                                       msg.dt_s, msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if problem:
+            self._refuse(msg, problem)
+            return
+        stamp_ns = msg_util.time_to_ns(msg.header.stamp)
+        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
+            self.stats["stamps_repeated_total" if stamp_ns == self._last_stamp_ns else "stamps_back_total"] += 1
+        self._last_stamp_ns = stamp_ns
+        self.watchdog.command(time.monotonic(), stamp_ns, n, msg.dt_s)
+        t0_s = stamp_ns * 1e-9
+        if msg.armed and self._refused_flight != msg.flight_id:
+            try:
+                block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_nm,
+                                            msg.torque_y_nm, msg.torque_z_nm)
+            except (ValueError, ArithmeticError) as exc:     # never die on input: refuse it instead
+                self._refuse(msg, f"not mappable ({exc})")
+                return
+            flags = 0
         else:
             block = self.core.ramp_down_block(t0_s, msg.dt_s, n)
-        self._publish(msg.header.stamp, msg.dt_s, block)
+            flags = DriveSignal.WATCHDOG if self._refused_flight == msg.flight_id else 0
+        self._publish(msg.header.stamp, msg.dt_s, block, flags)
         if self.p.realtime:
-            stamp_ns = msg_util.time_to_ns(msg.header.stamp)
-            self._next_ns = stamp_ns + int(round(n * msg.dt_s * 1e9))
             self.cmd_age.add_ns(time.time_ns() - stamp_ns)
+
+    def _refuse(self, msg: WrenchBlock, problem: str) -> None:
+        """A block that cannot be mapped: count it, answer with a ramp-down block (so a lockstep simulator
+        waiting for this window still gets its drive), ramp the rest of the flight down, say why once."""
+        self.stats["bad_blocks_total"] += 1
+        dt_s = self.watchdog.dt_s if problem.startswith("dt_s") else msg.dt_s
+        valid_stamp = msg.header.stamp.sec >= 0 and 0 <= msg.header.stamp.nanosec < 1_000_000_000
+        stamp = msg.header.stamp if valid_stamp else msg_util.ns_to_time(max(self.watchdog.next_ns, time.time_ns()))
+        n = min(len(msg.thrust_n), MAX_BLOCK_SAMPLES)
+        block = self.core.ramp_down_block(msg_util.time_to_ns(stamp) * 1e-9, dt_s, max(n, 1))
+        self._publish(stamp, dt_s, block, DriveSignal.WATCHDOG)
+        self.get_logger().error(f"refused WrenchBlock of flight '{msg.flight_id}': {problem}")
+        if self._refused_flight != msg.flight_id:
+            self._refused_flight = msg.flight_id
+            ev = FlightEvent(kind=FlightEvent.ABORTED, source=self.get_name(),
+                             reason=f"refused WrenchBlock: {problem}; drive ramped to zero")
+            ev.header.stamp = stamp
+            ev.flight_id = msg.flight_id
+            self.pub_event.publish(ev)
 
     def _publish(self, stamp, dt_s: float, block, extra_flags: int = 0) -> None:
         out = DriveSignal()
@@ -140,30 +177,16 @@ class DriveMapperNode(Node):
         self.stats["limit_hits_total"] = self.limit_hits
 
     def _watchdog(self) -> None:
-        if self._last_cmd_wall is None:
+        step = self.watchdog.check(time.monotonic(), time.time_ns(), self.core.ramp_down_block)
+        if step is None:
             return
-        silent_s = time.monotonic() - self._last_cmd_wall
-        if silent_s < self.p.watchdog_timeout_s:
-            return
-        now_ns = time.time_ns()
-        dt_ns = int(round(self._dt_s * 1e9))
-        if self._tripped and now_ns > self._next_ns + dt_ns:
-            # this check came late: advance the ramp over the time no block covered, so that it
-            # progresses with the wall clock (ramp_down_rate_vps), not with the checks that ran
-            gap = min((now_ns - self._next_ns) // dt_ns, int(self._ramp_s / self._dt_s) + 1)
-            self.core.ramp_down_block(self._next_ns * 1e-9, self._dt_s, gap)
-        t0_ns = max(now_ns, self._next_ns)
-        n = max(1, int(round(self.p.watchdog_check_s / self._dt_s)))
-        block = self.core.ramp_down_block(t0_ns * 1e-9, self._dt_s, n)
-        self._publish(msg_util.ns_to_time(t0_ns), self._dt_s, block, DriveSignal.WATCHDOG)
-        self._next_ns = t0_ns + int(round(n * self._dt_s * 1e9))
-        if not self._tripped:
-            self._tripped = True
+        self._publish(msg_util.ns_to_time(step.t0_ns), step.dt_s, step.block, DriveSignal.WATCHDOG)
+        if step.tripped:
             self.stats["watchdog_trips"] += 1
             ev = FlightEvent(kind=FlightEvent.ABORTED, source=self.get_name(),
-                             reason=f"watchdog: no command for {silent_s * 1e3:.1f} ms "
+                             reason=f"watchdog: no command for {step.silent_s * 1e3:.1f} ms "
                                     f"(limit {self.p.watchdog_timeout_s * 1e3:.1f} ms); drive ramped to zero")
-            ev.header.stamp = msg_util.ns_to_time(now_ns)
+            ev.header.stamp = msg_util.ns_to_time(step.t0_ns)
             ev.flight_id = self._flight_id or ""
             self.pub_event.publish(ev)
             self.get_logger().error(ev.reason)
