@@ -178,3 +178,25 @@ def rclpy_node(ros_env):
     ex.shutdown()
     node.destroy_node()
     rclpy.try_shutdown(context=ctx)
+
+
+def assert_record_on_one_clock(record_path, flight_wall_s: float) -> None:
+    """A record's log times are one clock, the wall clock (docs/interfaces.md): metadata.yaml's start and
+    duration are its messages' first log time and span, the start is now-ish (not sim time near 0), and
+    the duration is the flight's (the client's wall time from StartRecording to the drained stop) within a
+    second."""
+    import yaml
+    from bee_ilc.bag_read import open_bag
+    info = yaml.safe_load((Path(record_path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    start_ns = int(info["starting_time"]["nanoseconds_since_epoch"])
+    dur_ns = int(info["duration"]["nanoseconds"])
+    times = {}
+    for m in open_bag(record_path).messages():
+        lo, hi = times.get(m.topic, (m.log_time_ns, m.log_time_ns))
+        times[m.topic] = (min(lo, m.log_time_ns), max(hi, m.log_time_ns))
+    first, last = min(lo for lo, _ in times.values()), max(hi for _, hi in times.values())
+    assert (start_ns, dur_ns) == (first, last - first), (record_path, start_ns, dur_ns, first, last)
+    assert abs(start_ns - time.time_ns()) < 3600e9, f"{record_path}: starts at {start_ns} ns: not the wall clock"
+    assert abs(dur_ns * 1e-9 - flight_wall_s) <= 1.0, (
+        f"{record_path}: metadata duration {dur_ns * 1e-9:.3f} s, flight {flight_wall_s:.3f} s; per topic "
+        f"(first, last) log times: {times}")

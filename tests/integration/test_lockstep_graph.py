@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import ROOT, wait_for
+from conftest import ROOT, assert_record_on_one_clock, wait_for
 
 from bee_ilc.bag_read import open_bag
 from bee_ilc.session import Session, SessionParams
@@ -61,6 +61,8 @@ def test_same_seed_same_bytes_other_seed_differs_window_length_does_not_matter(r
         sa, sw = _samples(a.record_path, topic, cls, field), _samples(w20.record_path, topic, cls, field)
         assert len(sa) == 6000 and sa == sw, f"{topic} {field} differs with a 2 ms window"
     assert set(_payloads(a.record_path, "/bee/truth/odom")) <= set(_payloads(w20.record_path, "/bee/truth/odom"))
+    for o in (a, b, c, w20):     # every record on the wall clock, latched feedforward included
+        assert_record_on_one_clock(o.record_path, o.wall_s)
 
 
 def test_hover_10s_rms_and_every_sample_recorded(ros_env, tmp_path):

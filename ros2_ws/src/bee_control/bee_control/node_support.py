@@ -210,7 +210,8 @@ class RateStats:
 
 
 class Diagnostics:
-    """Publishes one DiagnosticStatus on /diagnostics every ``period_s`` of wall time."""
+    """Publishes one DiagnosticStatus on /diagnostics every ``period_s`` of wall time, stamped on the system
+    (wall) clock in every node, sim-time or not (the period is wall time; one clock for all diagnostics)."""
 
     def __init__(self, node, name: str, values: Callable[[], dict[str, Any]],
                  period_s: float = 1.0, level: Callable[[], tuple[int, str]] | None = None) -> None:
@@ -223,6 +224,7 @@ class Diagnostics:
         self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._timer = node.create_timer(period_s, self.publish,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._stamp_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
 
     def publish(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -232,7 +234,7 @@ class Diagnostics:
         st.values = [KeyValue(key=str(k), value=(f"{v:.6g}" if isinstance(v, float) else str(v)))
                      for k, v in self._values().items()]
         arr = DiagnosticArray()
-        arr.header.stamp = self._node.get_clock().now().to_msg()
+        arr.header.stamp = self._stamp_clock.now().to_msg()
         arr.status = [st]
         self._pub.publish(arr)
 

@@ -1,7 +1,10 @@
 """Flight recorder node: every flight topic to one rosbag2-layout MCAP bag directory per flight.
 
 Subscriptions are raw (``raw=True``): the exact CDR bytes from DDS go into the bag with their
-receive time (``log_time``) and source time (``publish_time``), nothing is deserialised.
+receive time (``log_time``) and source time (``publish_time``), nothing is deserialised. Log times are
+always the system (wall) clock, as rosbag2's: DDS's receive timestamps, and the wall clock for the latched
+messages written when a record opens; never the node's ROS clock (sim time in lockstep), so one record has
+one clock and its metadata's start and duration are the recording's.
 
 Start / stop:
 * ``/bee/recorder/start`` (bee_msgs/StartRecording, name relative to ``recorder.root``) opens a
@@ -124,7 +127,8 @@ class RecorderNode(Node):
                 self.latched[topic] = (data, int(info["source_timestamp"]))
             w = self.writer
             if w is not None:
-                w.write(topic, data, int(info["received_timestamp"]), int(info["source_timestamp"]))
+                rx = int(info["received_timestamp"]) or time.time_ns()     # 0: the rmw did not fill it in
+                w.write(topic, data, rx, int(info["source_timestamp"]))
                 if tick:
                     self._progress(data)
         return cb
@@ -157,7 +161,7 @@ class RecorderNode(Node):
             w.add_topic(topic, type_name, qos_list)
         # a latched topic (the feedforward in use) is part of every record, as rosbag2 does for
         # transient-local publishers when it starts
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = time.time_ns()          # the log-time clock of every message (wall), not the ROS clock
         for topic, (data, pub_ns) in self.latched.items():
             w.write(topic, data, now_ns, pub_ns)
         self.writer = w
