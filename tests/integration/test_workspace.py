@@ -181,6 +181,51 @@ def _listed(node):
     return [n for n, _ in node.get_node_names_and_namespaces()]
 
 
+def _processes_on_domain(domain: str) -> list[str]:
+    """Command lines of the processes (any parent: grandchildren too) running on this ROS domain, except
+    this test process."""
+    out = []
+    for pid in (d for d in os.listdir("/proc") if d.isdigit() and int(d) != os.getpid()):
+        try:
+            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue                                            # exited meanwhile, or not ours to read
+        if f"ROS_DOMAIN_ID={domain}".encode() in env:
+            out.append(f"{pid}: {cmd[:160]}")
+    return out
+
+
+def _listed_fresh(ros_env, probe) -> list[str]:
+    """Node names as a new participant sees them once discovery has run (it has found ``probe``, a live
+    node of this test). A long-lived observer's graph cache can keep the nodes of a participant that left
+    for good: rmw_fastrtps adds a participant's nodes from its ros_discovery_info samples without checking
+    that the participant is still there, so a sample taken after the participant's removal (the taking
+    thread starved, the writer's last, empty update lost with the writer) re-adds nodes that nothing will
+    ever remove again. A fresh participant only hears live writers: what `ros2 node list --no-daemon`
+    shows a user."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        node = rclpy.create_node(f"fresh_observer_{os.getpid()}", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        wait_for(lambda: probe.get_name() in _listed(node), 30, "a fresh observer to discover the probe",
+                 spin=lambda: ex.spin_once(timeout_sec=0.05))
+        deadline = time.monotonic() + 1.0                       # answers of other live participants
+        while time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        names = _listed(node)
+        ex.shutdown()
+        node.destroy_node()
+        return names
+    finally:
+        ctx.try_shutdown()
+
+
 GRAPH_NODES = ["plant_simulator", "mocap_emulator", "controller", "drive_mapper", "flight_recorder", "ilc_server"]
 
 
@@ -193,10 +238,13 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, out + err
         assert "Ctrl-C stops all" in out and "stopping" in out
-        # every node left the graph: at once after a clean shutdown; a node that had to be killed
-        # (said on stderr) stays listed until its DDS lease expires (20 s), hence the deadline
-        wait_for(lambda: not set(GRAPH_NODES) & set(_listed(rclpy_node)), 60,
-                 f"the nodes to leave (bee up said: {err.strip()!r})", spin=rclpy_node.spin_once)
+        # no process of the graph outlived ./bee up (children, or grandchildren outside its process groups)
+        assert _processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], err
+        # every node left the graph, as a new participant sees it (see _listed_fresh for why not this
+        # test's long-lived probe); a node that had to be killed (said on stderr) stays listed for other
+        # participants until its DDS lease expires (20 s), hence the deadline
+        wait_for(lambda: not set(GRAPH_NODES) & set(_listed_fresh(ros_env, rclpy_node)), 60,
+                 f"the nodes to leave (bee up said: {err.strip()!r})", poll_s=1.0)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -235,11 +283,12 @@ def test_bee_up_stops_its_graph_when_another_appears_on_the_domain(launch, ros_e
         assert "stopping this graph" in err
         # the graph's nodes left; the stray one (not ours to stop) is still there
         try:
-            wait_for(lambda: _listed(rclpy_node).count("drive_mapper") == 1
-                     and not (set(GRAPH_NODES) - {"drive_mapper"}) & set(_listed(rclpy_node)), 60,
-                     "the graph's nodes to leave", spin=rclpy_node.spin_once)
+            wait_for(lambda: (lambda names: names.count("drive_mapper") == 1
+                              and not (set(GRAPH_NODES) - {"drive_mapper"}) & set(names))(
+                         _listed_fresh(ros_env, rclpy_node)), 60, "the graph's nodes to leave", poll_s=1.0)
         except AssertionError as exc:
-            raise AssertionError(f"{exc}; still listed: {sorted(_listed(rclpy_node))}; bee up said: {err!r}")
+            raise AssertionError(f"{exc}; still listed: {sorted(_listed_fresh(ros_env, rclpy_node))}; "
+                                 f"bee up said: {err!r}")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
