@@ -99,3 +99,24 @@ def test_malformed_wrench_blocks_are_refused_and_the_drive_ramps_down(launch, rc
         answered(k, "f2")
     assert max(abs(v - mid) for m in drive[69 * N * DT_NS] for v in m.voltage_left_v) > 10.0
     assert not drive[69 * N * DT_NS][0].limit_flags & DriveSignal.WATCHDOG
+
+    # values a broken controller could send: NaN, inf, absurd; then a repeated and an older stamp
+    wild = _block("f2", 70)
+    wild.thrust_n = [math.nan, math.inf, 1e300, -1e300, 1.0, HOVER_N] * 3 + [HOVER_N] * 2
+    wild.torque_x_nm = [0.0, 0.0, 0.0, 0.0, 1e300, math.nan] * 3 + [0.0] * 2
+    pub.publish(wild)
+    pub.publish(_block("f2", 70))
+    pub.publish(_block("f2", 50))
+    (m,) = wait_for(lambda: drive.get(70 * N * DT_NS) if len(drive.get(70 * N * DT_NS, [])) == 2 else None,
+                    10, "the answers to the wild and the repeated block", spin=spin)[:1]
+    wait_for(lambda: drive.get(50 * N * DT_NS) and len(drive[50 * N * DT_NS]) == 2, 10,
+             "the answer to the older block", spin=spin)
+    rail = mp["v_rail_v"]
+    for m in drive[70 * N * DT_NS] + drive[50 * N * DT_NS][1:]:
+        assert all(math.isfinite(v) and 0.0 <= v <= rail for v in m.voltage_left_v + m.voltage_right_v)
+    # 9 non-finite samples; the absurd finite ones (1e300 N, 1e300 N m) are counted too where the inverse
+    # overflows (at most 6 more)
+    wait_for(lambda: (diag.get("stamps_repeated_total"), diag.get("stamps_back_total")) == ("1", "1")
+             and 9 <= int(diag.get("nonfinite_samples_total", 0)) <= 15, 10,
+             f"the wild samples and the stamps counted on /diagnostics ({diag})", spin=spin)
+    assert mapper.proc.poll() is None, mapper.output()[-2000:]

@@ -379,6 +379,8 @@ class ControllerNode(Node):
         if c:
             d.update(window_compute_p50_us=c[len(c) // 2], window_compute_max_us=c[-1])
         d["mode"] = self.loop.manager.mode if self.loop.manager else "idle"
+        if self.loop.manager:       # the mocap samples of this flight the estimator refused, by kind
+            d.update(self.loop.manager.estimator.stats.to_dict("mocap_"))
         if self.rt is not None:
             d.update(self.rt.diag())
         return d

@@ -87,11 +87,19 @@ class Estimate:
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorStats:
-    """Counters since construction / reset."""
+    """Counters since construction / reset. ``rejected_invalid`` is the sum of the four kinds after it
+    (a sample counts once, under the first check it fails: values, quaternion norm, stamp)."""
     accepted: int
-    rejected_outlier: int
+    rejected_outlier: int        # innovation outside the gate (e.g. a 5 cm mocap jump)
     rejected_invalid: int
     reacquired: int
+    rejected_nonfinite: int = 0  # NaN / inf / not a number / wrong length: stamp, position or quaternion
+    rejected_quat_norm: int = 0  # | |q| - 1 | above max_quat_norm_error, or |q| = 0
+    rejected_stamp_back: int = 0     # capture stamp older than the last accepted one
+    rejected_stamp_repeat: int = 0   # capture stamp equal to the last accepted one
+
+    def to_dict(self, prefix: str = "") -> dict:
+        return {prefix + f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 # ----------------------------------------------------------------------------------------
@@ -186,10 +194,18 @@ class StateEstimator:
         self._wdd = [0.0, 0.0, 0.0]
         self._rejects_in_row = 0
         self._accepted = self._outliers = self._invalid = self._reacquired = 0
+        self._bad = {"nonfinite": 0, "quat_norm": 0, "stamp_back": 0, "stamp_repeat": 0}
 
     @property
     def stats(self) -> EstimatorStats:
-        return EstimatorStats(self._accepted, self._outliers, self._invalid, self._reacquired)
+        b = self._bad
+        return EstimatorStats(self._accepted, self._outliers, self._invalid, self._reacquired,
+                              b["nonfinite"], b["quat_norm"], b["stamp_back"], b["stamp_repeat"])
+
+    def _reject(self, kind: str) -> bool:
+        self._invalid += 1
+        self._bad[kind] += 1
+        return False
 
     @property
     def last_capture_time_s(self) -> float:
@@ -210,20 +226,16 @@ class StateEstimator:
             qx, qy, qz, qw = (float(v) for v in quat_xyzw)
             t = float(capture_time_s)
         except (TypeError, ValueError):
-            self._invalid += 1
-            return False
+            return self._reject("nonfinite")
         if not math.isfinite(t + px + py + pz + qx + qy + qz + qw):
-            self._invalid += 1
-            return False
+            return self._reject("nonfinite")
         qn = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if abs(qn - 1.0) > p.max_quat_norm_error or qn == 0.0:
-            self._invalid += 1
-            return False
+            return self._reject("quat_norm")
         qm = (qx / qn, qy / qn, qz / qn, qw / qn)
         h = t - self._t_last
         if h <= 0.0:
-            self._invalid += 1
-            return False
+            return self._reject("stamp_repeat" if h == 0.0 else "stamp_back")
         if self._n_ok == 0 or h > p.max_gap_s:
             self._restart(t, (px, py, pz), qm)
             return True

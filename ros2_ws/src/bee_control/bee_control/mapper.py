@@ -336,6 +336,8 @@ class DriveMapper:
                 vl, fl = vl_prev + math.copysign(slew, vl - vl_prev), fl | LIMIT_SLEW
             if vr - vr_prev > slew or vr_prev - vr > slew:
                 vr, fl = vr_prev + math.copysign(slew, vr - vr_prev), fl | LIMIT_SLEW
+            if not (vl == vl and vr == vr):                  # last line of defence: never a NaN out
+                vl, vr, fl = vl_prev, vr_prev, fl | LIMIT_NONFINITE
             vl = 0.0 if vl < 0.0 else rail if vl > rail else vl
             vr = 0.0 if vr < 0.0 else rail if vr > rail else vr
             vls.append(vl)
@@ -373,8 +375,14 @@ class DriveMapper:
             if not math.isfinite(f + tx + ty + tz):
                 f = tx = ty = tz = 0.0
                 fl = LIMIT_NONFINITE
-            sol, f1 = self.solve(f, tx + tt[0], ty + tt[1], tz + tt[2])
-            d, f2 = self._limit(*sol) if f > 0.0 else ((0.0, 0.0, 0.0, 0.0), 0)
+            try:
+                sol, f1 = self.solve(f, tx + tt[0], ty + tt[1], tz + tt[2])
+                d, f2 = self._limit(*sol) if f > 0.0 else ((0.0, 0.0, 0.0, 0.0), 0)
+            except (ArithmeticError, ValueError):        # overflow / 0-division of an absurd command
+                d, f1, f2 = (0.0, 0.0, 0.0, 0.0), LIMIT_NONFINITE, 0
+            if not math.isfinite(d[0] + d[1] + d[2] + d[3]):   # e.g. 1e300 N: the inverse overflows to NaN
+                d, f1, f2 = (0.0, 0.0, 0.0, 0.0), LIMIT_NONFINITE, 0
+                self._sol = [0.0, 0.0, 0.0, 0.0]           # no NaN warm start for the next sample
             drives.append(d)
             flags.append(fl | f1 | f2)
         return self._emit(t0_s, dt_s, drives, flags)

@@ -100,6 +100,7 @@ class DriveMapperNode(Node):
     def _diag(self) -> dict:
         d = dict(self.stats)
         d["nonfinite_samples_total"] = self.core.flag_counts["nonfinite"]
+        d.update({f"limit_{name}_samples_total": n for name, n in self.core.flag_counts.items() if name != "nonfinite"})
         if self.p.realtime:
             d.update(self.cmd_age.summary("flight_cmd_age"))
         return d
