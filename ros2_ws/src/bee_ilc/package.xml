@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bee_msgs</exec_depend>
   <exec_depend>bee_control</exec_depend>
+  <exec_depend>bee_sim</exec_depend>    <!-- ./bee experiments check the robot file against its schema -->
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
