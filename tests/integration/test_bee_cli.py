@@ -69,7 +69,7 @@ def test_bad_arguments_are_refused_in_one_line_before_anything_starts(tmp_path):
 def test_an_internal_error_is_one_line_with_the_traceback_in_the_output_folder(tmp_path, monkeypatch, capsys):
     sys.path.insert(0, str(ROOT / "tools"))
     import bee_cli
-    from bee_ilc import experiments
+    from bee_experiments import experiments
 
     def boom(self):
         raise RuntimeError("something nobody expected\nsecond line")

@@ -28,7 +28,7 @@ def _block(flight: str, k: int, armed: bool = True, n: int = N):
 def test_malformed_wrench_blocks_are_refused_and_the_drive_ramps_down(launch, rclpy_node):
     from bee_msgs.msg import DriveSignal, FlightEvent
     from diagnostic_msgs.msg import DiagnosticArray
-    from bee_control.qos import EVENT_QOS, STREAM_QOS
+    from bee_common.qos import EVENT_QOS, STREAM_QOS
     from bee_msgs.msg import WrenchBlock
 
     mp = yaml.safe_load((ROOT / "config" / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]["mapper"]

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from bee_control.mapper import DriveMapper, MapperParams
-from bee_control.schema import override
+from bee_common.schema import override
 from bee_control.watchdog import MAX_DT_S, Watchdog, wrench_block_problem
 
 DT = 1e-4

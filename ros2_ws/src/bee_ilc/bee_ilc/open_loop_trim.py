@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from bee_control.schema import param
+from bee_common.schema import param
 
 MODE_OPEN_LOOP = 6   # bee_msgs/ControllerState.MODE_OPEN_LOOP
 

@@ -30,12 +30,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bee_control.launch_graph import GraphError, parse_sets
-from bee_control.schema import from_mapping, param, to_mapping
-from bee_ilc import flight_data, report
+from bee_common.graph_runner import GraphError, parse_sets
+from bee_common.schema import from_mapping, param, to_mapping
+from bee_ilc import flight_data
+from bee_experiments import report
 from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque_from_record
-from bee_ilc.ilc_state import atomic_write_bytes, sha256_file
-from bee_ilc.session import FlightGraphError, Session, SessionParams
+from bee_common import config
+from bee_common.atomic_io import atomic_write_bytes
+from bee_ilc.ilc_state import sha256_file
+from bee_experiments.session import FlightGraphError, Session, SessionParams
 from bee_ilc.trajectory import load_reference
 
 @dataclasses.dataclass(frozen=True)
@@ -69,13 +72,15 @@ class CampaignParams:
 
 
 def _load_campaign_params(sets: dict) -> CampaignParams:
-    doc = yaml.safe_load((ROOT_REPO / "config" / "campaign.yaml").read_text())
+    doc = yaml.safe_load((config.config_dir() / "campaign.yaml").read_text())
     values = dict(doc["campaign"]["ros__parameters"]["campaign"])
     values.update(sets.pop("campaign", {}))
     return from_mapping(CampaignParams, values, prefix="campaign.")
 
 
-ROOT_REPO = Path.cwd()
+def _config_root() -> Path:
+    """The directory holding config/ (bee_common.config): graph and parameter paths start there."""
+    return config.config_root()
 
 
 def _now_utc() -> str:
@@ -117,17 +122,17 @@ class Experiment:
         self.seed = int(args.seed)
         self.robot = str(args.robot)
         if args.resume:
-            self.out = Path(args.resume)
+            self.out = Path(args.resume).absolute()
         elif args.out:
-            self.out = Path(args.out)
+            self.out = Path(args.out).absolute()
         else:
             stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-            self.out = ROOT_REPO / "runs" / f"{kind}-{stamp}"
+            self.out = Path.cwd() / "runs" / f"{kind}-{stamp}"
         self.name = self.out.name
 
     def session(self) -> Session:
         sp = SessionParams(robot_file=self.robot)
-        return Session(ROOT_REPO, self.out, sp, self.node_sets, log=self.say)
+        return Session(_config_root(), self.out, sp, self.node_sets, log=self.say)
 
     def say(self, text: str) -> None:
         print(text, flush=True)
@@ -156,8 +161,8 @@ class PerchCampaign(Experiment):
         self.trim_phase_start = 0    # first flight number of the current trimming phase
         self.trim_wall_s = math.nan
         self.reference_path = params.reference_path
-        self.reference = load_reference(self.reference_path)
-        self.reference_sha = sha256_file(self.reference_path)
+        self.reference = load_reference(config.resolve(self.reference_path))
+        self.reference_sha = sha256_file(config.resolve(self.reference_path))
         self.resumed_from = ""
         self.stop_reason = ""
         if args.resume:
@@ -332,7 +337,7 @@ class PerchCampaign(Experiment):
     @functools.cached_property
     def ol_params(self) -> OpenLoopTrimParams:
         """The fit's inertia is the controller's (config/controller.yaml tracking.inertia_kgm2)."""
-        doc = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())
+        doc = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())
         inertia = doc["controller"]["ros__parameters"]["tracking"]["inertia_kgm2"]
         return OpenLoopTrimParams(inertia_kgm2=(float(inertia[0]), float(inertia[1])))
 
@@ -538,7 +543,7 @@ def _robot_groups(robot_file: str, sim_sets: dict) -> dict:
     from bee_sim.contact import FloorParams, WallParams
     from bee_sim.plant import RobotParams
     try:
-        doc = yaml.safe_load(Path(robot_file).read_text())
+        doc = yaml.safe_load(config.resolve(robot_file).read_text())
         values = doc["plant_simulator"]["ros__parameters"]
     except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise ValueError(f"--robot {robot_file}: not a robot parameter file "
@@ -600,17 +605,17 @@ def check_options(kind: str, args, p: CampaignParams, sets: dict, graph_nodes: s
         if p.linger_s >= p.attempt_timeout_s:
             raise ValueError(f"campaign.linger_s = {p.linger_s:g} s: must be shorter than "
                              f"campaign.attempt_timeout_s = {p.attempt_timeout_s:g} s")
-        if not Path(p.reference_path).is_file():
+        if not config.resolve(p.reference_path).is_file():
             raise ValueError(f"campaign.reference_path {p.reference_path}: no such file")
         try:
-            load_reference(p.reference_path)
+            load_reference(config.resolve(p.reference_path))
         except Exception as exc:   # noqa: BLE001 - any unreadable file is refused, naming the setting
             raise ValueError(f"campaign.reference_path {p.reference_path}: not a perching reference "
                              f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
         if p.hover_setpoint_m[0] >= p.wall_x_m:
             raise ValueError(f"campaign.hover_setpoint_m X = {p.hover_setpoint_m[0]:g} m: must be in front of "
                              f"the wall, campaign.wall_x_m = {p.wall_x_m:g} m")
-    if not Path(args.robot).is_file():
+    if not config.resolve(args.robot).is_file():
         raise ValueError(f"--robot {args.robot}: no such file")
     groups = _robot_groups(args.robot, dict(sets.get("plant_simulator", {})))
     if kind == "perch" and not math.isclose(groups["wall"].x_m, p.wall_x_m, abs_tol=1e-6):
@@ -619,8 +624,8 @@ def check_options(kind: str, args, p: CampaignParams, sets: dict, graph_nodes: s
 
 
 def _graph_nodes() -> set[str]:
-    from bee_control.launch_graph import load_graph
-    _, specs = load_graph(ROOT_REPO / SessionParams().graph)
+    from bee_common.graph_runner import load_graph
+    _, specs = load_graph(_config_root() / SessionParams().graph)
     return {s.name for s in specs}
 
 
