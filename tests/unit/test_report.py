@@ -446,9 +446,11 @@ def test_a_run_without_usable_flights_still_reports_its_facts_and_loop_figures(t
     from bee_experiments.session import REALTIME_FIGURES
     loop = {"flight_id": "hover/single_loop/flight00", **{k: float("nan") for k in REALTIME_FIGURES}}
     loop.update(underruns=85.0, blocks=85.0, underrun_share=1.0)
+    unusable = [{"flight": "hover/single_loop/flight00", "outcome": "crashed", "reason": "no controller reference "
+                 "recorded", "flown_s": 0.13, "record_path": ""}]
     s = ExperimentSummary("hover", "rt", "2025", 1.0, False, "hover/single_loop/flight00: crashed", 1,
-                          "robot.yaml", 0.2, clock="realtime", realtime_loop=[loop])
-    report.write_no_flights_report(tmp_path, s)
+                          "robot.yaml", 0.2, clock="realtime", realtime_loop=[loop], unusable_flights=unusable)
+    report.write_hover_report(tmp_path, s, [])
     d = report.load_summary(tmp_path / "summary.json")
     assert d["flights"] == [] and d["success"] is False and d["clock"] == "realtime"
     assert d["realtime_loop"][0]["underruns"] == 85 and d["realtime_loop"][0]["played_rate_hz"] is None
