@@ -59,7 +59,7 @@ def _start_graph(launch, overrides: dict) -> dict:
 class Probe:
     """The test's view of the graph: events, drive blocks and controller states, plus the services."""
 
-    def __init__(self, node) -> None:
+    def __init__(self, node, streams: bool = True) -> None:
         from bee_common.qos import EVENT_QOS, STREAM_QOS
         from bee_common.realtime_ros import drain_subscription
         from bee_msgs.msg import ControllerState, DriveSignal, FlightEvent
@@ -69,8 +69,10 @@ class Probe:
         self.drive = collections.deque(maxlen=200_000)   # (stamp ns, v_left, v_right, flags) per block
         self.states = collections.deque(maxlen=5_000)
         node.create_subscription(FlightEvent, "/bee/flight/event", self.events.append, EVENT_QOS)
-        node.create_subscription(ControllerState, "/bee/control/state", lambda m: self.states.append(m), STREAM_QOS)
-        drain_subscription(node, DriveSignal, "/bee/drive", self._on_drive, STREAM_QOS)
+        if streams:    # the 500 Hz states and 1 kHz drive blocks (a starved probe falls behind on them)
+            node.create_subscription(ControllerState, "/bee/control/state", lambda m: self.states.append(m),
+                                     STREAM_QOS)
+            drain_subscription(node, DriveSignal, "/bee/drive", self._on_drive, STREAM_QOS)
         self.cli_mode = node.create_client(SetMode, "/bee/control/set_mode")
         self.cli_flight = node.create_client(StartFlight, "/bee/sim/start_flight")
 
@@ -236,7 +238,7 @@ def test_hover_10s_at_10khz_stays_up_unless_the_drive_output_reports_it_was_star
     from bee_msgs.msg import FlightEvent
     from bee_msgs.srv import SetMode, StartFlight
     procs = _start_graph(launch, {})
-    probe = Probe(rclpy_node)
+    probe = Probe(rclpy_node, streams=False)   # events and /diagnostics only: the figures come from the nodes
     probe.diags = []
     rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: probe.diags.append(m), 50)
     duration_s = 10.0
