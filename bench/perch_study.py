@@ -9,12 +9,17 @@ mocap samples and controller states, then ``measured_2d`` / ``start_conditions``
 into the next attempt (sec. 5.6: the robot is trimmed in hover between attempts).
 
     python bench/perch_study.py [--seeds 0 1] [--iterations 8] [--attempt-s 3.0] [--ilc KEY=VALUE]
+                                [--robot config/robots/paper.yaml | --robot-seed N] [--study perch|trim]
 
 Prints one row per attempt and the in-process wall time.  Deterministic for a seed.
+``--study trim``: the trimming of sec. 5.2 / figure 16 only: open-loop flights from the configured
+initial estimate, the torque-authority check, closed-loop trimming flights (RMS per flight, the
+estimates), then a hover (RMS from 2 s, figure 8).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -37,6 +42,7 @@ from bee_sim.closed_loop import Trace, run_flight, spin_up_hover
 from bee_sim.contact import FloorParams, WallParams
 from bee_sim.mocap_emulator import MocapEmulator, MocapParams
 from bee_sim.plant import Plant, RobotParams
+from bee_sim.robot_file import RobotPreset, load_preset
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ROOT / "config"
@@ -54,11 +60,11 @@ def _group(name: str, node: str, group: str | None = None) -> dict:
 class Setup:
     """Everything built from the config YAMLs (as the graph does)."""
 
-    def __init__(self, ilc_overrides: dict | None = None) -> None:
-        self.robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))
-        self.wall = from_mapping(WallParams, _group("robot.yaml", "plant_simulator", "wall"))
-        self.floor = from_mapping(FloorParams, _group("robot.yaml", "plant_simulator", "floor"))
-        self.mocap = from_mapping(MocapParams, _group("mocap.yaml", "mocap_emulator", "mocap"))
+    def __init__(self, ilc_overrides: dict | None = None, preset: RobotPreset | None = None) -> None:
+        preset = preset or load_preset(CFG / "robot.yaml")
+        self.preset = preset
+        self.robot, self.wall, self.floor = preset.robot, preset.wall, preset.floor
+        self.mocap = preset.mocap(_group("mocap.yaml", "mocap_emulator", "mocap"))
         c = _group("controller.yaml", "controller")
         self.est_p = from_mapping(EstimatorParams, c["estimator"])
         self.track_p = from_mapping(TrackingParams, c["tracking"])
@@ -112,6 +118,54 @@ def trim_flight(s: Setup, seed: int, duration_s: float) -> AdaptiveEstimates:
     run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s,
                window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m)
     return loop.manager.trim_estimates
+
+
+def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
+                   flight_s: float = 0.4, use_thrust: bool = True) -> tuple[AdaptiveEstimates, list]:
+    """Sec. 5.2: short open-loop flights, each correcting tau_o_hat by the residual it measures
+    (bee_ilc.open_loop_trim, as ./bee perch's open-loop phase); (estimates, per-flight results)."""
+    from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque
+    olp = OpenLoopTrimParams(inertia_kgm2=tuple(s.track_p.inertia_kgm2[:2]))
+    results = []
+    for k in range(flights):
+        plant, emu, loop = _flight_parts(s, 1000 * seed + 500 + k, trim)
+        loop.request(ModeRequest("open_loop", s.setpoint))
+        tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=flight_s,
+                        window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m,
+                        stop=lambda st: st in ("crashed", "on_floor"))
+        rec = record_from_trace(tr, f"s{seed}-ol{k}")
+        modes = np.where(np.asarray(tr.mode) == "open_loop", 6, rec.state_mode)
+        tau = np.asarray(tr.tau_o_nm)
+        try:
+            r = residual_torque(rec.mocap_t_s, rec.mocap_quat, rec.state_t_s, modes, tau, olp, rec.mocap_pos,
+                                s.modes_p.open_loop_thrust_factor * s.track_p.gravity_mps2, s.track_p.gravity_mps2)
+        except (OpenLoopTrimError, ValueError) as exc:
+            results.append(None)
+            print(f"  open-loop flight {k}: not usable ({exc})", flush=True)
+            continue
+        results.append(r)
+        trim = dataclasses.replace(trim, tau_o_nm=tuple(r.tau_o_hat_new_nm),
+                                   t_o_mps2=r.thrust_offset_mps2 if use_thrust and math.isfinite(r.thrust_offset_mps2)
+                                   else trim.t_o_mps2)
+    return trim, results
+
+
+def hover_flight(s: Setup, seed: int, trim: AdaptiveEstimates, duration_s: float, rng_seed: int | None = None,
+                 rms_from_s: float = 0.0) -> tuple[AdaptiveEstimates, dict]:
+    """One closed-loop hover from ``trim``: (final estimates, {rms_m (3,), outcome, tau_o_nm})."""
+    plant, emu, loop = _flight_parts(s, 1000 * seed + 999 if rng_seed is None else rng_seed, trim)
+    loop.request(ModeRequest("hover", s.setpoint))
+    tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s,
+                    window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m, stop=lambda st: st in ("crashed", "on_floor"))
+    a = tr.arrays()
+    t = a["t_s"]
+    sel = t >= t[0] + rms_from_s
+    err = a["position_m"][sel] - np.asarray(s.setpoint)
+    rms = np.sqrt(np.mean(err ** 2, axis=0)) if sel.any() else np.full(3, math.nan)
+    aborted = any(kind == "aborted" for kind, _, _ in tr.events)
+    outcome = "crashed" if tr.status in ("crashed", "on_floor") or aborted else "hovered"
+    est = loop.manager.trim_estimates
+    return est, dict(rms_m=rms, outcome=outcome, tau_o_nm=tuple(est.tau_o_nm), sim_s=float(t[-1] - t[0]))
 
 
 def fly(s: Setup, trim: AdaptiveEstimates, u_d: np.ndarray | None, seed: int, attempt: int,
@@ -207,6 +261,52 @@ def campaign(s: Setup, seed: int, iterations: int, attempt_s: float, trim_s: flo
     return rows
 
 
+def trim_study(s: Setup, seed: int, open_loop_flights: int, trim_flights: int, trim_s: float,
+               hover_s: float, min_margin_nm: float = 0.2e-6, refuse: bool = True, use_thrust: bool = True) -> dict:
+    """Open-loop trimming, the authority check, closed-loop trimming flights (figure 16), a hover (figure 8)."""
+    from bee_control.authority import authority_verdict, stack_margins
+    from bee_sim.robot_family import true_margins
+    truth = Plant(s.robot, s.wall, s.floor, DT_S).true_offsets(s.track_p.mass_kg)
+    tt = np.asarray(truth.torque_offset_nm[:2]) * 1e6
+    true_m = true_margins(s.robot, s.mapper_p)
+    tm, ta, tsg = true_m.smallest()
+    print(f"seed {seed}: true tau_o (roll, pitch) = ({tt[0]:+.3f}, {tt[1]:+.3f}) uNm; TRUE margin "
+          f"{tm * 1e6:.3f} uNm ({tsg}{('roll', 'pitch')[ta]})" + ("" if true_m.feasible else " (hover beyond the drive)"),
+          flush=True)
+    trim, ol = open_loop_trim(s, seed, open_loop_flights, s.trim0, use_thrust=use_thrust)
+    e0 = np.asarray(trim.tau_o_nm[:2]) * 1e6
+    print(f"  open loop ({open_loop_flights} flights): tau_o_hat = ({e0[0]:+.3f}, {e0[1]:+.3f}) uNm, "
+          f"error ({e0[0] - tt[0]:+.3f}, {e0[1] - tt[1]:+.3f}); T_o_hat {trim.t_o_mps2:+.2f} (true "
+          f"{truth.thrust_offset_mps2:+.2f}) m/s^2", flush=True)
+    est_m = stack_margins(s.mapper_p, s.track_p.mass_kg, s.track_p.gravity_mps2, trim.t_o_mps2, trim.tau_o_nm)
+    ok, msg = authority_verdict(est_m, min_margin_nm, "after open-loop trimming")
+    print("  " + msg, flush=True)
+    out = dict(seed=seed, truth_nm=tt.tolist(), open_loop_nm=e0.tolist(), true_margin_nm=tm,
+               true_feasible=true_m.feasible, est_margin_nm=est_m.smallest()[0] if est_m.feasible else 0.0,
+               verdict=ok, message=msg, trim=[], hover=None)
+    if not ok and refuse:
+        return out
+    rows = out["trim"]
+    for i in range(trim_flights):
+        before = np.asarray(trim.tau_o_nm[:2]) * 1e6
+        trim, r = hover_flight(s, seed, trim, trim_s, rng_seed=1000 * seed + i)
+        after = np.asarray(trim.tau_o_nm[:2]) * 1e6
+        rms = float(np.linalg.norm(r["rms_m"])) * 100
+        rows.append(dict(flight=i, rms_cm=rms, outcome=r["outcome"], tau=after.tolist(),
+                         moved=float(np.max(np.abs(after - before)))))
+        print(f"  trim {i}: {r['outcome']:8s} RMS {rms:6.2f} cm  tau_o_hat ({after[0]:+.3f}, {after[1]:+.3f}) uNm "
+              f"moved {rows[-1]['moved']:.3f}", flush=True)
+    hover = None
+    if hover_s > 0:
+        _, h = hover_flight(s, seed, trim, hover_s, rng_seed=1000 * seed + 777, rms_from_s=2.0)
+        hover = dict(rms_cm=float(np.linalg.norm(h["rms_m"])) * 100, axes_mm=(h["rms_m"] * 1e3).tolist(),
+                     outcome=h["outcome"])
+        print(f"  hover {hover_s:.0f} s: {h['outcome']} RMS {hover['rms_cm']:.2f} cm "
+              f"(X/Y/Z {hover['axes_mm'][0]:.1f}/{hover['axes_mm'][1]:.1f}/{hover['axes_mm'][2]:.1f} mm)", flush=True)
+    out["hover"] = hover
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
@@ -215,14 +315,50 @@ def main() -> None:
     ap.add_argument("--trim-s", type=float, default=4.0, help="trimming hover before the campaign [s] (0: none)")
     ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE",
                     help="override an ILC parameter of config/ilc.yaml (repeatable), e.g. cg_iterations=3")
+    ap.add_argument("--robot", default=None, help="robot preset file (default config/robot.yaml)")
+    ap.add_argument("--robot-seed", type=int, nargs="*", default=None,
+                    help="fly family robot(s) N (config/robots/family.yaml spreads around --robot); one campaign each")
+    ap.add_argument("--study", choices=("perch", "trim"), default="perch")
+    ap.add_argument("--open-loop-flights", type=int, default=3)
+    ap.add_argument("--trim-flights", type=int, default=9, help="--study trim: closed-loop flights (figure 16: 9)")
+    ap.add_argument("--trim-flight-s", type=float, default=3.4, help="--study trim: one trimming flight [s]")
+    ap.add_argument("--hover-s", type=float, default=10.0, help="--study trim: final hover [s] (0: none)")
+    ap.add_argument("--min-margin-nm", type=float, default=0.2e-6, help="refusal threshold (campaign.yaml's)")
+    ap.add_argument("--fly-refused", action="store_true", help="--study trim: fly refused robots too (to measure "
+                    "the threshold)")
+    ap.add_argument("--no-thrust-trim", action="store_true", help="--study trim: keep T_o_hat of controller.yaml "
+                    "(do not take the open-loop flights' thrust offset)")
+    ap.add_argument("--json", default=None, help="--study trim: append one JSON line per robot and seed here")
     args = ap.parse_args()
+    base = args.robot or str(CFG / "robot.yaml")
+    if args.robot_seed:
+        from bee_sim.robot_family import family_preset
+        for rs in args.robot_seed:
+            print(f"=== family robot {rs} (around {base})", flush=True)
+            args._robot_label = f"family{rs}"
+            run_one(args, family_preset(rs, base, CFG / "robots" / "family.yaml"))
+        return
+    args._robot_label = base
+    run_one(args, load_preset(base))
+
+
+def run_one(args, preset: RobotPreset) -> None:
     overrides = {}
     for item in args.ilc:
         key, sep, value = item.partition("=")
         if not sep:
-            ap.error(f"--ilc expects KEY=VALUE, got {item!r}")
+            raise SystemExit(f"--ilc expects KEY=VALUE, got {item!r}")
         overrides[key] = yaml.safe_load(value)
-    s = Setup(overrides)
+    s = Setup(overrides, preset)
+    if args.study == "trim":
+        import json
+        for seed in args.seeds:
+            r = trim_study(s, seed, args.open_loop_flights, args.trim_flights, args.trim_flight_s, args.hover_s,
+                           args.min_margin_nm, not args.fly_refused, not args.no_thrust_trim)
+            if args.json:
+                with open(args.json, "a") as fh:
+                    fh.write(json.dumps({"robot": getattr(args, "_robot_label", ""), **r}, default=float) + "\n")
+        return
     print(f"ILC grid {s.problem.n} x {s.problem.dt_s * 1e3:.1f} ms, lambda_max {s.problem.lambda_max:.4g}")
     print("seed att  maxX_cm tilt@max contact_deg vn_mps  outcome   start   end  |delta| acc   "
           "wall_s ilc_s reason")

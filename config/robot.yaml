@@ -1,3 +1,4 @@
+# The default robot preset (config/robots/default.yaml links here; config/robots/ has the others).
 # The TRUE robot, wall and floor of the plant simulator (bee_sim.plant.RobotParams,
 # bee_sim.contact.WallParams / FloorParams). Groups "robot", "wall", "floor".
 # Status of each value (shared/robot-parameters.md): P = stated in the paper, C = public
@@ -16,8 +17,11 @@ plant_simulator:
       rot_damping_nms: [0.0, 0.0, 1.6e-8]  # E: extra damping; roll/pitch come from r_w x F, yaw ~ b_w r_cp^2
       tether_stiffness_npm: 0.0           # E: wire tether spring, off by default
       tether_anchor_m: [0.0, 0.0, 0.08]   # E: tether rest point (world)
+      tether_damping_nspm: 0.0            # E: tether damping, off by default
+      tether_attach_m: [0.0, 0.0, 0.0]    # E: tether attachment (body frame)
       torque_noise_nm: [2.0e-8, 2.0e-8, 5.0e-8]  # E: OU torque noise; yaw is the unreliable axis (sec. 3)
-      torque_noise_tau_s: 0.02            # E: noise correlation time
+      torque_noise_tau_s: 0.02            # E: noise correlation time (torque and force noise)
+      force_noise_n: [0.0, 0.0, 0.0]      # E: OU force noise (body frame), off by default
       # landing-gear pads (x, y, z) x 4, body frame: bottom of the 13 mm body (C), +-1.5 mm (E, sec. 5.5)
       pad_positions_m: [1.5e-3, 1.5e-3, -7.0e-3, 1.5e-3, -1.5e-3, -7.0e-3,
                         -1.5e-3, 1.5e-3, -7.0e-3, -1.5e-3, -1.5e-3, -7.0e-3]
@@ -43,6 +47,7 @@ plant_simulator:
       # ---- true deviations from the nominal calibration = the unknowns (sec. 3.3, 6.1)
       gain_error_frac: [0.07, -0.02]      # E: per-wing gain error -> roll offset
       resonance_error_hz: [-1.0, 1.5]     # E: per-wing resonance error -> roll and thrust offset
+      damping_ratio_error: [0.0, 0.0]     # E: true damping ratio = nominal (sets the true gamma of eq. 4)
       lag_error_s: [1.5e-4, 1.5e-4]       # E: true piezo/amplifier lag (0.14 rad at 120 Hz), unmodelled
       stroke_offset_error_rad: [0.0, -0.01]  # E: mechanical mean-stroke offset -> pitch offset
       drag_asymmetry_error: [0.02, -0.01] # E: half-stroke drag asymmetry -> yaw offset (~0.1 uNm)

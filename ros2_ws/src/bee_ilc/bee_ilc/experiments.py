@@ -45,6 +45,11 @@ class CampaignParams:
     open_loop_trim_flights: int = param(3, 0, 20, "", "open-loop trimming flights before the closed-loop ones "
                                         "(sec. 5.2; each corrects tau_o_hat by the residual torque it measures)")
     open_loop_flight_s: float = param(0.4, 0.1, 2.0, "s", "simulated time of one open-loop flight (it falls)")
+    min_torque_margin_nm: float = param(0.2e-6, 0.0, 1e-5, "N m",
+                                        "refuse the robot before closed-loop trimming when the roll or pitch torque "
+                                        "left at the hover amplitude, with the open-loop offsets cancelled, is below "
+                                        "this in one direction (bee_control.authority; measured threshold: "
+                                        "docs/robots.md)")
     trim_flights_max: int = param(4, 0, 50, "", "closed-loop trimming flights at most (figure 16: 9)")
     trim_flights_min: int = param(2, 0, 50, "", "trimming flights at least")
     trim_flight_s: float = param(3.0, 0.5, 60.0, "s", "duration of one trimming flight")
@@ -256,10 +261,41 @@ class PerchCampaign(Experiment):
         self.trim_phase_start = self.trim_flown
         self.open_loop_left = self.p.open_loop_trim_flights
 
+    def _authority(self, tau_o_hat_nm, when: str) -> tuple[bool, str]:
+        """The stack's torque authority at hover with ``tau_o_hat_nm`` cancelled (bee_control.authority)."""
+        from bee_control.authority import authority_verdict, stack_margins
+        from bee_control.mapper import MapperParams
+        doc = yaml.safe_load((ROOT_REPO / "config" / "mapper.yaml").read_text())
+        mvals = dict(doc["drive_mapper"]["ros__parameters"]["mapper"])
+        mvals.update({k.split(".", 1)[1]: v for k, v in self.node_sets.get("drive_mapper", {}).items()
+                      if k.startswith("mapper.")})
+        mp = from_mapping(MapperParams, mvals, prefix="mapper.")
+        c = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())["controller"]["ros__parameters"]
+        tr, nd = c["tracking"], c["node"]
+        m = stack_margins(mp, float(tr["mass_kg"]), float(tr["gravity_mps2"]), float(nd["initial_t_o_mps2"]),
+                          tuple(float(v) for v in tau_o_hat_nm))
+        return authority_verdict(m, self.p.min_torque_margin_nm, when)
+
+    def _initial_tau_o_nm(self) -> list:
+        c = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())["controller"]["ros__parameters"]
+        return [float(v) for v in c["node"]["initial_tau_o_nm"]]
+
     def _trim_phase(self, s: Session) -> None:
         p = self.p
         t0 = time.monotonic()
+        if p.open_loop_trim_flights > 0 and self.open_loop_left == p.open_loop_trim_flights:
+            self.say(self._authority(self.trim_tau_next or self._initial_tau_o_nm(),
+                                     "before trimming (nominal calibration, initial estimates)")[1])
         self._open_loop_trim(s)
+        if p.open_loop_trim_flights > 0:
+            ok, msg = self._authority(self.trim_tau_next or self._initial_tau_o_nm(),
+                                      "after open-loop trimming (measured offsets)")
+            self.say(msg)
+            if not ok:
+                self.stop_reason = msg
+                self._new_trim_phase()
+                self._save_progress()
+                return
         self.say(f"trimming: up to {p.trim_flights_max} closed-loop hover flights of {p.trim_flight_s:.1f} s")
         # flight numbers go on across trimming phases (a repair re-trims): record names stay unique
         outcomes = []
@@ -495,7 +531,11 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     ap.add_argument("--out", help="output directory (default runs/<kind>-<time>)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="campaign.<key>=v (config/campaign.yaml) or <node>.<param>=v (repeatable)")
-    ap.add_argument("--robot", default="config/robot.yaml", help="simulated robot parameter file")
+    ap.add_argument("--robot", default="config/robot.yaml", help="simulated robot parameter file "
+                    "(config/robots/: default.yaml, paper.yaml)")
+    ap.add_argument("--robot-seed", type=int, dest="robot_seed", default=None,
+                    help="fly robot N of the family (config/robots/family.yaml spreads around --robot); "
+                    "the generated preset is written to the output directory")
     ap.add_argument("--resume", help="perch: continue the campaign in this directory")
     ap.add_argument("--max-iterations", type=int, dest="max_iterations", help="perch: iterations at most")
     ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
@@ -522,6 +562,24 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.robot).is_file():
         print(f"./bee {kind}: --robot {args.robot}: no such file", file=sys.stderr)
         return 2
+    if args.robot_seed is not None and not args.resume:
+        from bee_sim.robot_family import write_family_preset
+        if not args.out:
+            args.out = str(ROOT_REPO / "runs" / f"{kind}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
+        target = Path(args.out) / f"robot-seed{args.robot_seed}.yaml"
+        try:
+            write_family_preset(args.robot_seed, target, args.robot, ROOT_REPO / "config" / "robots" / "family.yaml")
+        except (ValueError, OSError, KeyError) as exc:
+            print(f"./bee {kind}: --robot-seed {args.robot_seed}: {exc}", file=sys.stderr)
+            return 2
+        args.robot = str(target)
+    else:
+        try:
+            from bee_sim.robot_file import load_preset
+            load_preset(args.robot)
+        except ValueError as exc:
+            print(f"./bee {kind}: --robot: {exc}", file=sys.stderr)
+            return 2
     exp = PerchCampaign(args, params, sets) if kind == "perch" else FlightsExperiment(kind, args, params, sets)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:

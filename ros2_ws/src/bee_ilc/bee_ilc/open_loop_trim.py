@@ -44,6 +44,7 @@ class OpenLoopTrimResult:
     alpha_radps2: tuple         # (2,) fitted body angular acceleration
     samples: int
     window_s: tuple             # (start, end) of the fitted samples, sim time
+    thrust_offset_mps2: float = math.nan   # T_o from the vertical acceleration (nan without positions)
 
 
 class OpenLoopTrimError(ValueError):
@@ -51,8 +52,14 @@ class OpenLoopTrimError(ValueError):
 
 
 def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau_o_nm,
-                    params: OpenLoopTrimParams = OpenLoopTrimParams()) -> OpenLoopTrimResult:
-    """The residual torque of one open-loop flight (arrays as in a flight record, times in s)."""
+                    params: OpenLoopTrimParams = OpenLoopTrimParams(), mocap_pos_m=None,
+                    thrust_mps2: float = math.nan, gravity_mps2: float = 9.81) -> OpenLoopTrimResult:
+    """The residual torque of one open-loop flight (arrays as in a flight record, times in s).
+
+    With the mocap positions and the flight's constant commanded normalised thrust ``thrust_mps2``
+    (T_c of eq. 20) also the thrust offset over the same samples: eq. 3 along K while the tilt is
+    small, Z_ddot = Gamma cos(tilt) - g with Gamma = T_c - T_o, so T_o = T_c - (Z_ddot + g) / cos(tilt)
+    (Z_ddot = 2 c2 of a quadratic fit; the thrust lag of eq. 4, a few ms, is short against the fit)."""
     state_mode = np.asarray(state_mode)
     sel = np.flatnonzero(state_mode == MODE_OPEN_LOOP)
     if sel.size == 0:
@@ -80,7 +87,13 @@ def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau
     alpha = tuple(float(2.0 * np.polyfit(t, phi[:n, k], 2)[0]) for k in (0, 1))
     res = tuple(-j * a for j, a in zip(params.inertia_kgm2, alpha))     # tau_o - tau_o_hat = -J w_dot
     new = (flown[0] + params.gain * res[0], flown[1] + params.gain * res[1], flown[2])
-    return OpenLoopTrimResult(flown, res, new, alpha, n, (float(mt[use[0]]), float(mt[use[n - 1]])))
+    t_o = math.nan
+    if mocap_pos_m is not None and math.isfinite(thrust_mps2):
+        z = np.asarray(mocap_pos_m, dtype=float)[use[:n], 2]
+        zdd = float(2.0 * np.polyfit(t, z, 2)[0])
+        cos_tilt = float(np.mean(rot[:n].as_matrix()[:, 2, 2]))
+        t_o = float(thrust_mps2 - (zdd + gravity_mps2) / max(cos_tilt, 0.5))
+    return OpenLoopTrimResult(flown, res, new, alpha, n, (float(mt[use[0]]), float(mt[use[n - 1]])), t_o)
 
 
 def residual_torque_from_record(rec, params: OpenLoopTrimParams = OpenLoopTrimParams()) -> OpenLoopTrimResult:

@@ -60,6 +60,10 @@ class Session:
         for s in specs:
             if s.name == "plant_simulator":
                 s.params = [params.robot_file if p == "config/robot.yaml" else p for p in s.params]
+            elif s.name == "mocap_emulator" and params.robot_file != "config/robot.yaml":
+                # a robot preset may also carry its lab's motion-capture truth (config/robots/*.yaml:
+                # mocap_emulator.mocap.*), read after config/mocap.yaml so that it overrides it
+                s.params = list(s.params) + [params.robot_file]
         overrides = {
             "flight_recorder": {"recorder.root": str(self.out_dir / "flights")},
             "ilc_server": {"server.flights_root": str(self.out_dir / "flights"),

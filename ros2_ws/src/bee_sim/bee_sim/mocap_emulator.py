@@ -26,6 +26,10 @@ class MocapParams:
 
     period_s: float = param(2.0e-3, 1e-4, 1.0, "s", "frame period (P: 500 Hz VICON, sec. 5.1)")
     latency_s: float = param(2.0e-3, 0.0, 0.1, "s", "delivery = capture + latency (E: VICON + bridge)")
+    unmodelled_latency_s: float = param(0.0, 0.0, 0.1, "s",
+                                        "part of the latency the capture stamp does not show: the pose is this much "
+                                        "older than its stamp, so the controller's latency compensation falls short "
+                                        "by it (sec. 6.1 'latency'; E); <= latency_s")
     position_noise_m: float = param(1.5e-4, 0.0, 0.01, "m", "std of the position noise per axis (E: sub-mm, 0.3 m volume)")
     orientation_noise_rad: float = param(5.0e-3, 0.0, 0.5, "rad",
                                          "std per axis of the small noise rotation (E: 4 markers on a 3 cm span)")
@@ -37,6 +41,9 @@ class MocapParams:
     outlier_size_m: float = param(0.01, 0.0, 1.0, "m", "position jump of an outlier (random direction) (E)")
 
     def validate(self) -> None:
+        if self.unmodelled_latency_s > self.latency_s:
+            raise ValueError(f"parameter 'unmodelled_latency_s' = {self.unmodelled_latency_s} must not exceed "
+                             f"latency_s = {self.latency_s} (a pose cannot be stamped after its delivery)")
         if self.dropout_prob > 0.0 and self.dropout_prob >= self.dropout_burst_frames / (self.dropout_burst_frames + 1.0):
             raise ValueError(f"parameter 'dropout_prob' = {self.dropout_prob} is too large for bursts of "
                              f"{self.dropout_burst_frames} frames (must be < L/(L+1))")
@@ -46,7 +53,7 @@ class MocapParams:
 class MocapSample:
     """One delivered frame: world-frame pose, xyzw quaternion (normalised, sign-continuous)."""
 
-    capture_time_s: float
+    capture_time_s: float     # the stamp: true capture instant + unmodelled_latency_s
     delivery_time_s: float
     position_m: tuple
     quat_xyzw: tuple
@@ -120,5 +127,5 @@ class MocapEmulator:
         if sum(a * b for a, b in zip(q, ref)) < 0.0:
             q = tuple(-c for c in q)
         self._prev_q = q
-        return MocapSample(capture_time_s=float(t_s), delivery_time_s=float(t_s) + p.latency_s,
+        return MocapSample(capture_time_s=float(t_s) + p.unmodelled_latency_s, delivery_time_s=float(t_s) + p.latency_s,
                            position_m=tuple(pos), quat_xyzw=q, outlier=bool(outlier))

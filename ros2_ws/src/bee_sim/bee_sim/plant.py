@@ -8,7 +8,8 @@ with known thrust and torque):
   actuation lag, rail saturation; torque offsets, thrust offset and thrust misalignment emerge
   from the true calibration's deviations from the nominal one);
 * wing drag at r_w = h_w above the CoM, F = -b_w (v + w x r_w), tau = r_w x F, extra rotational
-  damping, an optional tether spring, and seeded Ornstein-Uhlenbeck torque noise (mostly yaw);
+  damping, an optional wire tether (spring-damper, bee_sim.disturbance), and seeded band-limited
+  (Ornstein-Uhlenbeck) torque and force noise (unsteady aerodynamics; mostly yaw by default);
 * wall and floor contacts of :mod:`bee_sim.contact`.
 
 Integration per sample dt: the wing wrench is the trapezoid average over the sample; position and
@@ -30,6 +31,7 @@ from bee_control.schema import field_info, from_mapping, param, to_mapping
 from bee_sim.actuation import (Actuation, ActuatorCalibration, drive_for_wrench, drive_voltages,
                                stroke_averaged_body_wrench)
 from bee_sim.contact import ContactEvent, ContactModel, FloorParams, WallParams, rotation_about
+from bee_sim.disturbance import BandLimitedNoise, tether_wrench
 
 _CAL = {f.name: f for f in dataclasses.fields(ActuatorCalibration)}
 
@@ -65,9 +67,16 @@ class RobotParams:
                                    "extra rotational damping (i, j, k) beyond r_w x F (E: yaw ~ b_w r_cp^2)")
     tether_stiffness_npm: float = param(0.0, 0.0, 10.0, "N/m", "wire tether spring to tether_anchor_m, 0 = off (E)")
     tether_anchor_m: tuple = param((0.0, 0.0, 0.08), -10.0, 10.0, "m", "tether rest point (world)")
+    tether_damping_nspm: float = param(0.0, 0.0, 10.0, "N s/m", "wire tether damping of the attachment point's "
+                                       "velocity, 0 = off (E; bee_sim.disturbance.tether_wrench)")
+    tether_attach_m: tuple = param((0.0, 0.0, 0.0), -0.05, 0.05, "m",
+                                   "where the tether meets the body (body frame); its torque is r_a x F (E)")
     torque_noise_nm: tuple = param((2.0e-8, 2.0e-8, 5.0e-8), 0.0, 1e-5, "N m",
                                    "std of OU torque noise (i, j, k): unsteady aerodynamics, unreliable yaw (E)")
-    torque_noise_tau_s: float = param(0.02, 1e-4, 10.0, "s", "correlation time of the torque noise (E)")
+    torque_noise_tau_s: float = param(0.02, 1e-4, 10.0, "s", "correlation time of the torque and force noise (E); "
+                                      "one-sided PSD 4 s^2 tau / (1 + (2 pi f tau)^2), bee_sim.disturbance")
+    force_noise_n: tuple = param((0.0, 0.0, 0.0), 0.0, 1e-2, "N",
+                                 "std of the body-frame OU force noise (i, j, k): unsteady aerodynamics (E), 0 = off")
     pad_positions_m: tuple = param(_PADS, -0.05, 0.05, "m", "4 landing-gear pads (x, y, z) body frame (E: sec. 5.5, 13 mm body)")
     body_points_m: tuple = param(_BODY, -0.05, 0.05, "m", "body and wing contact points (x, y, z) body frame (E)")
     # nominal calibration (the same names as ActuatorCalibration; the mapper's values)
@@ -88,6 +97,9 @@ class RobotParams:
     # true deviations from the nominal calibration (the unknowns the controller must adapt to)
     gain_error_frac: tuple = param((0.07, -0.02), -0.5, 0.5, "", "true gain = nominal (1 + e) per wing (E: -> roll offset)")
     resonance_error_hz: tuple = param((-1.0, 1.5), -50.0, 50.0, "Hz", "true resonance = nominal + e per wing (E)")
+    damping_ratio_error: tuple = param((0.0, 0.0), -0.19, 1.0, "", "true damping ratio = nominal + e per wing, the gain "
+                                       "rescaled so that the stroke amplitude at the carrier is unchanged (the lab "
+                                       "characterises it, sec. 5.2) (E: sets the true thrust lag, gamma of eq. 4)")
     lag_error_s: tuple = param((1.5e-4, 1.5e-4), 0.0, 0.01, "s", "true piezo lag = nominal + e per wing (E)")
     stroke_offset_error_rad: tuple = param((0.0, -0.01), -0.5, 0.5, "rad", "true mean-stroke offset = nominal + e (E: -> pitch offset)")
     drag_asymmetry_error: tuple = param((0.02, -0.01), -0.5, 0.5, "", "true drag asymmetry = nominal + e (E: -> yaw offset)")
@@ -120,11 +132,21 @@ class RobotParams:
         d.update(gain_rad_per_v=pair(self.gain_rad_per_v, self.gain_error_frac, lambda g, e: g * (1.0 + e)),
                  resonance_hz=pair(self.resonance_hz, self.resonance_error_hz, lambda f, e: f + e),
                  lag_s=pair(self.lag_s, self.lag_error_s, lambda f, e: f + e),
+                 damping_ratio=pair(self.damping_ratio, self.damping_ratio_error, lambda f, e: f + e),
                  stroke_offset_rad=pair(self.stroke_offset_rad, self.stroke_offset_error_rad, lambda f, e: f + e),
                  drag_asymmetry=pair(self.drag_asymmetry, self.drag_asymmetry_error, lambda f, e: f + e),
                  lift_coeff_ns2=self.lift_coeff_ns2 * (1.0 + self.lift_coeff_error_frac),
                  thrust_misalignment_rad=pair(self.thrust_misalignment_rad, self.thrust_misalignment_error_rad,
                                               lambda f, e: f + e))
+        if any(self.damping_ratio_error):
+            # same |H| at the carrier with the true damping as with the nominal one (sec. 5.2)
+            w = 2.0 * math.pi * self.carrier_hz
+            def mag(fn, z):
+                wn = 2.0 * math.pi * fn
+                return 1.0 / abs(complex(wn * wn - w * w, 2.0 * z * wn * w))
+            d["gain_rad_per_v"] = tuple(
+                g * mag(fn, z) / mag(fn, z + e) for g, fn, z, e in zip(
+                    d["gain_rad_per_v"], d["resonance_hz"], self.damping_ratio, self.damping_ratio_error))
         return from_mapping(ActuatorCalibration, d, prefix="robot.(true) ")
 
 
@@ -254,11 +276,8 @@ class Plant:
         self._act = Actuation(self._true, self._dt)
         self._contact = ContactModel(self.wall, self.floor, robot.mass_kg, robot.inertia_kgm2,
                                      robot.pad_positions_m, robot.body_points_m, robot.gravity_mps2, self._dt)
-        tau = robot.torque_noise_tau_s
-        self._noise_a = math.exp(-self._dt / tau)
-        self._noise_q = tuple(s * math.sqrt(1.0 - self._noise_a ** 2) for s in robot.torque_noise_nm)
-        self._noise_on = any(s > 0.0 for s in robot.torque_noise_nm)
-        self._noise = [0.0, 0.0, 0.0]
+        self._tnoise = BandLimitedNoise(robot.torque_noise_nm, robot.torque_noise_tau_s, self._dt)
+        self._fnoise = BandLimitedNoise(robot.force_noise_n, robot.torque_noise_tau_s, self._dt)
 
     def true_calibration(self) -> ActuatorCalibration:
         return self._true
@@ -328,7 +347,8 @@ class Plant:
         self._a = [0.0, 0.0, 0.0]
         self._since_ortho = 0
         self._act.reset()
-        self._noise = [0.0, 0.0, 0.0]
+        self._tnoise.reset()
+        self._fnoise.reset()
         if on_floor:
             self._p[2] = self.floor.z_m - self._contact.lowest_offset_z(self._r)
             self._v = [0.0, 0.0, 0.0]
@@ -394,7 +414,10 @@ class Plant:
         jd = np.asarray(rb.inertia_kgm2)
         # eq. (3) with the true wrench, + tether
         acc = rm @ force / rb.mass_kg - np.array([0.0, 0.0, rb.gravity_mps2])
-        acc -= rb.tether_stiffness_npm / rb.mass_kg * (p - np.asarray(rb.tether_anchor_m))
+        f_t, tau_t = tether_wrench(p, v, x[6:15], w, rb.tether_anchor_m, rb.tether_attach_m,
+                                   rb.tether_stiffness_npm, rb.tether_damping_nspm)
+        acc += np.asarray(f_t) / rb.mass_kg
+        torque = torque + np.asarray(tau_t)
         wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
         dx[0:3] = v
         dx[3:6] = acc
@@ -404,22 +427,11 @@ class Plant:
 
     # ------------------------------------------------------------------ stepping
     def _noise_block(self, n: int) -> tuple | None:
-        if not self._noise_on:
-            return None
-        xi = self._rng.standard_normal((n, 3)).tolist()
-        a = self._noise_a
-        qi, qj, qk = self._noise_q
-        ni, nj, nk = self._noise
-        oi, oj, ok = [], [], []
-        for e0, e1, e2 in xi:
-            ni = a * ni + qi * e0
-            nj = a * nj + qj * e1
-            nk = a * nk + qk * e2
-            oi.append(ni)
-            oj.append(nj)
-            ok.append(nk)
-        self._noise = [ni, nj, nk]
-        return oi, oj, ok
+        """Torque noise columns (i, j, k) then force noise columns, None for a channel set that is off
+        (the torque draws come first, so a robot without force noise draws as before)."""
+        tq = self._tnoise.block(self._rng.standard_normal((n, 3)).tolist()) if self._tnoise.on else None
+        fo = self._fnoise.block(self._rng.standard_normal((n, 3)).tolist()) if self._fnoise.on else None
+        return tq, fo
 
     def step_block(self, v_left_v: Sequence[float], v_right_v: Sequence[float]) -> list[ContactEvent]:
         """Advance one sample of dt per voltage pair; returns the contact events of the block."""
@@ -427,10 +439,11 @@ class Plant:
         if len(v_right_v) != n:
             raise ValueError(f"v_left_v and v_right_v must have the same length ({n} vs {len(v_right_v)})")
         cols = list(self._act.wrench_block(v_left_v, v_right_v))
-        noise = self._noise_block(n)
-        if noise is not None:
-            for c in range(3):
-                cols[3 + c] = [a + b for a, b in zip(cols[3 + c], noise[c])]
+        tq, fo = self._noise_block(n)
+        for base, noise in ((3, tq), (0, fo)):
+            if noise is not None:
+                for c in range(3):
+                    cols[base + c] = [a + b for a, b in zip(cols[base + c], noise[c])]
         events: list[ContactEvent] = []
         k = 0
         while k < n:
@@ -468,8 +481,9 @@ class Plant:
         kx, ky, kz = (jz - jy) / jx, (jx - jz) / jy, (jy - jx) / jz
         bw, hw = rb.drag_coeff_nspm, self._true.h_w_m
         ci, cj, ck = rb.rot_damping_nms
-        kt = rb.tether_stiffness_npm * im
-        tax, tay, taz = rb.tether_anchor_m
+        tether = rb.tether_stiffness_npm > 0.0 or rb.tether_damping_nspm > 0.0
+        t_anchor, t_attach = rb.tether_anchor_m, rb.tether_attach_m
+        t_k, t_c = rb.tether_stiffness_npm, rb.tether_damping_nspm
         reach = self._contact.reach_m + 1e-3
         x_near = self.wall.x_m - reach if self.wall.enabled else math.inf
         z_near = self.floor.z_m + reach if self.floor.enabled else -math.inf
@@ -484,7 +498,15 @@ class Plant:
         steps, since = self._steps, self._since_ortho
         it = zip(*cols) if k0 == 0 else zip(*(c[k0:] for c in cols))
         i = k0
+        tfx = tfy = tfz = 0.0
         for fx, fy, fz, tx, ty, tz in it:
+            if tether:   # wire tether at the step start (bee_sim.disturbance.tether_wrench)
+                (tfx, tfy, tfz), (ttx, tty, ttz) = tether_wrench(
+                    (px, py, pz), (vx, vy, vz), (r00, r01, r02, r10, r11, r12, r20, r21, r22), (wx, wy, wz),
+                    t_anchor, t_attach, t_k, t_c)
+                tx += ttx
+                ty += tty
+                tz += ttz
             # drag at r_w = (0, 0, h_w): F = -b_w (v_body + w x r_w), tau = r_w x F
             dfx = -bw * (r00 * vx + r10 * vy + r20 * vz + wy * hw)
             dfy = -bw * (r01 * vx + r11 * vy + r21 * vz - wx * hw)
@@ -499,10 +521,10 @@ class Plant:
             ax = (r00 * fx + r01 * fy + r02 * fz) * im
             ay = (r10 * fx + r11 * fy + r12 * fz) * im
             az = (r20 * fx + r21 * fy + r22 * fz) * im - g
-            if kt:
-                ax -= kt * (px - tax)
-                ay -= kt * (py - tay)
-                az -= kt * (pz - taz)
+            if tether:
+                ax += tfx * im
+                ay += tfy * im
+                az += tfz * im
             px += vx * dt + ax * hdt2
             py += vy * dt + ay * hdt2
             pz += vz * dt + az * hdt2
@@ -665,7 +687,8 @@ class Plant:
 
     def _measure_hover(self, drive, rot) -> tuple[np.ndarray, np.ndarray, float]:
         """Mean body force and J * mean angular acceleration of a noise-free copy under ``drive``."""
-        rb = dataclasses.replace(self._robot, torque_noise_nm=(0.0, 0.0, 0.0), tether_stiffness_npm=0.0)
+        rb = dataclasses.replace(self._robot, torque_noise_nm=(0.0, 0.0, 0.0), force_noise_n=(0.0, 0.0, 0.0),
+                                 tether_stiffness_npm=0.0, tether_damping_nspm=0.0)
         pl = Plant(rb, dataclasses.replace(self.wall, enabled=False),
                    dataclasses.replace(self.floor, enabled=False), dt_s=self._dt)
         per = pl.period_samples()

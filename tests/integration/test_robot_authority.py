@@ -1,0 +1,35 @@
+"""A robot without the torque authority to hover is refused with the diagnosis after open-loop
+trimming, before any closed-loop flight (issue 14), through the real graph (./bee perch)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+
+import pytest
+import yaml
+
+from conftest import ROOT
+
+
+@pytest.mark.graph
+def test_robot_without_pitch_authority_is_refused_before_closed_loop(ros_env, tmp_path):
+    doc = yaml.safe_load((ROOT / "config" / "robot.yaml").read_text())
+    # thrust tilted 0.06 rad forward: +0.6 uNm pitch offset, 0.1 uNm of +pitch left at the hover amplitude
+    doc["plant_simulator"]["ros__parameters"]["robot"]["thrust_misalignment_error_rad"] = [-0.06, -0.03]
+    robot = tmp_path / "weak.yaml"
+    robot.write_text(yaml.safe_dump(doc))
+    out_dir = tmp_path / "perch"
+    env = dict(os.environ)
+    env.update(ros_env)
+    out = subprocess.run([str(ROOT / "bee"), "perch", "--robot", str(robot), "--out", str(out_dir),
+                          "--set", "campaign.open_loop_trim_flights=2"], capture_output=True, text=True,
+                         timeout=600, env=env, cwd=ROOT)
+    text = out.stdout + out.stderr
+    assert out.returncode == 1, text[-3000:]
+    assert "refused after open-loop trimming (measured offsets): pitch offset +0.6" in text, text[-3000:]
+    assert "authority" in text and "at the hover amplitude" in text
+    progress = json.loads((out_dir / "progress.json").read_text())
+    assert progress["open_loop_flown"] == 2
+    assert progress["trim_records"] == [] and progress["attempts"] == []     # no closed-loop flight
+    assert not list((out_dir / "flights").glob("trim/flight*"))
