@@ -6,6 +6,7 @@ mocap_emulator:
     mocap:
       period_s: 2.0e-3                    # P: VICON at 500 Hz (sec. 5.1)
       latency_s: 2.0e-3                   # E: capture -> delivery (camera exposure, processing, bridge)
+      unmodelled_latency_s: 0.0           # E: all of it is in the stamps (config/robots/paper.yaml: not all)
       position_noise_m: 1.5e-4            # E: sub-mm VICON noise in a 0.3 m volume (sec. 5.1)
       orientation_noise_rad: 5.0e-3       # E: 4 markers on a ~3 cm span
       dropout_prob: 0.01                  # E: long-run fraction of occluded frames
