@@ -1,6 +1,7 @@
 """bee_ilc.open_loop_trim: the residual torque offset of a short open-loop flight (sec. 5.2)."""
 from __future__ import annotations
 
+import math
 import dataclasses
 from pathlib import Path
 
@@ -102,3 +103,14 @@ def test_three_open_loop_flights_find_a_repaired_robots_offsets():
     errors.append(np.abs(np.subtract(trim.tau_o_nm[:2], true[:2])).max())
     assert errors[0] > 0.7e-6, errors                  # the repair moved the offsets far
     assert errors[-1] < 0.2e-6, errors
+
+
+def test_thrust_offset_from_the_vertical_acceleration_of_a_level_flight():
+    t, quat, st, mode, tau = _synthetic((0.0, 0.0), omega0=(0.0, 0.0))
+    g, t_c, t_o = 9.81, 1.05 * 9.81, 0.8
+    z = 0.08 + 0.5 * (t_c - t_o - g) * t ** 2                  # eq. 3 along K, Gamma = T_c - T_o, level
+    pos = np.stack([0.0 * t, 0.0 * t, z + np.random.default_rng(1).normal(0.0, 1.5e-4, t.size)], axis=1)
+    r = residual_torque(t, quat, st, mode, tau, OpenLoopTrimParams(), pos, t_c, g)
+    # 50 samples over 0.1 s with 0.15 mm noise: the fitted Z_ddot has ~0.1 m/s^2 std
+    assert r.thrust_offset_mps2 == pytest.approx(t_o, abs=0.4)
+    assert math.isnan(residual_torque(t, quat, st, mode, tau).thrust_offset_mps2)

@@ -272,7 +272,9 @@ class PerchCampaign(Experiment):
         mp = from_mapping(MapperParams, mvals, prefix="mapper.")
         c = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())["controller"]["ros__parameters"]
         tr, nd = c["tracking"], c["node"]
-        m = stack_margins(mp, float(tr["mass_kg"]), float(tr["gravity_mps2"]), float(nd["initial_t_o_mps2"]),
+        t_o = self._measured_t_o()
+        t_o = float(nd["initial_t_o_mps2"]) if not math.isfinite(t_o) else t_o
+        m = stack_margins(mp, float(tr["mass_kg"]), float(tr["gravity_mps2"]), t_o,
                           tuple(float(v) for v in tau_o_hat_nm))
         return authority_verdict(m, self.p.min_torque_margin_nm, when)
 
@@ -347,7 +349,8 @@ class PerchCampaign(Experiment):
                          seed=self.seed * 1000 + 500 + k, scatter_m=0.0, linger_s=0.0,
                          trim_tau_o_nm=self.trim_tau_next)
             try:
-                r = residual_torque_from_record(flight_data.read_flight(o.record_path), self.ol_params)
+                r = residual_torque_from_record(flight_data.read_flight(o.record_path), self.ol_params,
+                                                *self.open_loop_thrust)
             except (OpenLoopTrimError, ValueError, OSError) as exc:
                 self.say(f"  open-loop flight {k}: not usable ({exc}); estimate kept")
                 self.open_loop_results.append({"index": k, "record_path": o.record_path, "usable": False,
@@ -357,12 +360,27 @@ class PerchCampaign(Experiment):
             self.open_loop_results.append({
                 "index": k, "record_path": o.record_path, "usable": True, "reason": "",
                 "samples": r.samples, "residual_nm": list(r.residual_nm),
-                "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm)})
+                "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm),
+                "thrust_offset_mps2": r.thrust_offset_mps2})
             self.trim_tau_next = list(r.tau_o_hat_new_nm)
             self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_nm[0] * 1e6:+.3f}, "
                      f"{r.residual_nm[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
                      f"({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}) uNm")
             self._save_progress()
+
+    @functools.cached_property
+    def open_loop_thrust(self) -> tuple[float, float]:
+        """(T_c of an open-loop flight, g): controller.yaml's modes.open_loop_thrust_factor * g."""
+        c = yaml.safe_load((ROOT_REPO / "config" / "controller.yaml").read_text())["controller"]["ros__parameters"]
+        g = float(c["tracking"]["gravity_mps2"])
+        return float(c["modes"]["open_loop_thrust_factor"]) * g, g
+
+    def _measured_t_o(self) -> float:
+        """T_o from the last usable open-loop flight (nan: none)."""
+        for r in reversed(self.open_loop_results):
+            if r.get("usable") and math.isfinite(r.get("thrust_offset_mps2", math.nan)):
+                return float(r["thrust_offset_mps2"])
+        return math.nan
 
     @functools.cached_property
     def ol_params(self) -> OpenLoopTrimParams:

@@ -96,7 +96,10 @@ def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau
     return OpenLoopTrimResult(flown, res, new, alpha, n, (float(mt[use[0]]), float(mt[use[n - 1]])), t_o)
 
 
-def residual_torque_from_record(rec, params: OpenLoopTrimParams = OpenLoopTrimParams()) -> OpenLoopTrimResult:
-    """:func:`residual_torque` of a :class:`bee_ilc.flight_data.FlightRecord`."""
+def residual_torque_from_record(rec, params: OpenLoopTrimParams = OpenLoopTrimParams(),
+                                thrust_mps2: float = math.nan, gravity_mps2: float = 9.81) -> OpenLoopTrimResult:
+    """:func:`residual_torque` of a :class:`bee_ilc.flight_data.FlightRecord` (with ``thrust_mps2``, the
+    flight's commanded T_c, also its thrust offset)."""
     tau = np.stack([rec.state_est["tau_o_x"], rec.state_est["tau_o_y"], rec.state_est["tau_o_z"]], axis=1)
-    return residual_torque(rec.mocap_t_s, rec.mocap_quat, rec.state_t_s, rec.state_mode, tau, params)
+    return residual_torque(rec.mocap_t_s, rec.mocap_quat, rec.state_t_s, rec.state_mode, tau, params,
+                           rec.mocap_pos, thrust_mps2, gravity_mps2)
