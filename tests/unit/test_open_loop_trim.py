@@ -1,8 +1,8 @@
 """bee_ilc.open_loop_trim: the residual torque offset of a short open-loop flight (sec. 5.2)."""
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
