@@ -524,8 +524,13 @@ class FlightsExperiment(Experiment):
                             (rec.state_t_s[np.flatnonzero(np.isfinite(rec.state_traj_time_s))[0]]
                              if np.isfinite(rec.state_traj_time_s).any() else rec.state_t_s[0])
                         fs = self._series(rec, "single" if ctype == "single_loop" else ctype, i, t_origin)
-                        flights.append(fs)
                         t_from = p.rms_from_s if self.kind == "hover" else 0.0
+                        if fs.t_s[-1] <= t_from:      # e.g. an untrimmed robot that crashed at once
+                            ok = False
+                            self.say(f"{fid}: {o.outcome} after {fs.t_s[-1]:.2f} s, before the RMS window "
+                                     f"({t_from:.1f} s): no RMS, not in the report")
+                            continue
+                        flights.append(fs)
                         rms = report.rms_per_axis(fs.t_s, fs.position_m, fs.reference_m, t_from)
                         self.say(f"{fid}: {o.outcome}; RMS error X/Y/Z = {rms[0] * 1000:.2f} / "
                                  f"{rms[1] * 1000:.2f} / {rms[2] * 1000:.2f} mm (wall {o.wall_s:.1f} s)")
@@ -534,10 +539,14 @@ class FlightsExperiment(Experiment):
             success=ok, message="; ".join(messages) or "all flights completed", seed=self.seed, robot=self.robot,
             t_from_s=p.rms_from_s if self.kind == "hover" else 0.0, config=to_mapping(p))
         writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
-        if writer:
-            writer(self.out, summary, flights)
-        else:
-            report.write_trim_report(self.out, summary, trims)
+        try:
+            if writer:
+                writer(self.out, summary, flights)
+            else:
+                report.write_trim_report(self.out, summary, trims)
+        except ValueError as exc:      # nothing to report (every flight ended early)
+            self.say(f"no report: {exc}")
+            return 1
         self.say(f"report: {self.out / 'report.md'}; wall-clock time {self.elapsed():.1f} s")
         return 0 if ok else 1
 
