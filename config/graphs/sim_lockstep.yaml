@@ -23,11 +23,17 @@ nodes:
     params: [config/mapper.yaml]
     set: {use_sim_time: true}
   - name: flight_recorder
-    package: bee_ilc
-    executable: recorder_node
+    package: bee_record
+    executable: flight_recorder_node
     params: [config/recorder.yaml]
   - name: ilc_server
     package: bee_ilc
     executable: ilc_server_node
     params: [config/ilc.yaml]
     set: {use_sim_time: true}
+  - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
+    package: bee_tools
+    executable: foxglove_bridge_node
+    params: [config/foxglove.yaml]
+    required: false
+    enabled: false

@@ -38,7 +38,7 @@ def test_unmodelled_latency_stamps_the_pose_later_than_it_was_taken():
     s = emu.capture(0.01, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), False)
     assert s.capture_time_s == pytest.approx(0.011) and s.delivery_time_s == pytest.approx(0.013)
     with pytest.raises(ValueError, match="unmodelled_latency_s"):
-        from bee_control.schema import from_mapping
+        from bee_common.schema import from_mapping
         from_mapping(MocapParams, {"latency_s": 1e-3, "unmodelled_latency_s": 2e-3})
 
 

@@ -28,7 +28,8 @@ from typing import Sequence
 
 import numpy as np
 
-from bee_control.schema import param
+from bee_common.rotations import quat_exp, quat_log, quat_mul, quat_to_rotation
+from bee_common.schema import param
 
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -87,60 +88,19 @@ class Estimate:
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorStats:
-    """Counters since construction / reset."""
+    """Counters since construction / reset. ``rejected_invalid`` is the sum of the four kinds after it
+    (a sample counts once, under the first check it fails: values, quaternion norm, stamp)."""
     accepted: int
-    rejected_outlier: int
+    rejected_outlier: int        # innovation outside the gate (e.g. a 5 cm mocap jump)
     rejected_invalid: int
     reacquired: int
+    rejected_nonfinite: int = 0  # NaN / inf / not a number / wrong length: stamp, position or quaternion
+    rejected_quat_norm: int = 0  # | |q| - 1 | above max_quat_norm_error, or |q| = 0
+    rejected_stamp_back: int = 0     # capture stamp older than the last accepted one
+    rejected_stamp_repeat: int = 0   # capture stamp equal to the last accepted one
 
-
-# ----------------------------------------------------------------------------------------
-# quaternion helpers (xyzw, plain floats)
-# ----------------------------------------------------------------------------------------
-def quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
-    """Hamilton product a*b of xyzw quaternions."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def quat_exp(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
-    """Unit quaternion of the rotation vector (rx, ry, rz) [rad]."""
-    a2 = rx * rx + ry * ry + rz * rz
-    if a2 < 1e-12:
-        s = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
-    else:
-        a = math.sqrt(a2)
-        s = math.sin(0.5 * a) / a
-        c = math.cos(0.5 * a)
-    return (rx * s, ry * s, rz * s, c)
-
-
-def quat_log(q: Sequence[float]) -> Vec3:
-    """Rotation vector [rad] of a unit xyzw quaternion (shortest, |angle| <= pi)."""
-    x, y, z, w = q
-    if w < 0.0:
-        x, y, z, w = -x, -y, -z, -w
-    n = math.sqrt(x * x + y * y + z * z)
-    if n < 1e-9:
-        return (2.0 * x, 2.0 * y, 2.0 * z)
-    k = 2.0 * math.atan2(n, w) / n
-    return (x * k, y * k, z * k)
-
-
-def quat_to_rotation(q: Sequence[float]) -> tuple[float, ...]:
-    """Row-major 9-tuple R (body to world) of a unit xyzw quaternion."""
-    x, y, z, w = q
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
+    def to_dict(self, prefix: str = "") -> dict:
+        return {prefix + f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 def observer_gains(n_states: int, pole: float) -> tuple[float, ...]:
@@ -186,10 +146,18 @@ class StateEstimator:
         self._wdd = [0.0, 0.0, 0.0]
         self._rejects_in_row = 0
         self._accepted = self._outliers = self._invalid = self._reacquired = 0
+        self._bad = {"nonfinite": 0, "quat_norm": 0, "stamp_back": 0, "stamp_repeat": 0}
 
     @property
     def stats(self) -> EstimatorStats:
-        return EstimatorStats(self._accepted, self._outliers, self._invalid, self._reacquired)
+        b = self._bad
+        return EstimatorStats(self._accepted, self._outliers, self._invalid, self._reacquired,
+                              b["nonfinite"], b["quat_norm"], b["stamp_back"], b["stamp_repeat"])
+
+    def _reject(self, kind: str) -> bool:
+        self._invalid += 1
+        self._bad[kind] += 1
+        return False
 
     @property
     def last_capture_time_s(self) -> float:
@@ -210,20 +178,16 @@ class StateEstimator:
             qx, qy, qz, qw = (float(v) for v in quat_xyzw)
             t = float(capture_time_s)
         except (TypeError, ValueError):
-            self._invalid += 1
-            return False
+            return self._reject("nonfinite")
         if not math.isfinite(t + px + py + pz + qx + qy + qz + qw):
-            self._invalid += 1
-            return False
+            return self._reject("nonfinite")
         qn = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if abs(qn - 1.0) > p.max_quat_norm_error or qn == 0.0:
-            self._invalid += 1
-            return False
+            return self._reject("quat_norm")
         qm = (qx / qn, qy / qn, qz / qn, qw / qn)
         h = t - self._t_last
         if h <= 0.0:
-            self._invalid += 1
-            return False
+            return self._reject("stamp_repeat" if h == 0.0 else "stamp_back")
         if self._n_ok == 0 or h > p.max_gap_s:
             self._restart(t, (px, py, pz), qm)
             return True

@@ -23,7 +23,7 @@ import yaml
 
 from bee_control.authority import TorqueMargins, torque_margins
 from bee_control.mapper import MapperParams, carrier_peak
-from bee_control.schema import field_info, from_mapping, param, to_mapping
+from bee_common.schema import field_info, from_mapping, param, to_mapping
 from bee_sim.actuation import ActuatorCalibration, drive_for_wrench
 from bee_sim.plant import RobotParams
 from bee_sim.robot_file import RobotPreset, load_preset

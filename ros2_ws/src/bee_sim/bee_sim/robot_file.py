@@ -4,7 +4,7 @@ A preset is a ROS parameter file: ``plant_simulator.ros__parameters.{robot, wall
 robot, bee_sim.plant.RobotParams, and its arena) and optionally
 ``mocap_emulator.ros__parameters.mocap`` (the lab's motion-capture truth, bee_sim.mocap_emulator.
 MocapParams keys that override config/mocap.yaml; e.g. a latency the controller does not know).
-The graph passes the file to both nodes (bee_ilc.session); in-process studies load it here.
+The graph passes the file to both nodes (bee_experiments.session); in-process studies load it here.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-from bee_control.schema import from_mapping
+from bee_common.schema import from_mapping
 from bee_sim.contact import FloorParams, WallParams
 from bee_sim.mocap_emulator import MocapParams
 from bee_sim.plant import RobotParams
