@@ -49,6 +49,11 @@ class CampaignParams:
     open_loop_trim_flights: int = param(3, 0, 20, "", "open-loop trimming flights before the closed-loop ones "
                                         "(sec. 5.2; each corrects tau_o_hat by the residual torque it measures)")
     open_loop_flight_s: float = param(0.4, 0.1, 2.0, "s", "simulated time of one open-loop flight (it falls)")
+    min_torque_margin_nm: float = param(0.2e-6, 0.0, 1e-5, "N m",
+                                        "refuse the robot before closed-loop trimming when the roll or pitch torque "
+                                        "left at the hover amplitude, with the open-loop offsets cancelled, is below "
+                                        "this in one direction (bee_control.authority; measured threshold: "
+                                        "docs/robots.md)")
     trim_flights_max: int = param(4, 0, 50, "", "closed-loop trimming flights at most (figure 16: 9)")
     trim_flights_min: int = param(2, 0, 50, "", "trimming flights at least")
     trim_flight_s: float = param(3.0, 0.5, 60.0, "s", "duration of one trimming flight")
@@ -279,10 +284,43 @@ class PerchCampaign(Experiment):
         self.trim_phase_start = self.trim_flown
         self.open_loop_left = self.p.open_loop_trim_flights
 
+    def _authority(self, tau_o_hat_nm, when: str) -> tuple[bool, str]:
+        """The stack's torque authority at hover with ``tau_o_hat_nm`` cancelled (bee_control.authority)."""
+        from bee_control.authority import authority_verdict, stack_margins
+        from bee_control.mapper import MapperParams
+        doc = yaml.safe_load((config.config_dir() / "mapper.yaml").read_text())
+        mvals = dict(doc["drive_mapper"]["ros__parameters"]["mapper"])
+        mvals.update({k.split(".", 1)[1]: v for k, v in self.node_sets.get("drive_mapper", {}).items()
+                      if k.startswith("mapper.")})
+        mp = from_mapping(MapperParams, mvals, prefix="mapper.")
+        c = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())["controller"]["ros__parameters"]
+        tr, nd = c["tracking"], c["node"]
+        t_o = self._measured_t_o()
+        t_o = float(nd["initial_t_o_mps2"]) if not math.isfinite(t_o) else t_o
+        m = stack_margins(mp, float(tr["mass_kg"]), float(tr["gravity_mps2"]), t_o,
+                          tuple(float(v) for v in tau_o_hat_nm))
+        return authority_verdict(m, self.p.min_torque_margin_nm, when)
+
+    def _initial_tau_o_nm(self) -> list:
+        c = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())["controller"]["ros__parameters"]
+        return [float(v) for v in c["node"]["initial_tau_o_nm"]]
+
     def _trim_phase(self, s: Session) -> None:
         p = self.p
         t0 = time.monotonic()
+        if p.open_loop_trim_flights > 0 and self.open_loop_left == p.open_loop_trim_flights:
+            self.say(self._authority(self.trim_tau_next or self._initial_tau_o_nm(),
+                                     "before trimming (nominal calibration, initial estimates)")[1])
         self._open_loop_trim(s)
+        if p.open_loop_trim_flights > 0:
+            ok, msg = self._authority(self.trim_tau_next or self._initial_tau_o_nm(),
+                                      "after open-loop trimming (measured offsets)")
+            self.say(msg)
+            if not ok:
+                self.stop_reason = msg
+                self._new_trim_phase()
+                self._save_progress()
+                return
         self.say(f"trimming: up to {p.trim_flights_max} closed-loop hover flights of {p.trim_flight_s:.1f} s")
         # flight numbers go on across trimming phases (a repair re-trims): record names stay unique
         outcomes = []
@@ -334,7 +372,8 @@ class PerchCampaign(Experiment):
                          seed=self.seed * 1000 + 500 + k, scatter_m=0.0, linger_s=0.0,
                          trim_tau_o_nm=self.trim_tau_next)
             try:
-                r = residual_torque_from_record(flight_data.read_flight(o.record_path), self.ol_params)
+                r = residual_torque_from_record(flight_data.read_flight(o.record_path), self.ol_params,
+                                                *self.open_loop_thrust)
             except (OpenLoopTrimError, ValueError, OSError) as exc:
                 self.say(f"  open-loop flight {k}: not usable ({exc}); estimate kept")
                 self.open_loop_results.append({"index": k, "record_path": o.record_path, "usable": False,
@@ -344,12 +383,27 @@ class PerchCampaign(Experiment):
             self.open_loop_results.append({
                 "index": k, "record_path": o.record_path, "usable": True, "reason": "",
                 "samples": r.samples, "residual_nm": list(r.residual_nm),
-                "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm)})
+                "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm),
+                "thrust_offset_mps2": r.thrust_offset_mps2})
             self.trim_tau_next = list(r.tau_o_hat_new_nm)
             self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_nm[0] * 1e6:+.3f}, "
                      f"{r.residual_nm[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
                      f"({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}) uNm")
             self._save_progress()
+
+    @functools.cached_property
+    def open_loop_thrust(self) -> tuple[float, float]:
+        """(T_c of an open-loop flight, g): controller.yaml's modes.open_loop_thrust_factor * g."""
+        c = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())["controller"]["ros__parameters"]
+        g = float(c["tracking"]["gravity_mps2"])
+        return float(c["modes"]["open_loop_thrust_factor"]) * g, g
+
+    def _measured_t_o(self) -> float:
+        """T_o from the last usable open-loop flight (nan: none)."""
+        for r in reversed(self.open_loop_results):
+            if r.get("usable") and math.isfinite(r.get("thrust_offset_mps2", math.nan)):
+                return float(r["thrust_offset_mps2"])
+        return math.nan
 
     @functools.cached_property
     def ol_params(self) -> OpenLoopTrimParams:
@@ -518,10 +572,14 @@ class FlightsExperiment(Experiment):
             unusable_flights=unusable, clock="realtime" if self.realtime else "lockstep",
             realtime_loop=list(self.loop))
         writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
-        if writer:
-            writer(self.out, summary, flights)
-        else:
-            report.write_trim_report(self.out, summary, trims)
+        try:
+            if writer:
+                writer(self.out, summary, flights)
+            else:
+                report.write_trim_report(self.out, summary, trims)
+        except ValueError as exc:      # nothing to report (every flight ended early)
+            self.say(f"no report: {exc}")
+            return 1
         self.say(f"report: {self.out / 'report.md'}; wall-clock time {self.elapsed():.1f} s")
         return 0 if ok else 1
 
@@ -540,7 +598,11 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     ap.add_argument("--out", help="output directory (default runs/<kind>-<time>)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="campaign.<key>=v (config/campaign.yaml) or <node>.<param>=v (repeatable)")
-    ap.add_argument("--robot", default="config/robot.yaml", help="simulated robot parameter file")
+    ap.add_argument("--robot", default="config/robot.yaml", help="simulated robot parameter file "
+                    "(config/robots/: default.yaml, paper.yaml)")
+    ap.add_argument("--robot-seed", type=int, dest="robot_seed", default=None,
+                    help="fly robot N of the family (config/robots/family.yaml spreads around --robot); "
+                    "the generated preset is written to the output directory")
     ap.add_argument("--resume", help="perch: continue the campaign in this directory")
     ap.add_argument("--max-iterations", type=int, dest="max_iterations", help="perch: iterations at most")
     ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
@@ -664,6 +726,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sets = parse_sets(args.set)
         params = _load_campaign_params(sets)
+        if args.robot_seed is not None and not args.resume:      # a robot of the family: its preset in the run
+            from bee_sim.robot_family import write_family_preset
+            if not config.resolve(args.robot).is_file():
+                raise ValueError(f"--robot {args.robot}: no such file")
+            if not args.out:
+                args.out = str(Path.cwd() / "runs" / f"{kind}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
+            target = Path(args.out) / f"robot-seed{args.robot_seed}.yaml"
+            write_family_preset(args.robot_seed, target, config.resolve(args.robot),
+                                config.config_dir() / "robots" / "family.yaml")
+            args.robot = str(target)
         check_options(kind, args, params, sets, _graph_nodes())      # refused before the graph starts
     except (GraphError, ValueError, OSError, KeyError) as exc:
         print(f"./bee {kind}: {exc}", file=sys.stderr)
