@@ -49,14 +49,19 @@ BAD_ARGUMENTS = [
 
 def test_bad_arguments_are_refused_in_one_line_before_anything_starts(tmp_path):
     """Through the real ./bee: non-zero exit, one stderr line naming the option, no output folder (no graph)."""
-    first = subprocess.run([BEE, "hover", "--help"], capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert first.returncode == 0 and "--duration" in first.stdout      # also: make setup is done for the rest
+    first = subprocess.run([BEE, "hover", "--duration", "2"], capture_output=True, text=True, timeout=300,
+                           cwd=ROOT)
+    assert first.returncode == 2 and first.stderr.strip().splitlines() == [
+        "./bee hover: --duration 2: must exceed campaign.rms_from_s = 2 s (the RMS window starts there) and lie "
+        "in [1, 120] s"], first.stderr
+    # the rest in parallel through what ./bee execs after its `make setup` (tools/bee_cli.py in this
+    # environment): 29 concurrent `make setup`s would all rebuild at once whenever the build is stale
     procs = []
     for k, (args, _) in enumerate(BAD_ARGUMENTS):
         out = tmp_path / f"out{k}"
         extra = [] if "--resume" in args else ["--out", str(out)]
-        procs.append((subprocess.Popen([BEE, *args, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                       text=True, cwd=ROOT), out))
+        procs.append((subprocess.Popen([sys.executable, str(ROOT / "tools" / "bee_cli.py"), *args, *extra],
+                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT), out))
     for (args, want), (proc, out) in zip(BAD_ARGUMENTS, procs):
         stdout, stderr = proc.communicate(timeout=300)
         lines = stderr.strip().splitlines()
