@@ -20,4 +20,9 @@ if [ -f "$BEE_ROOT/ros2_ws/install/setup.bash" ]; then
   eval "$_bee_u"; unset _bee_u
 fi
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+# Who may steer the robot: DDS discovery stays on this host unless the user chooses a network
+# (Jazzy's own default is SUBNET). Opt in explicitly, e.g. ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, or
+# keep LOCALHOST and name the other hosts in ROS_STATIC_PEERS="10.0.0.2;10.0.0.3" (README, "Splitting
+# the graph over machines").
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 unset _bee_root

@@ -1,0 +1,144 @@
+"""The graph split over two "hosts" (network namespaces joined by a veth pair), and who can see it.
+
+Each namespace has its own loopback and one veth end; DDS traffic between them crosses the veth
+over UDP (FASTDDS_BUILTIN_TRANSPORTS=UDPv4: no shared-memory shortcut through the common /dev/shm,
+which two real machines would not have). Needs root (CI runs as root) for `ip netns`.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT
+
+from bee_record.bag_read import open_bag
+
+pytestmark = pytest.mark.graph
+
+SPLIT = ROOT / "tests" / "integration" / "split_hover.py"
+PLANT_HOST_NODES = "plant_simulator,mocap_emulator"     # the mocap/plant "host"; the rest on the control host
+_ns_counter = itertools.count()
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
+
+
+@pytest.fixture
+def two_hosts(ros_env):
+    """Two network namespaces (plant, ctrl) joined by a veth pair, 10.x.y.1 and 10.x.y.2; always deleted."""
+    tag = f"{os.getpid() % 10000}{next(_ns_counter)}"
+    plant, ctrl = f"bfplant{tag}", f"bfctrl{tag}"
+    octet = int(ros_env["ROS_DOMAIN_ID"])          # unique per test (domain lock): no address clash
+    addr = {plant: f"10.{octet}.77.1", ctrl: f"10.{octet}.77.2"}
+    made = []
+    try:
+        for ns in (plant, ctrl):
+            _ip("netns", "add", ns)
+            made.append(ns)
+        _ip("link", "add", f"v{tag}p", "type", "veth", "peer", "name", f"v{tag}c")
+        for ns, dev in ((plant, f"v{tag}p"), (ctrl, f"v{tag}c")):
+            _ip("link", "set", dev, "netns", ns)
+            _ip("-n", ns, "addr", "add", addr[ns] + "/24", "dev", dev)
+            _ip("-n", ns, "link", "set", "lo", "up")
+            _ip("-n", ns, "link", "set", dev, "up")
+        yield plant, ctrl, addr
+    finally:
+        for ns in made:      # deleting a namespace deletes its veth end and with it the pair
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def _env(ros_env, **kw):
+    env = dict(os.environ)
+    env.update(ros_env)
+    env.pop("ROS_STATIC_PEERS", None)
+    env.update(kw)
+    return env
+
+
+def _fly(out, env, netns=None, other_ns="none", remote="", seed=5, duration_s=0.6):
+    cmd = [sys.executable, str(SPLIT), str(out), other_ns, remote, str(seed), str(duration_s)]
+    if netns:
+        cmd = ["ip", "netns", "exec", netns] + cmd
+    p = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    outcome, record = p.stdout.strip().splitlines()[-2:]
+    return outcome, record
+
+
+def _payloads(record, topic):
+    return [m.data for m in open_bag(record).messages([topic])]
+
+
+def test_hover_split_over_two_hosts_flies_the_one_host_flight_byte_for_byte(ros_env, two_hosts, tmp_path):
+    """Both ways of joining the network: discovery range SUBNET (multicast over the veth), and range
+    LOCALHOST with the other host named in ROS_STATIC_PEERS (unicast)."""
+    plant, ctrl, addr = two_hosts
+    one = _fly(tmp_path / "one", _env(ros_env))
+    ways = {"subnet": _env(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", FASTDDS_BUILTIN_TRANSPORTS="UDPv4"),
+            "static_peers": _env(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                                 FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
+                                 ROS_STATIC_PEERS=f"{addr[plant]};{addr[ctrl]}")}
+    for way, net in ways.items():
+        split = _fly(tmp_path / way, net, netns=ctrl, other_ns=plant, remote=PLANT_HOST_NODES)
+        assert one[0] == split[0] == "timeout", (way, one, split)      # both flew the whole hover
+        for topic in ("/bee/truth/odom", "/bee/mocap/pose", "/bee/control/wrench", "/bee/drive"):
+            a, b = _payloads(one[1], topic), _payloads(split[1], topic)
+            assert len(a) > 100, (topic, len(a))
+            assert a == b, f"{way}: {topic}: split graph differs from one host ({len(a)} vs {len(b)} messages)"
+
+
+_OBSERVER = r"""
+import sys, time, rclpy
+rclpy.init()
+n = rclpy.create_node("bf_observer")
+want, other, hold_s = sys.argv[1], sys.argv[2], float(sys.argv[3])
+deadline, seen_at = time.monotonic() + 60.0, None
+while time.monotonic() < deadline:
+    rclpy.spin_once(n, timeout_sec=0.1)
+    names = set(n.get_node_names())
+    if other in names:
+        print("SEEN", other); sys.exit(0)
+    if want in names and seen_at is None:
+        seen_at = time.monotonic(); print("SEEN", want, flush=True)
+    if seen_at is not None and time.monotonic() - seen_at > hold_s:
+        sys.exit(0)
+print("NOT SEEN", want); sys.exit(0)
+"""
+
+
+def test_a_node_started_by_bee_run_is_not_discoverable_from_another_host_unless_opted_in(ros_env, two_hosts):
+    """./bee run with the default environment stays on its host; the same node with
+    ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (the explicit opt-in) is seen from the other host, which
+    bounds how long the default one had to show up."""
+    plant, ctrl, _ = two_hosts
+    base = _env(ros_env, FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+    base.pop("ROS_AUTOMATIC_DISCOVERY_RANGE")           # what a user's shell has: nothing set
+    procs = []
+    try:
+        for name, extra in (("bf_private", {}), ("bf_shared", {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})):
+            procs.append(subprocess.Popen(
+                ["ip", "netns", "exec", plant, str(ROOT / "bee"), "run", "bee_sim", "mocap_emulator_node",
+                 "--ros-args", "-r", f"__node:={name}", "-p", "use_sim_time:=true"],
+                env={**base, **extra}, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                start_new_session=True))
+        obs = subprocess.run(["ip", "netns", "exec", ctrl, sys.executable, "-c", _OBSERVER,
+                              "bf_shared", "bf_private", "3.0"],
+                             env=_env(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+                                      FASTDDS_BUILTIN_TRANSPORTS="UDPv4"),
+                             capture_output=True, text=True, timeout=120)
+        assert obs.returncode == 0, obs.stderr[-2000:]
+        assert "SEEN bf_shared" in obs.stdout, obs.stdout       # the opted-in node crosses the veth
+        assert "SEEN bf_private" not in obs.stdout, obs.stdout  # the default one does not
+    finally:
+        for p in procs:
+            try:
+                os.killpg(p.pid, 9)
+            except ProcessLookupError:
+                pass
+            p.wait(10)
