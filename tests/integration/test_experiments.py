@@ -67,6 +67,17 @@ def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, 
     truncated = root / "truncated"
     truncated.mkdir()
     (truncated / "truncated_0.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
+    (root / "zero").mkdir()
+    (root / "zero" / "zero_0.mcap").write_bytes(b"")
+    (outside / "stolen_0.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
+    (root / "filelink").mkdir()
+    (root / "filelink" / "filelink_0.mcap").symlink_to(outside / "stolen_0.mcap")
+    from bee_record.bag import BagWriter, qos_profile_dict
+    hi = bytes.fromhex("00010000" "03000000" "68690000")           # std_msgs/String "hi" in CDR
+    for name, topic in (("wrong_topics", "/chatter"), ("wrong_types", "/bee/drive")):
+        with BagWriter(root / name) as w:                            # complete, valid bags
+            w.add_topic(topic, "std_msgs/msg/String", [qos_profile_dict()])
+            w.write(topic, hi, 10, 10)
     state = tmp_path / "ilc_state"
     node = launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
                   "-p", f"server.flights_root:={root}", "-p", f"server.state_dir:={state}",
@@ -77,7 +88,10 @@ def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, 
     wait_for(index.exists, 10, "ILC state index")
     before = index.read_bytes()
     cases = {"../outside": "'..'", str(outside): "outside the flights root", "link": "outside the flights root",
-             "missing": "does not exist", "empty": "record refused", "truncated": "record refused"}
+             "missing": "does not exist", "empty": "record refused", "truncated": "record refused",
+             "empty/../../outside": "'..'", str(root / ".." / "outside"): "'..'",
+             "filelink": "links outside the flights root", "zero": "record refused",
+             "wrong_topics": "record refused", "wrong_types": "record refused"}
     for path, expect in cases.items():
         fut = cli.call_async(ComputeFeedforward.Request(record_path=path))
         wait_for(fut.done, 30, f"answer for {path}", spin=rclpy_node.spin_once)

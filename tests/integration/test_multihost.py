@@ -75,22 +75,29 @@ def _payloads(record, topic):
     return [m.data for m in open_bag(record).messages([topic])]
 
 
-def test_hover_split_over_two_hosts_flies_the_one_host_flight_byte_for_byte(ros_env, two_hosts, tmp_path):
+_one_host: dict = {}     # the one-host reference flight, flown once per test session (lockstep: deterministic)
+
+
+@pytest.mark.parametrize("discovery", ["subnet", "static_peers"])
+def test_hover_split_over_two_hosts_flies_the_one_host_flight_byte_for_byte(ros_env, two_hosts, tmp_path,
+                                                                             tmp_path_factory, discovery):
     """Both ways of joining the network: discovery range SUBNET (multicast over the veth), and range
-    LOCALHOST with the other host named in ROS_STATIC_PEERS (unicast)."""
+    LOCALHOST with the other host named in ROS_STATIC_PEERS (unicast). Fresh namespaces for each
+    (stale discovery entries of one graph would make the next refuse its domain)."""
     plant, ctrl, addr = two_hosts
-    one = _fly(tmp_path / "one", _env(ros_env))
-    ways = {"subnet": _env(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", FASTDDS_BUILTIN_TRANSPORTS="UDPv4"),
-            "static_peers": _env(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                                 FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
-                                 ROS_STATIC_PEERS=f"{addr[plant]};{addr[ctrl]}")}
-    for way, net in ways.items():
-        split = _fly(tmp_path / way, net, netns=ctrl, other_ns=plant, remote=PLANT_HOST_NODES)
-        assert one[0] == split[0] == "timeout", (way, one, split)      # both flew the whole hover
-        for topic in ("/bee/truth/odom", "/bee/mocap/pose", "/bee/control/wrench", "/bee/drive"):
-            a, b = _payloads(one[1], topic), _payloads(split[1], topic)
-            assert len(a) > 100, (topic, len(a))
-            assert a == b, f"{way}: {topic}: split graph differs from one host ({len(a)} vs {len(b)} messages)"
+    if "record" not in _one_host:
+        _one_host["outcome"], _one_host["record"] = _fly(tmp_path_factory.mktemp("one_host"), _env(ros_env))
+    if discovery == "subnet":
+        net = _env(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+    else:
+        net = _env(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
+                   ROS_STATIC_PEERS=f"{addr[plant]};{addr[ctrl]}")
+    outcome, record = _fly(tmp_path / "split", net, netns=ctrl, other_ns=plant, remote=PLANT_HOST_NODES)
+    assert _one_host["outcome"] == outcome == "timeout", (_one_host, outcome)   # both flew the whole hover
+    for topic in ("/bee/truth/odom", "/bee/mocap/pose", "/bee/control/wrench", "/bee/drive"):
+        a, b = _payloads(_one_host["record"], topic), _payloads(record, topic)
+        assert len(a) > 100, (topic, len(a))
+        assert a == b, f"{discovery}: {topic}: split graph differs from one host ({len(a)} vs {len(b)} messages)"
 
 
 _OBSERVER = r"""

@@ -173,3 +173,34 @@ def test_carrier_peak_and_argument_checks():
         m.map_block(0.0, 0.0, [1e-3], [0.0], [0.0], [0.0])
     with pytest.raises(ValueError, match="v_mid_v"):
         override(MapperParams(), v_mid_v=300.0)
+
+
+def test_seeded_sweep_never_drives_outside_the_rail_or_the_slew_limit():
+    """Property (seeded random sweep; hypothesis is not installed): for random rails, mid-rails and
+    slew limits inside their declared ranges and random command blocks -- huge, negative, NaN and
+    inf included -- every output voltage is finite, inside [0, v_rail_v], and moves at most
+    slew_limit_v_per_sample per sample, also across blocks and into the watchdog ramp."""
+    import random
+    from bee_control.mapper import DriveMapper, MapperParams
+    rng = random.Random(20261216)
+    specials = (float("nan"), float("inf"), -float("inf"), 1e9, -1e9, 0.0)
+    for case in range(40):
+        rail = rng.uniform(1.0, 1000.0)
+        p = MapperParams(v_rail_v=rail, v_mid_v=rng.uniform(0.05, 0.95) * rail,
+                         slew_limit_v_per_sample=rng.uniform(0.1, 1000.0),
+                         max_amplitude_v=rng.uniform(0.0, 1000.0), max_bias_v=rng.uniform(0.0, 500.0))
+        m = DriveMapper(p)
+        prev = None
+        t0 = 0.0
+        for blk in range(6):
+            n = rng.randint(1, 40)
+            cols = [[rng.choice(specials) if rng.random() < 0.1 else rng.uniform(-1, 1) * scale
+                     for _ in range(n)] for scale in (2e-3, 1e-5, 1e-5, 1e-5)]
+            b = m.map_block(t0, 1e-4, *cols) if blk < 5 else m.ramp_down_block(t0, 1e-4, n)
+            t0 += n * 1e-4
+            for vl, vr in zip(b.v_left_v, b.v_right_v):
+                for v, side in ((vl, 0), (vr, 1)):
+                    assert math.isfinite(v) and 0.0 <= v <= rail, (case, blk, v, rail)
+                    if prev is not None:
+                        assert abs(v - prev[side]) <= p.slew_limit_v_per_sample * (1 + 1e-12) + 1e-9, (case, blk)
+                prev = (vl, vr)

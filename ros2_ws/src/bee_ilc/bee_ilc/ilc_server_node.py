@@ -57,6 +57,10 @@ def resolve_record(root: Path, record_path: str) -> Path:
         raise ValueError(f"record path {record_path!r} is outside the flights root {root}")
     if not real.is_dir():
         raise ValueError(f"record {record_path!r} does not exist or is not a bag directory")
+    for f in real.iterdir():          # a file of the bag linked out of the root is out as well
+        rf = f.resolve()
+        if real_root not in rf.parents:
+            raise ValueError(f"record path {record_path!r}: {f.name} links outside the flights root {root}")
     return real
 
 
