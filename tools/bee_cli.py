@@ -15,14 +15,41 @@ FLIGHT_COMMANDS = {
     "trim": "closed-loop trimming flights until the adaptive estimates settle (figure 16)",
 }
 
+LAB_COMMANDS = {
+    "topic": "list | info TOPIC | echo TOPIC | hz TOPIC: look at a running graph (ros2 topic ...)",
+    "service": "list | call NAME TYPE 'YAML' (ros2 service ...)",
+    "bag": "info DIR: a record's topics, counts, times; metadata.yaml vs the MCAP file (ros2 bag info)",
+    "preflight": "mocap rate/staleness, controller loop rate, watchdog, drive at zero, disk: PASS/FAIL",
+}
+
 
 def main(argv: list[str] | None = None) -> int:
+    """Every outcome is an exit status and at most a line on stderr: an unexpected exception becomes one line,
+    its traceback goes to a log file (the output folder's error.log for the flight commands)."""
     argv = sys.argv[1:] if argv is None else argv
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:      # noqa: BLE001 - the last line of defence; details in the log
+        from bee_experiments.experiments import report_internal_error
+        out = None
+        if argv and argv[0] in FLIGHT_COMMANDS:
+            for flag in ("--out", "--resume"):
+                if flag in argv[:-1]:
+                    out = argv[argv.index(flag) + 1]
+        return report_internal_error(out, f"./bee {argv[0] if argv else ''}".strip(), exc)
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] == "run":
         return cmd_run(argv[1:])
     if argv and argv[0] in FLIGHT_COMMANDS:
         from bee_experiments import experiments
         return experiments.main(argv)
+    if argv and argv[0] in LAB_COMMANDS:
+        from bee_tools import cli
+        return cli.main(argv)
     parser = argparse.ArgumentParser(prog="./bee", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
     p_run = sub.add_parser("run", help="like `ros2 run <pkg> <exe> [--ros-args ...]`")
@@ -32,18 +59,24 @@ def main(argv: list[str] | None = None) -> int:
     p_up.add_argument("graph")
     p_up.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                       help="override a node parameter (repeatable)")
+    p_up.add_argument("--enable", action="append", default=[], metavar="NODE",
+                      help="also start an optional node of the graph (enabled: false), e.g. foxglove_bridge")
     p_up.add_argument("--domain-check-s", type=float, default=2.0, metavar="S",
                       help="listen this long for nodes with the graph's names already on ROS_DOMAIN_ID "
                            "and refuse to start if there are (0 = no check; default 2)")
-    for name, help_text in FLIGHT_COMMANDS.items():
+    for name, help_text in {**FLIGHT_COMMANDS, **LAB_COMMANDS}.items():
         sub.add_parser(name, help=help_text, add_help=False)
     args = parser.parse_args(argv)
     if args.cmd == "up":
-        from bee_common.graph_runner import run_graph
+        from bee_common.graph_runner import GraphError, run_graph
         graph = Path(args.graph)
         if not graph.exists() and (ROOT / "config" / "graphs" / args.graph).exists():
             graph = ROOT / "config" / "graphs" / args.graph
-        return run_graph(graph, ROOT, args.set, args.domain_check_s)
+        try:
+            return run_graph(graph, ROOT, args.set, args.domain_check_s, args.enable)
+        except GraphError as exc:
+            print(f"./bee up: {exc}", file=sys.stderr)
+            return 2
     return 2
 
 
