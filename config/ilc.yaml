@@ -49,3 +49,17 @@ ilc_server:
       fb_k_tau_kgm2ps: 7.0e-8        # K_tau pitch (eq. 30, sec. 6.1) [kg m^2/s]
       fb_r33_min: 0.2                # R33 floor of the thrust law (eq. 23)
       fb_linearise_dt_s: 0.001       # K, G evaluated every 1 ms and interpolated (9 central differences each) [s]
+      # Divergence guard (issue 14; sec. 5.6 "deteriorated flights"): a flight whose |delta| exceeds the base
+      # flight's (the last estimate that did not deteriorate; compared over the samples both have) by more than
+      # guard_margin + guard_sigmas * sigma is a deteriorated step: the step is retried from the base at
+      # backtrack_factor of its length, after max_backtracks tries the base is flown again. sigma: the std of the
+      # difference of two flights' |delta| from mocap noise, derived from guard_noise_floor (the X_ddot, Z_ddot
+      # terms at ~2.3 each) and guard_correlation_s (the Savitzky-Golay window): ~0.55 for 0.4 s of data at
+      # |delta| ~5 (measured: std 0.24 over 10 flights with one estimate, seed 1). See bee_ilc.ilc.DivergenceGuard.
+      guard: true
+      guard_noise_floor: 3.25
+      guard_correlation_s: 0.03
+      guard_sigmas: 2.0
+      guard_margin: 0.3
+      backtrack_factor: 0.5
+      max_backtracks: 2

@@ -1,6 +1,8 @@
 """bee_ilc.flight_data.measured_2d: the eq. 43 state and its derivative from a mocap record."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -74,3 +76,16 @@ def test_last_samples_are_as_accurate_as_the_inside():
     rms_last = float(np.sqrt(np.mean(np.square(last))))
     rms_inner = float(np.sqrt(np.mean(np.square(np.concatenate(inner)))))
     assert rms_last < 1.5 * rms_inner, (rms_last, rms_inner)
+
+
+def test_start_s_tau_is_the_hover_before_the_reference_switch():
+    """Sec. 4.4 discard rule: |S_tau_hat| of the settled hover the gate judged, not the first sample after
+    the switch to t0', where the reference's jump in velocity and position enters S_tau_hat."""
+    from bee_ilc.flight_data import start_conditions
+    rec = _record(noise_m=0.0)
+    s_tau = np.zeros((rec.state_t_s.size, 3))
+    s_tau[rec.state_t_s < T_START_S] = (1.0, 0.5, 0.0)      # settled hover: weighted norm 1.118
+    s_tau[rec.state_t_s >= T_START_S] = (3.5, 0.0, 0.0)     # the reference jump at and after the switch
+    rec = dataclasses.replace(rec, state_s_tau=s_tau)
+    start = start_conditions(rec, setpoint_x_m=0.0)
+    assert start.s_tau_norm == pytest.approx(np.hypot(1.0, 0.5), rel=1e-12)

@@ -361,3 +361,134 @@ def test_estimate_is_clipped_to_the_correction_limit(small):
 def test_unknown_step_method_is_rejected():
     with pytest.raises(ValueError, match="step_method"):
         from_mapping(IlcParams, {"step_method": "newton"})
+
+
+# -- eq. 58-59 for the model in use, and the divergence guard (issue 14) ------------------------
+def _linear_flight(prob: IlcProblem, u_hat: np.ndarray, u_true: np.ndarray, gain: float = 1.0):
+    """A flight of the exactly linear lifted model whose response to inputs is ``gain`` times F's."""
+    return prob.xdot_ref + gain * prob.f_times(u_hat - u_true)
+
+
+def test_predicted_norm_is_the_next_flights_norm_on_the_linear_model(small):
+    prob, _ = small
+    rng = np.random.default_rng(5)
+    u_true = np.cumsum(rng.standard_normal((prob.n, 2)), axis=0) * [0.02, 5.0]
+    u_hat = np.zeros((prob.n, 2))
+    upd = prob.update(u_hat, prob.t_s, prob.state_ref, _linear_flight(prob, u_hat, u_true), GOOD_START)
+    nxt = prob.update(upd.u_d_new, prob.t_s, prob.state_ref, _linear_flight(prob, upd.u_d_new, u_true), GOOD_START)
+    assert upd.predicted_norm == pytest.approx(nxt.delta_norm, rel=1e-9)
+    assert upd.predicted_norm < upd.delta_norm
+
+
+def test_gradient_bound_is_the_contraction_of_the_leading_mode(small):
+    """Eq. 58: delta along the leading eigenvector of W^1/2 F F^T W^1/2 is multiplied by |1 - kappa_gain|."""
+    prob0, f = small
+    prob = IlcProblem.from_reference(REF, dataclasses.replace(prob0.params, kappa_gain=1.5))
+    bound = prob.convergence_bound()
+    assert bound.monotone and bound.sigma_leading == pytest.approx(0.5)
+    w_half = np.sqrt(np.tile(prob.weights, prob.n))
+    g = w_half[:, None] * f
+    vals, vecs = np.linalg.eigh(g.T @ g)                      # F^T W F: same nonzero spectrum, 2N x 2N
+    assert vals[-1] == pytest.approx(prob.lambda_max, rel=1e-3)
+    d = ((g @ vecs[:, -1]) / w_half).reshape(prob.n, 7)       # leading eigenvector of W^1/2 F F^T W^1/2
+    upd = prob.update(np.zeros((prob.n, 2)), prob.t_s, prob.state_ref, prob.xdot_ref + d, GOOD_START)
+    assert upd.predicted_norm / upd.delta_norm == pytest.approx(bound.sigma_leading, abs=2e-3)
+
+
+def test_gradient_iteration_radius_model_on_itself_and_open_loop_on_closed_loop(small, small_ol):
+    """The input-error iteration of eq. 57 is non-expansive when the robot follows the model's F
+    (radius 1: the null modes of F are not learned), and expands some modes when the open-loop F
+    of eq. 60-62 is used while the robot flies under feedback (the paper's algorithm here)."""
+    (cl, f_cl), (ol, f_ol) = small, small_ol
+    assert ilc.iteration_radius(cl, cl, f_cl, f_cl) <= 1.0 + 1e-6
+    assert ilc.iteration_radius(ol, ol, f_ol, f_ol) <= 1.0 + 1e-6
+    assert ilc.iteration_radius(ol, cl, f_ol, f_cl) > 1.0 + 1e-3
+
+
+def _guard_problem(**kw) -> IlcProblem:
+    """The guard does not depend on the model: the open-loop F builds fastest."""
+    return IlcProblem.from_reference(REF, IlcParams(grid_dt_s=0.005, closed_loop=False, **kw))
+
+
+def _guarded_flights(prob: IlcProblem, gain: float, flights: int):
+    """Campaign on a linear plant ``gain`` times as responsive as F: (decisions, |delta| per flight)."""
+    rng = np.random.default_rng(9)
+    u_true = np.cumsum(rng.standard_normal((prob.n, 2)), axis=0) * [0.02, 5.0]
+    guard, state, u = ilc.DivergenceGuard(prob), ilc.GuardState(), np.zeros((prob.n, 2))
+    decisions, norms = [], []
+    for it in range(flights):
+        upd = prob.update(u, prob.t_s, prob.state_ref, _linear_flight(prob, u, u_true, gain), GOOD_START)
+        dec = guard.decide(state, it, u, upd)
+        decisions.append(dec)
+        norms.append(upd.delta_norm)
+        state, u = dec.state, dec.u_next
+    return decisions, norms
+
+
+def test_guard_shortens_a_step_that_increased_delta_and_keeps_the_shorter_one():
+    """A plant 3x as responsive as the model: the full Gauss-Newton step overshoots (|delta| rises),
+    half of it lands short of the overshoot and is kept; without the guard |delta| keeps rising."""
+    quiet = dict(guard_noise_floor=0.0, guard_margin=0.0)
+    prob = _guard_problem(**quiet)
+    dec, norms = _guarded_flights(prob, 3.0, 4)
+    assert [d.action for d in dec[:3]] == ["step", "backtrack", "step"]
+    assert norms[1] > norms[0]                                   # the full step deteriorated
+    b = dec[1]
+    assert b.state.fraction == 0.5 and b.state.base_iteration == 0
+    np.testing.assert_allclose(b.u_next, prob.clip(dec[0].state.base_u + 0.5 * dec[0].state.step))
+    assert norms[2] < norms[0]                                   # half a step improves on the base
+    _, unguarded = _guarded_flights(_guard_problem(guard=False, **quiet), 3.0, 4)
+    assert unguarded[3] > unguarded[1] > unguarded[0]
+
+
+def test_guard_reverts_to_the_base_after_max_backtracks_then_remeasures_it():
+    prob = _guard_problem(guard_noise_floor=0.0, guard_margin=0.0, max_backtracks=2)
+    dec, _ = _guarded_flights(prob, 40.0, 5)                    # every step from the base overshoots
+    assert [d.action for d in dec] == ["step", "backtrack", "backtrack", "revert", "step"]
+    assert [d.state.fraction for d in dec[1:3]] == [0.5, 0.25]
+    np.testing.assert_array_equal(dec[3].u_next, dec[0].state.base_u)
+    assert dec[3].state.remeasure and dec[4].reason == "base re-measured"
+
+
+def test_guard_tolerates_a_rise_within_the_noise_of_delta():
+    """The tolerance is guard_margin + guard_sigmas * sigma, sigma = n0^2 sqrt(4 T_c / T) / (2 |delta|):
+    a rise below it is noise (step kept), above it a deterioration."""
+    prob = _guard_problem()
+    p = prob.params
+    guard = ilc.DivergenceGuard(prob)
+    n = 100                                                     # 0.5 s of common data at 5 ms
+    sigma = p.guard_noise_floor ** 2 * np.sqrt(4 * p.guard_correlation_s / (n * prob.dt_s)) / (2 * 5.0)
+    assert guard.tolerance(n, 5.0) == pytest.approx(p.guard_margin + p.guard_sigmas * sigma)
+    assert guard.tolerance(4 * n, 5.0) < guard.tolerance(n, 5.0)  # more data, less noise
+
+    def decide(rise: float) -> str:
+        used = np.zeros(prob.n, dtype=bool)
+        used[:n] = True
+        base_d = np.zeros((prob.n, 7))
+        base_d[:n, 1] = 5.0 * p.delta_scale[1]                  # |delta| = 5.0 from X_ddot alone
+        state = ilc.GuardState(0, np.zeros((prob.n, 2)), base_d, used, np.ones((prob.n, 2)), 1.0, 0, False)
+        d = base_d * (5.0 + rise) / 5.0
+        upd = ilc.IlcUpdate(np.ones((prob.n, 2)), 5.0 + rise, np.zeros(7), n, True, True, "full update",
+                            delta=d, used=used, step=np.zeros((prob.n, 2)))
+        return guard.decide(state, 1, np.ones((prob.n, 2)), upd).action
+    tol = guard.tolerance(n, 5.0)
+    assert decide(0.9 * tol) == "step" and decide(1.1 * tol) == "backtrack"
+
+
+def test_guard_compares_flights_only_where_both_have_data():
+    """A flight cut short (wall, crash) is compared over its own samples: the base's larger errors
+    later in the manoeuvre do not make a deteriorated short flight look good."""
+    prob = _guard_problem(guard_noise_floor=0.0, guard_margin=0.0)
+    guard = ilc.DivergenceGuard(prob)
+    base_used = np.ones(prob.n, dtype=bool)
+    base_d = np.zeros((prob.n, 7))
+    base_d[:, 0] = np.where(np.arange(prob.n) < 40, 1.0, 20.0) * prob.params.delta_scale[0]
+    short = np.arange(prob.n) < 40
+    d = np.zeros((prob.n, 7))
+    d[short, 0] = 3.0 * prob.params.delta_scale[0]              # 3x worse where both flew
+    state = ilc.GuardState(0, np.zeros((prob.n, 2)), base_d, base_used, np.ones((prob.n, 2)), 1.0, 0, False)
+    upd = ilc.IlcUpdate(np.ones((prob.n, 2)), 3.0, np.zeros(7), 40, True, True, "partial",
+                        delta=d, used=short, step=np.zeros((prob.n, 2)))
+    dec = guard.decide(state, 1, np.ones((prob.n, 2)), upd)
+    assert dec.action == "backtrack"
+    assert dec.norm_flown == pytest.approx(3.0) and dec.norm_base == pytest.approx(1.0)

@@ -237,14 +237,21 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
 
 
 def start_conditions(rec: FlightRecord, setpoint_x_m: float, inertia_weight=(1.0, 1.0, 0.3)):
-    """Section 4.4 start state: X relative to the hover setpoint, weighted |S_tau_hat|, speed, tilt."""
+    """Section 4.4 start state: X relative to the hover setpoint, weighted |S_tau_hat|, speed, tilt.
+
+    |S_tau_hat| is taken from the last controller state *before* the reference switched to t0'
+    (the hover the gate judged). At the first sample after the switch S_tau_hat also carries the
+    jump of the reference (about lambda_2 X_dot_ref(t0') / g plus lambda_3 times the position jump,
+    eq. 13/27): in-process campaigns measured 0.6-2.1 rad/s in the last hover samples and
+    1.9-3.4 rad/s at the switch, so attempts that had passed the 2.5 rad/s gate were discarded at 3.0.
+    """
     from bee_ilc.ilc import StartConditions
     tm = perch_time_map(rec)
     if tm is None:
         return StartConditions(math.nan, math.nan, math.nan, math.nan)
     t_start = tm[0]
-    i = int(np.searchsorted(rec.state_t_s, t_start))
-    i = min(i, rec.state_t_s.size - 1)
+    i = int(np.searchsorted(rec.state_t_s, t_start)) - 1      # last state strictly before the switch
+    i = min(max(i, 0), rec.state_t_s.size - 1)
     s = rec.state_s_tau[i]
     w = np.asarray(inertia_weight)
     s_norm = float(np.sqrt(np.sum(w * s * s)))

@@ -75,6 +75,20 @@ class IlcParams:
                                     "|U_d_hat| is clipped to this [T, tau_bar]; 500 rad/s^2 = 1 uNm / J (sec. 6.1)")
     closed_loop: bool = param(True, doc="F through the tracking controller's feedback (True) or the open-loop "
                                         "model of eq. 60-62 (False)")
+    # divergence guard (sec. 5.6: deteriorated flights are not learned from): see :class:`DivergenceGuard`
+    guard: bool = param(True, doc="detect a step that increased |delta| and retry it shorter from the base estimate")
+    guard_noise_floor: float = param(3.25, 0.0, None, "",
+                                     "|delta| of a perfect flight: the X_ddot, Z_ddot terms at the twice-differentiated "
+                                     "mocap noise floor, ~2.3 each: sqrt(2.3^2 + 2.3^2)")
+    guard_correlation_s: float = param(0.03, 1e-4, 1.0, "s",
+                                       "correlation time of the differentiated noise (the Savitzky-Golay window)")
+    guard_sigmas: float = param(2.0, 0.0, 100.0, "", "a step deteriorated if |delta| rose by more than this many "
+                                "standard deviations of the difference of two flights' |delta| (plus guard_margin)")
+    guard_margin: float = param(0.3, 0.0, None, "",
+                                "|delta| rise always tolerated: flight-to-flight spread that is not mocap noise "
+                                "(start scatter, trim); measured: std 0.24 of |delta| over 10 flights of one estimate")
+    backtrack_factor: float = param(0.5, 0.01, 0.99, "", "a deteriorated step is retried this much shorter")
+    max_backtracks: int = param(2, 0, 20, "", "shorter retries of one step before reverting to the base estimate")
     # feedback of the closed-loop F: the controller's values (config/controller.yaml, group tracking)
     fb_gamma_per_s: float = param(150.0, 1.0, 1e4, "1/s", "controller thrust constant gamma (eq. 4, 23)")
     fb_k_gamma_per_s: float = param(80.0, 0.0, 1e4, "1/s", "K_Gamma (eq. 11)")
@@ -116,6 +130,10 @@ class IlcUpdate:
     truncated: bool         # data ended before the reference did (partial update)
     accepted: bool
     reason: str
+    delta: np.ndarray | None = None      # (N, 7) delta_j on the grid, zero where unused
+    used: np.ndarray | None = None       # (N,) bool, grid samples with data
+    step: np.ndarray | None = None       # (N, 2) the correction before clipping (u_d_new = clip(u_d_hat + step))
+    predicted_norm: float = float("nan")  # |delta| after the step predicted by the linear model (eq. 58)
 
 
 def check_start(start: StartConditions, p: IlcParams) -> tuple[bool, str]:
@@ -310,13 +328,32 @@ class IlcProblem:
         # inputs before its first sample: those columns of F are zero (mask M, step M S M F^T kappa delta).
         mask = (np.arange(self.n) >= int(np.argmax(used)))[:, None].astype(float)
         if self.params.step_method == "gauss_newton":
-            u_new = u_d_hat + self.gauss_newton_step(d, used, mask)
+            step = self.gauss_newton_step(d, used, mask)
         else:
-            u_new = u_d_hat - mask * self.smooth(mask * self.ft_times(self.kappa * d))
-        lim = np.asarray(self.params.correction_limit, dtype=float)
-        u_new = np.clip(u_new, -lim, lim)
+            step = -mask * self.smooth(mask * self.ft_times(self.kappa * d))
+        u_new = self.clip(u_d_hat + step)
+        # eq. (58) for the model in use: the linear model's |delta| after the (clipped) step
+        pred = d + used[:, None] * self.f_times(u_new - u_d_hat)
+        pred_norm = self.weighted_norm(pred, used)
         return IlcUpdate(u_new, norm, rms, n_used, truncated, True,
-                         "partial update (truncated F)" if truncated else "full update")
+                         "partial update (truncated F)" if truncated else "full update",
+                         delta=d, used=used, step=step, predicted_norm=pred_norm)
+
+    def clip(self, u_d: np.ndarray) -> np.ndarray:
+        """U_d_hat clipped to ``correction_limit`` (the actuator range)."""
+        lim = np.asarray(self.params.correction_limit, dtype=float)
+        return np.clip(u_d, -lim, lim)
+
+    def weighted_norm(self, d: np.ndarray, used: np.ndarray) -> float:
+        """|delta|: RMS over the ``used`` samples of sqrt(sum_i (d_i / scale_i)^2); nan if none used."""
+        used = np.asarray(used, dtype=bool)
+        if not used.any():
+            return float("nan")
+        return float(np.sqrt(np.mean(np.sum(d[used] ** 2 * self.weights, axis=1))))
+
+    def convergence_bound(self) -> "ConvergenceBound":
+        """Eq. (58)-(59) for the model in use (closed-loop or open-loop F, see the module docstring)."""
+        return convergence_bound(self)
 
 
     def gauss_newton_step(self, d: np.ndarray, used: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -350,6 +387,180 @@ class IlcProblem:
             p = r + (rr_new / rr) * p
             rr = rr_new
         return to_u(z)
+
+
+# -- eq. (58)-(59): the convergence condition for the model in use ------------------------------
+@dataclasses.dataclass(frozen=True)
+class ConvergenceBound:
+    """Eq. (58)-(59) for one problem; the figures go into ComputeFeedforward's reason and the logs.
+
+    With the whitened error e = W^1/2 delta and kappa = (kappa_gain / lambda_max) W, the gradient step of
+    eq. (57) gives e_{j+1} = (I - kappa_gain P) e_j, P = W^1/2 F S F^T W^1/2 / lambda_max, eigenvalues
+    mu in [0, 1]: each mode is multiplied by 1 - kappa_gain mu, so |e| never increases iff
+    0 < kappa_gain < 2 and the leading mode contracts by |1 - kappa_gain|. F is 7N x 2N, so F F^T is
+    *not* positive definite (rank <= 2N of 7N, unlike the paper's claim): sigma of eq. (59) is < 1
+    only on range(F); the rest of delta (mocap noise, initial conditions) is untouched (sigma = 1).
+    The Gauss-Newton step (conjugate gradients on the normal equations from dU = 0) minimises the
+    model's |e + W^1/2 F dU| over a Krylov space that contains dU = 0, so it never increases it
+    (sigma <= 1 for any kappa); each update reports the model's predicted ratio.
+    Both hold for the *model*: a flight obeys them only as far as the robot follows F (the guard of
+    :class:`DivergenceGuard` checks the measured |delta|).
+    """
+
+    model: str               # "closed-loop F" or "open-loop F (eq. 60-62)"
+    step_method: str
+    lambda_max: float        # of W^1/2 F S F^T W^1/2
+    kappa_gain: float
+    monotone: bool           # eq. (59) with sigma <= 1 guaranteed for the model
+    sigma_leading: float     # contraction of the leading mode (gradient step); nan for Gauss-Newton
+
+    def text(self) -> str:
+        if self.step_method == "gradient":
+            cond = (f"eq. 59 {'holds' if self.monotone else 'VIOLATED'} for the model: kappa_gain "
+                    f"{self.kappa_gain:g} {'<' if self.monotone else '>='} 2, leading mode x{self.sigma_leading:.3g}")
+        else:
+            cond = "eq. 59 holds for the model (CG from dU = 0 never increases the model residual)"
+        return f"{self.model}, lambda_max {self.lambda_max:.4g}, {self.step_method}: {cond}"
+
+
+def convergence_bound(problem: IlcProblem) -> ConvergenceBound:
+    p = problem.params
+    g = float(p.kappa_gain)
+    model = "closed-loop F" if p.closed_loop else "open-loop F (eq. 60-62)"
+    if p.step_method == "gradient":
+        return ConvergenceBound(model, p.step_method, problem.lambda_max, g, 0.0 < g < 2.0, abs(1.0 - g))
+    return ConvergenceBound(model, p.step_method, problem.lambda_max, g, True, float("nan"))
+
+
+def iteration_radius(model: IlcProblem, plant: IlcProblem, f_model: np.ndarray | None = None,
+                     f_plant: np.ndarray | None = None) -> float:
+    """Spectral radius of the input-error iteration U~_{j+1} = (I - S F_model^T kappa F_plant) U~_j of the
+    gradient step (eq. 57) when the robot follows ``plant``'s F but the update uses ``model``'s
+    (e.g. the paper's open-loop F while the robot flies in closed loop). <= 1: no input error grows
+    (= 1: the null modes of F are not learned); > 1: some error grows from flight to flight.
+    Dense (``f_model``/``f_plant``: their dense F if already computed), small N only."""
+    if model.n != plant.n:
+        raise ValueError("model and plant must share the grid")
+    fm = dense_f(model) if f_model is None else f_model
+    fp = dense_f(plant) if f_plant is None else f_plant
+    kw = np.tile(model.kappa, model.n)                     # kappa per row of the lifted delta
+    sm = np.stack([model.smooth(e.reshape(model.n, 2)).ravel() for e in np.eye(2 * model.n)], axis=1)
+    m = np.eye(2 * model.n) - sm @ (fm.T * kw) @ fp
+    return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+
+# -- divergence guard: a step that increased |delta| is undone and retried shorter --------------
+@dataclasses.dataclass(frozen=True)
+class GuardState:
+    """What the divergence guard carries from flight to flight (stored with each estimate).
+
+    The *base* is the last estimate whose flight did not deteriorate, with that flight's delta;
+    the estimate flown next is clip(base_u + fraction * step)."""
+
+    base_iteration: int = 0
+    base_u: np.ndarray | None = None      # (N, 2); None: no flight measured yet
+    base_delta: np.ndarray | None = None  # (N, 7), zero where unused
+    base_used: np.ndarray | None = None   # (N,) bool
+    step: np.ndarray | None = None        # (N, 2) full step computed from the base's flight
+    fraction: float = 1.0
+    backtracks: int = 0
+    remeasure: bool = False               # the next flight flies the base again (after a revert)
+
+    def arrays(self) -> dict:
+        """The arrays to store (none before the first measured flight)."""
+        if self.base_u is None:
+            return {}
+        return {"guard_base_u": self.base_u, "guard_base_delta": self.base_delta,
+                "guard_base_used": self.base_used.astype(np.uint8), "guard_step": self.step}
+
+    def scalars(self) -> dict:
+        return {"base_iteration": int(self.base_iteration), "fraction": float(self.fraction),
+                "backtracks": int(self.backtracks), "remeasure": bool(self.remeasure)}
+
+    @classmethod
+    def restore(cls, scalars: dict | None, arrays: dict) -> "GuardState":
+        """Inverse of :meth:`scalars` / :meth:`arrays`; an estimate stored without them starts fresh."""
+        if not scalars or "guard_base_u" not in arrays:
+            return cls()
+        return cls(int(scalars["base_iteration"]), np.array(arrays["guard_base_u"], dtype=float),
+                   np.array(arrays["guard_base_delta"], dtype=float),
+                   np.array(arrays["guard_base_used"], dtype=bool), np.array(arrays["guard_step"], dtype=float),
+                   float(scalars["fraction"]), int(scalars["backtracks"]), bool(scalars["remeasure"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class GuardDecision:
+    u_next: np.ndarray          # (N, 2) the estimate to fly next
+    state: GuardState
+    action: str                 # "step" (learned from this flight), "backtrack" (shorter retry), "revert"
+    norm_flown: float           # |delta| of this flight over the samples both flights have
+    norm_base: float            # |delta| of the base's flight over the same samples (nan: no base)
+    tolerance: float            # the rise of |delta| tolerated as noise
+    reason: str
+
+
+class DivergenceGuard:
+    """Detects a step that increased |delta| and retries it shorter from the base (backtracking).
+
+    After a flight with estimate U_flown = clip(U_base + f dU): if its |delta| exceeds the base
+    flight's by more than the noise of |delta| (both over the samples the two flights share: a
+    flight cut short by the wall or a crash is compared where both have data), the step is
+    deteriorated: the next estimate is U_base + backtrack_factor f dU (the same direction, shorter);
+    after ``max_backtracks`` shorter tries the base itself is flown again (revert), and its new
+    flight becomes the base measurement. Otherwise the flight is the new base and its own update
+    step dU' is flown at full length. The paper discarded deteriorated flights (sec. 5.6).
+
+    Noise of |delta| (derivation): |delta|^2 = s^2 + n^2, n^2 the mocap-noise part, floor n0 ~ 3.25
+    (X_ddot and Z_ddot at ~2.3 each). Over T seconds of data with correlation time T_c the mean of
+    the squared noise has relative standard deviation sqrt(2 T_c / T); the difference of two
+    independent flights' |delta|^2 then has std sqrt(2) n0^2 sqrt(2 T_c / T), i.e. in |delta|
+    sigma = n0^2 sqrt(4 T_c / T) / (2 |delta|). Flight-to-flight spread that is not mocap noise
+    (start scatter, hover trim) is ``guard_margin``. Tolerance = guard_margin + guard_sigmas sigma.
+    """
+
+    def __init__(self, problem: IlcProblem) -> None:
+        self.problem = problem
+        self.p = problem.params
+
+    def tolerance(self, n_common: int, norm_base: float) -> float:
+        p = self.p
+        t = max(n_common, 1) * self.problem.dt_s
+        ref = max(norm_base, p.guard_noise_floor, 1e-9)
+        sigma = p.guard_noise_floor ** 2 * np.sqrt(4.0 * p.guard_correlation_s / t) / (2.0 * ref)
+        return float(p.guard_margin + p.guard_sigmas * sigma)
+
+    def decide(self, state: GuardState, flown_iteration: int, u_flown: np.ndarray,
+               upd: IlcUpdate) -> GuardDecision:
+        """The next estimate after an *accepted* update ``upd`` of a flight with ``u_flown``."""
+        if not upd.accepted or upd.delta is None:
+            raise ValueError("the guard decides only on accepted updates")
+        pr = self.problem
+        norm_all = pr.weighted_norm(upd.delta, upd.used)
+        fresh = GuardState(flown_iteration, np.array(u_flown, dtype=float), upd.delta, upd.used,
+                           upd.step, 1.0, 0, False)
+        if not self.p.guard or state.base_u is None or state.remeasure:
+            why = ("base re-measured" if state.remeasure else "first measured flight") if self.p.guard \
+                else "guard off"
+            return GuardDecision(upd.u_d_new, fresh, "step", norm_all, float("nan"), float("nan"), why)
+        common = upd.used & state.base_used
+        norm_f = pr.weighted_norm(upd.delta, common)
+        norm_b = pr.weighted_norm(state.base_delta, common)
+        tol = self.tolerance(int(common.sum()), norm_b)
+        if not common.any() or norm_f <= norm_b + tol:
+            return GuardDecision(upd.u_d_new, fresh, "step", norm_f, norm_b, tol,
+                                 f"|delta| {norm_f:.3g} vs base (iteration {state.base_iteration}) "
+                                 f"{norm_b:.3g} + {tol:.2g}: step kept")
+        if state.backtracks < self.p.max_backtracks:
+            f = state.fraction * self.p.backtrack_factor
+            nxt = dataclasses.replace(state, fraction=f, backtracks=state.backtracks + 1)
+            return GuardDecision(pr.clip(state.base_u + f * state.step), nxt, "backtrack", norm_f, norm_b, tol,
+                                 f"deteriorated: |delta| {norm_f:.3g} > base (iteration {state.base_iteration}) "
+                                 f"{norm_b:.3g} + {tol:.2g}; step retried at {f:.3g} of its length")
+        nxt = dataclasses.replace(state, fraction=1.0, backtracks=0, remeasure=True)
+        return GuardDecision(state.base_u.copy(), nxt, "revert", norm_f, norm_b, tol,
+                             f"deteriorated: |delta| {norm_f:.3g} > base (iteration {state.base_iteration}) "
+                             f"{norm_b:.3g} + {tol:.2g} after {state.backtracks} shorter tries; "
+                             f"reverted to the base estimate")
 
 
 # -- the controller's feedback in the I-K plane --------------------------------------------------

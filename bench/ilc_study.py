@@ -1,0 +1,202 @@
+"""ILC campaigns over seeds, in-process (bench/perch_study.py's flights): the divergence guard, the
+paper's algorithm beside ours, repair after iteration N (issue 14).
+
+Per seed: a trimming hover, then attempts until a perch or ``--max-iterations``: each attempt flies the
+current estimate; a flight that passes the discard rule (sec. 4.4) gives an update, which the
+divergence guard (``bee_ilc.ilc.DivergenceGuard``, ``--ilc guard=false`` to switch off) keeps, shortens
+or reverts; every new estimate is a new iteration (sec. 5.6: iteration = version of U_d_hat). As
+``./bee perch``: at most ``--attempts-per-iteration`` attempts with one estimate.
+
+    python bench/ilc_study.py --seeds 0 1 2 ... [--max-iterations 12] [--ilc KEY=VALUE ...]
+                              [--robot FILE] [--repair-after N [--repair-shrink F]] [--json OUT]
+
+Prints one row per attempt, then the summary: success within 8 and 12 iterations, median iterations
+to the first perch, median |delta| per iteration. ``--robot FILE``: a robot file laid out as
+config/robot.yaml (plant_simulator.robot/wall/floor, mocap_emulator.mocap; fields not listed keep
+config/robot.yaml's values). ``--repair-after N``: sec. 5.6, the robot is repaired (true actuator
+errors redrawn, ``robot.repair_*``) and re-trimmed before iteration N; the estimate is kept (scaled
+by ``--repair-shrink``). Deterministic for a seed.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import perch_study as ps  # noqa: E402
+
+from bee_control.schema import from_mapping  # noqa: E402
+from bee_ilc import flight_data  # noqa: E402
+from bee_ilc.ilc import DivergenceGuard, GuardState, IlcProblem, iteration_radius  # noqa: E402
+from bee_sim.contact import FloorParams, WallParams  # noqa: E402
+from bee_sim.mocap_emulator import MocapParams  # noqa: E402
+from bee_sim.plant import Plant, RobotParams  # noqa: E402
+
+
+def apply_robot_file(s: ps.Setup, path: str) -> None:
+    """Overlay a robot file (config/robot.yaml layout) on the setup."""
+    doc = yaml.safe_load(Path(path).read_text())
+    sim = doc.get("plant_simulator", {}).get("ros__parameters", {})
+    base = ps._group("robot.yaml", "plant_simulator")
+    s.robot = from_mapping(RobotParams, {**base["robot"], **sim.get("robot", {})})
+    s.wall = from_mapping(WallParams, {**base["wall"], **sim.get("wall", {})})
+    s.floor = from_mapping(FloorParams, {**base["floor"], **sim.get("floor", {})})
+    mo = doc.get("mocap_emulator", {}).get("ros__parameters", {}).get("mocap", {})
+    s.mocap = from_mapping(MocapParams, {**ps._group("mocap.yaml", "mocap_emulator", "mocap"), **mo})
+
+
+def repaired(s: ps.Setup, seed: int) -> ps.Setup:
+    """A copy of the setup whose robot is repaired (sec. 5.6) with the campaign's repair seed."""
+    plant = Plant(s.robot, s.wall, s.floor, ps.DT_S)
+    r = copy.copy(s)
+    r.robot = plant.apply_repair(np.random.default_rng(seed * 1000 + 900))
+    return r
+
+
+def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration: int, attempt_s: float,
+             trim_s: float, repair_after: int = -1, repair_shrink: float = 1.0, quiet: bool = False) -> dict:
+    pr: IlcProblem = s.problem
+    guard = DivergenceGuard(pr)
+    gstate = GuardState()
+    u_d = np.zeros((pr.n, 2))
+    trim = ps.trim_flight(s, seed, trim_s) if trim_s > 0.0 else s.trim0
+    fs = s                                   # the setup the robot flies (changes at a repair)
+    iteration, in_iter, attempt = 0, 0, 0
+    rows, perched_at, repaired_done, stop = [], None, False, ""
+    while True:
+        if 0 <= repair_after <= iteration and not repaired_done:
+            fs = repaired(s, seed)
+            trim = ps.trim_flight(fs, seed, trim_s) if trim_s > 0.0 else s.trim0
+            u_d = pr.clip(repair_shrink * u_d)
+            gstate = GuardState(iteration)      # the robot changed: the base flight no longer describes it
+            repaired_done = True
+            if not quiet:
+                print(f"{seed:4d} repair before iteration {iteration}: re-trimmed, estimate x{repair_shrink:g}",
+                      flush=True)
+        if iteration > max_iterations:
+            stop = f"no perch within {max_iterations} iterations"
+            break
+        tr, hover_trim = ps.fly(fs, trim, u_d if u_d.any() else None, seed, attempt, attempt_s)
+        summ = ps.summarise(tr)
+        rec = ps.record_from_trace(tr, f"s{seed}-a{attempt}")
+        meas = flight_data.measured_2d(rec, s.ref_xz, pr.dt_s)
+        norm, acc, reason, action, pred = math.nan, False, "no perching segment", "", math.nan
+        perched = summ["outcome"] == "perched"
+        if meas is not None and not perched:
+            start = flight_data.start_conditions(rec, s.setpoint[0])
+            upd = pr.update(u_d, meas.t_ref_s, meas.x, meas.xdot, start)
+            norm, acc, reason, pred = upd.delta_norm, upd.accepted, upd.reason, upd.predicted_norm
+            if acc:
+                dec = guard.decide(gstate, iteration, u_d, upd)
+                u_d, gstate, action, reason = dec.u_next, dec.state, dec.action, dec.reason
+        elif perched:
+            reason = "perched"
+        if hover_trim is not None:
+            trim = hover_trim
+        row = dict(seed=seed, attempt=attempt, iteration=iteration, max_x=summ["max_x"],
+                   outcome=summ["outcome"], delta=norm, predicted=pred, accepted=acc, action=action,
+                   reason=reason, repaired=repaired_done)
+        rows.append(row)
+        if not quiet:
+            print(f"{seed:4d} {attempt:3d} {iteration:3d} {summ['max_x'] * 100:6.2f} {summ['outcome']:8s} "
+                  f"{norm:6.2f} {pred:6.2f} {action:9s} {reason[:90]}", flush=True)
+        attempt += 1
+        in_iter += 1
+        if perched:
+            perched_at = iteration
+            break
+        if acc:
+            iteration += 1
+            in_iter = 0
+        elif in_iter >= attempts_per_iteration:
+            stop = f"{in_iter} attempts with iteration {iteration} and no accepted update"
+            break
+    return dict(seed=seed, perched_at=perched_at, attempts=attempt, stop=stop, rows=rows)
+
+
+def summary(results: list[dict], label: str, repair_after: int = -1) -> dict:
+    its = [r["perched_at"] for r in results]
+    ok = [i for i in its if i is not None]
+    n = len(results)
+    per_iter = {}
+    for r in results:
+        for row in r["rows"]:
+            if math.isfinite(row["delta"]) and row["accepted"]:
+                per_iter.setdefault(row["iteration"], {})[r["seed"]] = row["delta"]   # last flight of it
+    med = {k: (float(np.median(list(v.values()))), len(v)) for k, v in sorted(per_iter.items())}
+    out = dict(label=label, n=n, within8=sum(i <= 8 for i in ok), within12=sum(i <= 12 for i in ok),
+               median_iterations=float(np.median([i if i is not None else math.inf for i in its])) if n else math.nan,
+               perched_at=its, median_delta=med)
+    if repair_after >= 0:
+        after = [i - repair_after for i in ok if i >= repair_after]
+        out["after_repair"] = after
+        out["within4_after_repair"] = sum(a <= 4 for a in after)
+    return out
+
+
+def print_summary(sm: dict) -> None:
+    print(f"\n== {sm['label']}: {sm['n']} seeds; perched within 8 iterations {sm['within8']}/{sm['n']}, "
+          f"within 12 {sm['within12']}/{sm['n']}; median iterations to perch {sm['median_iterations']:g}")
+    print("   perched at iteration per seed:", sm["perched_at"])
+    print("   median |delta| per iteration (seeds):",
+          "  ".join(f"{k}: {v[0]:.2f} ({v[1]})" for k, v in sm["median_delta"].items()))
+    if "after_repair" in sm:
+        print(f"   iterations from the repair to the first perch: {sm['after_repair']}; "
+              f"within 4: {sm['within4_after_repair']}/{sm['n']}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
+    ap.add_argument("--max-iterations", type=int, default=12)
+    ap.add_argument("--attempts-per-iteration", type=int, default=3)
+    ap.add_argument("--attempt-s", type=float, default=3.0)
+    ap.add_argument("--trim-s", type=float, default=4.0)
+    ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--robot", default=None, help="robot file (config/robot.yaml layout)")
+    ap.add_argument("--repair-after", type=int, default=-1, help="repair before this iteration (-1: never)")
+    ap.add_argument("--repair-shrink", type=float, default=1.0, help="U_d_hat scaled by this at the repair")
+    ap.add_argument("--radius", action="store_true",
+                    help="print the spectral radius of the gradient iteration with this model on the closed-loop F")
+    ap.add_argument("--label", default="")
+    ap.add_argument("--json", default=None, help="write rows and summary here")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args()
+    overrides = {}
+    for item in args.ilc:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--ilc expects KEY=VALUE, got {item!r}")
+        overrides[key] = yaml.safe_load(value)
+    s = ps.Setup(overrides)
+    if args.robot:
+        apply_robot_file(s, args.robot)
+    bound = s.problem.convergence_bound()
+    print(f"ILC grid {s.problem.n} x {s.problem.dt_s * 1e3:.1f} ms; {bound.text()}")
+    if args.radius:
+        plant = IlcProblem.from_reference(s.reference, dataclasses.replace(s.ilc_p, closed_loop=True))
+        print(f"spectral radius of I - S F_model^T kappa F_closed-loop: {iteration_radius(s.problem, plant):.4f}")
+    print("seed att  it maxX_cm outcome  |delta| pred  action    reason")
+    w0 = time.perf_counter()
+    results = [campaign(s, seed, args.max_iterations, args.attempts_per_iteration, args.attempt_s, args.trim_s,
+                        args.repair_after, args.repair_shrink, args.quiet) for seed in args.seeds]
+    label = args.label or " ".join(args.ilc) or "default"
+    sm = summary(results, label, args.repair_after)
+    print_summary(sm)
+    print(f"   wall time {time.perf_counter() - w0:.0f} s (machine shared)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(summary=sm, results=results, args=vars(args)), indent=1,
+                                              default=str))
+
+
+if __name__ == "__main__":
+    main()
