@@ -14,8 +14,9 @@ Prints one row per attempt, then the summary: success within 8 and 12 iterations
 to the first perch, median |delta| per iteration. ``--robot FILE``: a robot file laid out as
 config/robot.yaml (plant_simulator.robot/wall/floor, mocap_emulator.mocap; fields not listed keep
 config/robot.yaml's values). ``--repair-after N``: sec. 5.6, the robot is repaired (true actuator
-errors redrawn, ``robot.repair_*``) and re-trimmed before iteration N; the estimate is kept (scaled
-by ``--repair-shrink``). Deterministic for a seed.
+errors redrawn with the graph's repair seed, ``robot.repair_*``) before iteration N, or right after
+its first perch if that comes earlier, and re-trimmed (3 open-loop flights, one closed-loop hover);
+the estimate is kept (scaled by ``--repair-shrink``). Deterministic for a seed.
 """
 from __future__ import annotations
 
@@ -62,6 +63,41 @@ def repaired(s: ps.Setup, seed: int) -> ps.Setup:
     return r
 
 
+def open_loop_trim(s: ps.Setup, seed: int, flights: int, trim, flight_s: float = 0.4):
+    """Sec. 5.2: short open-loop flights, each correcting tau_o_hat by the residual it measures
+    (bee_ilc.open_loop_trim, as ./bee perch's open-loop phase after a repair)."""
+    from bee_control.mapper import DriveMapper
+    from bee_control.window_loop import ModeRequest
+    from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque
+    from bee_sim.closed_loop import run_flight
+    olp = OpenLoopTrimParams(inertia_kgm2=tuple(s.track_p.inertia_kgm2[:2]))
+    for k in range(flights):
+        plant, emu, loop = ps._flight_parts(s, 1000 * seed + 500 + k, trim)
+        loop.request(ModeRequest("open_loop", s.setpoint))
+        tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=flight_s,
+                        window_steps=ps.WINDOW_STEPS, wall_x_m=s.wall.x_m, stop=lambda st: st in ("crashed", "on_floor"))
+        rec = ps.record_from_trace(tr, f"s{seed}-ol{k}")
+        modes = np.where(np.asarray(tr.mode) == "open_loop", 6, rec.state_mode)
+        try:
+            r = residual_torque(rec.mocap_t_s, rec.mocap_quat, rec.state_t_s, modes, np.asarray(tr.tau_o_nm), olp)
+        except (OpenLoopTrimError, ValueError):
+            continue
+        trim = dataclasses.replace(trim, tau_o_nm=tuple(r.tau_o_hat_new_nm))
+    return trim
+
+
+def closed_loop_trim(s: ps.Setup, seed: int, trim, duration_s: float):
+    """One closed-loop trimming hover from ``trim`` (sec. 5.2): its final estimates."""
+    from bee_control.mapper import DriveMapper
+    from bee_control.window_loop import ModeRequest
+    from bee_sim.closed_loop import run_flight
+    plant, emu, loop = ps._flight_parts(s, 1000 * seed + 998, trim)
+    loop.request(ModeRequest("hover", s.setpoint))
+    run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s, window_steps=ps.WINDOW_STEPS,
+               wall_x_m=s.wall.x_m)
+    return loop.manager.trim_estimates
+
+
 def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration: int, attempt_s: float,
              trim_s: float, repair_after: int = -1, repair_shrink: float = 1.0, quiet: bool = False) -> dict:
     pr: IlcProblem = s.problem
@@ -72,11 +108,14 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
     fs = s                                   # the setup the robot flies (changes at a repair)
     iteration, in_iter, attempt = 0, 0, 0
     rows, perched_at, repaired_done, stop = [], None, False, ""
+    repair_now, repair_iteration, perched_before = False, None, None
     while True:
-        if 0 <= repair_after <= iteration and not repaired_done:
+        if repair_now or (0 <= repair_after <= iteration and not repaired_done):
             fs = repaired(s, seed)
-            trim = ps.trim_flight(fs, seed, trim_s) if trim_s > 0.0 else s.trim0
+            trim = open_loop_trim(fs, seed, 3, trim)          # as ./bee perch after a repair
+            trim = closed_loop_trim(fs, seed, trim, trim_s) if trim_s > 0.0 else trim
             u_d = pr.clip(repair_shrink * u_d)
+            repair_iteration, repair_now = iteration, False
             gstate = GuardState(iteration)      # the robot changed: the base flight no longer describes it
             repaired_done = True
             if not quiet:
@@ -111,6 +150,11 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
                   f"{norm:6.2f} {pred:6.2f} {action:9s} {reason[:90]}", flush=True)
         attempt += 1
         in_iter += 1
+        if perched and repair_after >= 0 and not repaired_done:
+            # sec. 5.6: the hinges failed "just as the robot was close to a successful landing": a perch
+            # before the repair iteration brings the repair forward; the campaign goes on after it
+            perched_before, repair_now = iteration, True
+            continue
         if perched:
             perched_at = iteration
             break
@@ -120,7 +164,8 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
         elif in_iter >= attempts_per_iteration:
             stop = f"{in_iter} attempts with iteration {iteration} and no accepted update"
             break
-    return dict(seed=seed, perched_at=perched_at, attempts=attempt, stop=stop, rows=rows)
+    return dict(seed=seed, perched_at=perched_at, attempts=attempt, stop=stop, rows=rows,
+                repair_iteration=repair_iteration, perched_before_repair=perched_before)
 
 
 def summary(results: list[dict], label: str, repair_after: int = -1) -> dict:
@@ -137,9 +182,11 @@ def summary(results: list[dict], label: str, repair_after: int = -1) -> dict:
                median_iterations=float(np.median([i if i is not None else math.inf for i in its])) if n else math.nan,
                perched_at=its, median_delta=med)
     if repair_after >= 0:
-        after = [i - repair_after for i in ok if i >= repair_after]
+        after = [None if r["perched_at"] is None or r["repair_iteration"] is None
+                 else r["perched_at"] - r["repair_iteration"] for r in results]
+        out["repair_iteration"] = [r["repair_iteration"] for r in results]
         out["after_repair"] = after
-        out["within4_after_repair"] = sum(a <= 4 for a in after)
+        out["within4_after_repair"] = sum(a is not None and a <= 4 for a in after)
     return out
 
 
@@ -150,7 +197,8 @@ def print_summary(sm: dict) -> None:
     print("   median |delta| per iteration (seeds):",
           "  ".join(f"{k}: {v[0]:.2f} ({v[1]})" for k, v in sm["median_delta"].items()))
     if "after_repair" in sm:
-        print(f"   iterations from the repair to the first perch: {sm['after_repair']}; "
+        print(f"   repaired before iteration {sm['repair_iteration']}; iterations from the repair to the first "
+              f"perch: {sm['after_repair']}; "
               f"within 4: {sm['within4_after_repair']}/{sm['n']}")
 
 

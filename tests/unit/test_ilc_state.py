@@ -149,3 +149,31 @@ def test_npz_bytes_are_deterministic_and_pickle_free(tmp_path):
         np.testing.assert_array_equal(z["u_d"], arrays["u_d"])
     with pytest.raises(ValueError, match="object"):
         ilc_state.npz_bytes({"bad": np.array([{}], dtype=object)})
+
+
+def test_guard_state_is_stored_with_its_estimate_and_restored_after_a_restart(tmp_path):
+    """The divergence guard's base (estimate, its flight's delta, the step) and its step fraction
+    survive a server restart with provenance; an estimate stored without them restores a fresh guard."""
+    from bee_ilc.ilc import GuardState
+    d = str(tmp_path / "campaign")
+    store = IlcStore(d, SHA_A)
+    _commit(store, np.ones((10, 2)))                           # a campaign from before the guard
+    rng = np.random.default_rng(2)
+    used = np.arange(10) < 7
+    gs = GuardState(1, rng.standard_normal((10, 2)), rng.standard_normal((10, 7)) * used[:, None], used,
+                    rng.standard_normal((10, 2)), 0.5, 1, False)
+    again = IlcStore(d, SHA_A)
+    assert GuardState.restore(again.latest().provenance.guard, again.latest_arrays()).base_u is None
+    guard = dict(action="backtrack", norm_flown=9.1, norm_base=4.9, tolerance=float("nan"), **gs.scalars())
+    _commit(again, np.full((10, 2), 2.0), reason="deteriorated", guard=guard, extra_arrays=gs.arrays())
+    third = IlcStore(d, SHA_A)
+    snap = third.latest()
+    assert snap.iteration == 2 and snap.provenance.guard["action"] == "backtrack"
+    assert snap.provenance.guard["tolerance"] is None          # strict JSON: nan stored as null
+    back = GuardState.restore(snap.provenance.guard, third.latest_arrays())
+    np.testing.assert_array_equal(snap.u_d, np.full((10, 2), 2.0))
+    for name in ("base_u", "base_delta", "base_used", "step"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(gs, name))
+    assert (back.base_iteration, back.fraction, back.backtracks, back.remeasure) == (1, 0.5, 1, False)
+    with pytest.raises(ValueError, match="u_d"):
+        _commit(third, np.ones((10, 2)), extra_arrays={"u_d": np.zeros((10, 2))})

@@ -28,7 +28,7 @@ from bee_msgs.srv import ComputeFeedforward
 
 from bee_ilc import flight_data
 from bee_ilc.bag_read import BagError
-from bee_ilc.ilc import IlcParams, IlcProblem
+from bee_ilc.ilc import DivergenceGuard, GuardState, IlcParams, IlcProblem
 from bee_ilc.ilc_state import IlcStateError, IlcStore, sha256_file
 from bee_ilc.trajectory import load_reference
 
@@ -81,13 +81,18 @@ class IlcServerNode(Node):
         self.iteration = snap.iteration
         self.u_d = snap.u_d if snap.u_d is not None else np.zeros((self.problem.n, 2))
         self.last_norm = snap.provenance.delta_norm if snap.provenance else math.nan
+        self.guard = DivergenceGuard(self.problem)
+        self.guard_state = GuardState.restore(snap.provenance.guard if snap.provenance else None,
+                                              self.store.latest_arrays())
+        self.bound = self.problem.convergence_bound()
         self.stats = {"calls": 0, "accepted": 0, "refused": 0}
         self.pub = self.create_publisher(Feedforward, "/bee/ilc/feedforward", LATCHED_QOS)
         self.create_service(ComputeFeedforward, "/bee/ilc/compute_feedforward", self.on_compute)
         self.diag = Diagnostics(self, "ilc_server", lambda: dict(self.stats, iteration=self.iteration))
         self.publish_feedforward()
         self.get_logger().info(f"ILC server: campaign '{self.p.campaign}', iteration {self.iteration}, "
-                               f"grid {self.problem.n} x {self.problem.dt_s * 1e3:.1f} ms")
+                               f"grid {self.problem.n} x {self.problem.dt_s * 1e3:.1f} ms; {self.bound.text()}; "
+                               f"divergence guard {'on' if self.ilc_params.guard else 'off'}")
 
     def _ref_xz(self, t_ref: float) -> tuple[float, float]:
         r = self.reference
@@ -127,15 +132,27 @@ class IlcServerNode(Node):
         resp.delta_rms = [float(v) for v in upd.delta_rms] if math.isfinite(upd.delta_norm) else []
         resp.samples_used = int(upd.n_used)
         resp.truncated = bool(upd.truncated)
+        u_next, reason, guard, arrays, state = None, upd.reason, None, None, self.guard_state
+        if upd.accepted:
+            # sec. 5.6: a flight that deteriorated is not stepped from; the guard shortens or reverts
+            dec = self.guard.decide(self.guard_state, self.iteration, self.u_d, upd)
+            u_next, state = dec.u_next, dec.state
+            reason = (f"{upd.reason}; {dec.reason}; eq. 58 predicted |delta| {upd.predicted_norm:.3g} "
+                      f"({self.bound.model})")
+            guard = dict(action=dec.action, norm_flown=dec.norm_flown, norm_base=dec.norm_base,
+                         tolerance=dec.tolerance, predicted_norm=upd.predicted_norm, **state.scalars())
+            arrays = state.arrays()
         try:
-            self.store.commit(upd.u_d_new if upd.accepted else None, accepted=upd.accepted,
-                              reason=upd.reason, record_path=str(path), delta_norm=upd.delta_norm,
+            self.store.commit(u_next, accepted=upd.accepted,
+                              reason=reason, record_path=str(path), delta_norm=upd.delta_norm,
                               n_used=upd.n_used, truncated=upd.truncated, time_s=time.time(),
-                              reference_path=self.p.reference_path, flown_iteration=self.iteration)
+                              reference_path=self.p.reference_path, flown_iteration=self.iteration,
+                              guard=guard, extra_arrays=arrays)
         except (IlcStateError, ValueError, OSError) as exc:
             return self._refuse(resp, f"ILC state not updated: {exc}")
         if upd.accepted:
-            self.u_d = upd.u_d_new
+            self.u_d = u_next
+            self.guard_state = state
             self.iteration = self.store.latest().iteration
             self.last_norm = upd.delta_norm
             self.stats["accepted"] += 1
@@ -143,9 +160,9 @@ class IlcServerNode(Node):
         else:
             self.stats["refused"] += 1
         resp.accepted = bool(upd.accepted)
-        resp.reason = upd.reason
+        resp.reason = reason
         resp.iteration = int(self.iteration)
-        self.get_logger().info(f"{path.name}: {upd.reason}; |delta| {upd.delta_norm:.4g}, "
+        self.get_logger().info(f"{path.name}: {reason}; |delta| {upd.delta_norm:.4g}, "
                                f"iteration {self.iteration}")
         return resp
 

@@ -115,6 +115,8 @@ class Provenance:
     result_iteration: int | None    # the new iteration if accepted
     u_d_file: str | None            # file name of the new U_d_hat, relative to the campaign dir
     u_d_sha256: str | None
+    guard: dict | None = None       # divergence guard: action, |delta| vs base, step fraction (bee_ilc.ilc);
+                                    # None in campaigns stored before the guard existed
 
 
 class Snapshot(NamedTuple):
@@ -201,6 +203,15 @@ class IlcStore:
         with np.load(path, allow_pickle=False) as z:
             return np.array(z["u_d"], dtype=float)
 
+    def latest_arrays(self) -> dict:
+        """Every array stored with the latest estimate (``u_d`` and, if any, the guard's), checksum-verified."""
+        for entry in reversed(self._body["entries"]):
+            if entry["accepted"]:
+                self._load_ud(entry)
+                with np.load(os.path.join(self.directory, entry["u_d_file"]), allow_pickle=False) as z:
+                    return {k: np.array(z[k]) for k in z.files}
+        return {}
+
     def history(self) -> tuple[Provenance, ...]:
         """Every attempt, oldest first."""
         return tuple(_provenance(e) for e in self._body["entries"])
@@ -220,8 +231,11 @@ class IlcStore:
 
     def commit(self, u_d: np.ndarray | None, *, accepted: bool, reason: str, record_path: str,
                delta_norm: float, n_used: int, truncated: bool, time_s: float,
-               reference_path: str = "", flown_iteration: int | None = None) -> Provenance:
-        """Record one attempt; if ``accepted``, store ``u_d`` (N, 2) as the next iteration."""
+               reference_path: str = "", flown_iteration: int | None = None, guard: dict | None = None,
+               extra_arrays: Mapping[str, np.ndarray] | None = None) -> Provenance:
+        """Record one attempt; if ``accepted``, store ``u_d`` (N, 2) as the next iteration.
+
+        ``guard`` (JSON-able scalars) goes into the index entry, ``extra_arrays`` into the estimate's file."""
         if not np.isfinite(time_s):
             raise ValueError(f"time_s must be finite, got {time_s!r}")
         if _index_checksum(self._read_index()) != _index_checksum(self._body):
@@ -237,6 +251,9 @@ class IlcStore:
             "n_used": int(n_used), "truncated": bool(truncated), "time_s": float(time_s),
             "result_iteration": None, "u_d_file": None, "u_d_sha256": None,
         }
+        if guard is not None:
+            entry["guard"] = {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                              for k, v in guard.items()}                                   # strict JSON
         if accepted:
             u_d = np.asarray(u_d, dtype=float)
             if u_d.ndim != 2 or u_d.shape[1] != 2 or not np.all(np.isfinite(u_d)):
@@ -246,7 +263,10 @@ class IlcStore:
                                  f"{current.u_d.shape}")
             iteration = current.iteration + 1
             name = f"ud_{iteration:04d}.npz"
-            digest = write_npz_atomic(os.path.join(self.directory, name), {"u_d": u_d})
+            extra = dict(extra_arrays or {})
+            if "u_d" in extra:
+                raise ValueError("extra_arrays must not contain 'u_d'")
+            digest = write_npz_atomic(os.path.join(self.directory, name), {**extra, "u_d": u_d})
             entry.update(result_iteration=iteration, u_d_file=name, u_d_sha256=digest)
         self._body = dict(self._body, entries=self._body["entries"] + [entry])
         self._write_index()
