@@ -16,6 +16,8 @@ ilc_server:
       delta_scale: [0.05, 0.5, 0.05, 0.5, 10.0, 1000.0, 1500.0]
       # Step as a fraction of the stability bound: eq. 59 holds (weighted norm) for 0 < kappa_gain < 2.
       kappa_gain: 1.0
+      # (eq. 58-59 for the model in use: the gradient step never increases the model's |delta| iff
+      # 0 < kappa_gain < 2; the ILC server logs the bound and each update's predicted |delta|.)
       # Zero-phase Gaussian smoothing of the correction (sigma, s); symmetric PSD, so it keeps eq. 59.
       smoothing_s: 0.004
       # Step rule. 'gradient' = eq. 57 with the fixed kappa above: in the closed loop it removed only
@@ -33,7 +35,8 @@ ilc_server:
       # Discard rule (sec. 4.4, 5.6): update only from attempts started in a stable hover.
       start_x_min_m: -0.01        # -1 cm <= X <= 1 cm from the hover setpoint (sec. 5.6)
       start_x_max_m: 0.01
-      start_s_tau_max: 3.0        # rad/s, weighted |S_tau_hat| (eq. 27); our choice, not in the paper
+      start_s_tau_max: 3.0        # rad/s, weighted |S_tau_hat| (eq. 27) in the last hover sample before the switch
+                                  # to t0' (after it the reference jump adds ~1-2 rad/s); our choice, not in the paper
       start_speed_max_mps: 0.1    # our choice
       start_tilt_max_rad: 0.2     # our choice (~11 deg)
       min_duration_s: 0.1         # flights with less usable data carry no useful update (our choice)
