@@ -35,7 +35,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import perch_study as ps  # noqa: E402
 
-from bee_control.schema import from_mapping  # noqa: E402
+from bee_common.schema import from_mapping  # noqa: E402
 from bee_ilc import flight_data  # noqa: E402
 from bee_ilc.ilc import DivergenceGuard, GuardState, IlcProblem, iteration_radius  # noqa: E402
 from bee_sim.contact import FloorParams, WallParams  # noqa: E402
