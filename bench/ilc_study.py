@@ -8,12 +8,13 @@ or reverts; every new estimate is a new iteration (sec. 5.6: iteration = version
 ``./bee perch``: at most ``--attempts-per-iteration`` attempts with one estimate.
 
     python bench/ilc_study.py --seeds 0 1 2 ... [--max-iterations 12] [--ilc KEY=VALUE ...]
-                              [--robot FILE] [--repair-after N [--repair-shrink F]] [--json OUT]
+                              [--robot FILE] [--robot-seed N] [--repair-after N [--repair-shrink F]]
+                              [--json OUT]
 
 Prints one row per attempt, then the summary: success within 8 and 12 iterations, median iterations
-to the first perch, median |delta| per iteration. ``--robot FILE``: a robot file laid out as
-config/robot.yaml (plant_simulator.robot/wall/floor, mocap_emulator.mocap; fields not listed keep
-config/robot.yaml's values). ``--repair-after N``: sec. 5.6, the robot is repaired (true actuator
+to the first perch, median |delta| per iteration. ``--robot FILE``: a robot preset
+(config/robots/*.yaml, bee_sim.robot_file); ``--robot-seed N``: family robot N around it.
+``--repair-after N``: sec. 5.6, the robot is repaired (true actuator
 errors redrawn with the graph's repair seed, ``robot.repair_*``) before iteration N, or right after
 its first perch if that comes earlier, and re-trimmed (3 open-loop flights, one closed-loop hover);
 the estimate is kept (scaled by ``--repair-shrink``). Deterministic for a seed.
@@ -35,24 +36,10 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import perch_study as ps  # noqa: E402
 
-from bee_common.schema import from_mapping  # noqa: E402
 from bee_ilc import flight_data  # noqa: E402
 from bee_ilc.ilc import DivergenceGuard, GuardState, IlcProblem, iteration_radius  # noqa: E402
-from bee_sim.contact import FloorParams, WallParams  # noqa: E402
-from bee_sim.mocap_emulator import MocapParams  # noqa: E402
-from bee_sim.plant import Plant, RobotParams  # noqa: E402
-
-
-def apply_robot_file(s: ps.Setup, path: str) -> None:
-    """Overlay a robot file (config/robot.yaml layout) on the setup."""
-    doc = yaml.safe_load(Path(path).read_text())
-    sim = doc.get("plant_simulator", {}).get("ros__parameters", {})
-    base = ps._group("robot.yaml", "plant_simulator")
-    s.robot = from_mapping(RobotParams, {**base["robot"], **sim.get("robot", {})})
-    s.wall = from_mapping(WallParams, {**base["wall"], **sim.get("wall", {})})
-    s.floor = from_mapping(FloorParams, {**base["floor"], **sim.get("floor", {})})
-    mo = doc.get("mocap_emulator", {}).get("ros__parameters", {}).get("mocap", {})
-    s.mocap = from_mapping(MocapParams, {**ps._group("mocap.yaml", "mocap_emulator", "mocap"), **mo})
+from bee_sim.plant import Plant  # noqa: E402
+from bee_sim.robot_file import load_preset  # noqa: E402
 
 
 def repaired(s: ps.Setup, seed: int) -> ps.Setup:
@@ -61,29 +48,6 @@ def repaired(s: ps.Setup, seed: int) -> ps.Setup:
     r = copy.copy(s)
     r.robot = plant.apply_repair(np.random.default_rng(seed * 1000 + 900))
     return r
-
-
-def open_loop_trim(s: ps.Setup, seed: int, flights: int, trim, flight_s: float = 0.4):
-    """Sec. 5.2: short open-loop flights, each correcting tau_o_hat by the residual it measures
-    (bee_ilc.open_loop_trim, as ./bee perch's open-loop phase after a repair)."""
-    from bee_control.mapper import DriveMapper
-    from bee_control.window_loop import ModeRequest
-    from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque
-    from bee_sim.closed_loop import run_flight
-    olp = OpenLoopTrimParams(inertia_kgm2=tuple(s.track_p.inertia_kgm2[:2]))
-    for k in range(flights):
-        plant, emu, loop = ps._flight_parts(s, 1000 * seed + 500 + k, trim)
-        loop.request(ModeRequest("open_loop", s.setpoint))
-        tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=flight_s,
-                        window_steps=ps.WINDOW_STEPS, wall_x_m=s.wall.x_m, stop=lambda st: st in ("crashed", "on_floor"))
-        rec = ps.record_from_trace(tr, f"s{seed}-ol{k}")
-        modes = np.where(np.asarray(tr.mode) == "open_loop", 6, rec.state_mode)
-        try:
-            r = residual_torque(rec.mocap_t_s, rec.mocap_quat, rec.state_t_s, modes, np.asarray(tr.tau_o_nm), olp)
-        except (OpenLoopTrimError, ValueError):
-            continue
-        trim = dataclasses.replace(trim, tau_o_nm=tuple(r.tau_o_hat_new_nm))
-    return trim
 
 
 def closed_loop_trim(s: ps.Setup, seed: int, trim, duration_s: float):
@@ -112,7 +76,7 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
     while True:
         if repair_now or (0 <= repair_after <= iteration and not repaired_done):
             fs = repaired(s, seed)
-            trim = open_loop_trim(fs, seed, 3, trim)          # as ./bee perch after a repair
+            trim, _ = ps.open_loop_trim(fs, seed, 3, trim)    # as ./bee perch after a repair
             trim = closed_loop_trim(fs, seed, trim, trim_s) if trim_s > 0.0 else trim
             u_d = pr.clip(repair_shrink * u_d)
             repair_iteration, repair_now = iteration, False
@@ -210,7 +174,10 @@ def main() -> None:
     ap.add_argument("--attempt-s", type=float, default=3.0)
     ap.add_argument("--trim-s", type=float, default=4.0)
     ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--robot", default=None, help="robot file (config/robot.yaml layout)")
+    ap.add_argument("--robot", default=None, help="robot preset file (default config/robot.yaml), "
+                    "e.g. config/robots/paper.yaml")
+    ap.add_argument("--robot-seed", type=int, default=None,
+                    help="fly family robot N (config/robots/family.yaml spreads around --robot)")
     ap.add_argument("--repair-after", type=int, default=-1, help="repair before this iteration (-1: never)")
     ap.add_argument("--repair-shrink", type=float, default=1.0, help="U_d_hat scaled by this at the repair")
     ap.add_argument("--radius", action="store_true",
@@ -225,9 +192,13 @@ def main() -> None:
         if not sep:
             ap.error(f"--ilc expects KEY=VALUE, got {item!r}")
         overrides[key] = yaml.safe_load(value)
-    s = ps.Setup(overrides)
-    if args.robot:
-        apply_robot_file(s, args.robot)
+    base = args.robot or str(ps.CFG / "robot.yaml")
+    if args.robot_seed is not None:
+        from bee_sim.robot_family import family_preset
+        preset = family_preset(args.robot_seed, base, ps.CFG / "robots" / "family.yaml")
+    else:
+        preset = load_preset(base)
+    s = ps.Setup(overrides, preset)
     bound = s.problem.convergence_bound()
     print(f"ILC grid {s.problem.n} x {s.problem.dt_s * 1e3:.1f} ms; {bound.text()}")
     if args.radius:
