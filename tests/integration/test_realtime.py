@@ -1,13 +1,15 @@
-"""The real-time graph over real DDS: the safety chain from lost mocap or a dead controller to zero drive.
+"""The real-time graph over real DDS: the safety chain from lost mocap or a dead controller to zero drive,
+and a short hover at 10 kHz.
 
 Plant simulator, mocap emulator, controller and drive mapper run as separate processes with the
-parameters of config/graphs/sim_realtime.yaml (wall clock, the controller's loop in its own thread on
-the deadline scheduler). This 2-core machine is shared and cannot run the whole graph at 10 kHz (see
-bench/bench_realtime.py: the processes starve each other, poses reach the controller hundreds of ms
-late and the simulated robot comes down), so these tests, which are about the safety chain and not
-the rate, run the controller's loop at 1 kHz (``node.rt_period_s``), give it a mocap timeout of STALE_S
-instead of the 0.1 s default, and keep the flight alive (long linger, no tilt limit: the robot may tumble). The mapper,
-its 5 ms watchdog, the simulator and the emulator run exactly as configured.
+parameters of config/graphs/sim_realtime.yaml (wall clock; the controller computes every 100 us
+sample and sends them in blocks of node.rt_block_samples, node.rt_lead_s ahead; the simulator plays
+them on its own 10 kHz sample clock). The safety tests are about the chain, not the rate: they give
+the controller a mocap timeout of STALE_S instead of the 0.1 s default and keep the flight alive
+(long linger, no tilt limit: on a loaded machine the robot may tumble). The mapper, its 5 ms
+watchdog, the simulator and the emulator run exactly as configured. The strict figures (played
+rate, underruns, latency) are in bench/bench_realtime.py; the hover test checks that a 10 s flight
+stays up and that the underruns are counted and reported, loosely enough for a loaded CI machine.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from bee_common.graph_runner import load_graph
 GRAPH = ROOT / "config" / "graphs" / "sim_realtime.yaml"
 NODES = ("plant_simulator", "mocap_emulator", "controller", "drive_mapper")
 STALE_S = 0.5            # controller mocap timeout used here (modes.abort_stale_s)
-CONTROLLER = {"node.rt_period_s": 1e-3, "modes.abort_stale_s": STALE_S, "estimator.max_stale_s": STALE_S,
+CONTROLLER = {"modes.abort_stale_s": STALE_S, "estimator.max_stale_s": STALE_S,
               "estimator.max_gap_s": 2 * STALE_S, "modes.tilt_limit_rad": math.pi}  # no tilt abort
 SETPOINT = (0.0, 0.0, 0.08)
 # Scheduling allowance on top of the watchdog's own timeout + check period and the ramp time: the
@@ -57,7 +59,7 @@ def _start_graph(launch, overrides: dict) -> dict:
 class Probe:
     """The test's view of the graph: events, drive blocks and controller states, plus the services."""
 
-    def __init__(self, node) -> None:
+    def __init__(self, node, streams: bool = True) -> None:
         from bee_common.qos import EVENT_QOS, STREAM_QOS
         from bee_common.realtime_ros import drain_subscription
         from bee_msgs.msg import ControllerState, DriveSignal, FlightEvent
@@ -67,8 +69,10 @@ class Probe:
         self.drive = collections.deque(maxlen=200_000)   # (stamp ns, v_left, v_right, flags) per block
         self.states = collections.deque(maxlen=5_000)
         node.create_subscription(FlightEvent, "/bee/flight/event", self.events.append, EVENT_QOS)
-        node.create_subscription(ControllerState, "/bee/control/state", lambda m: self.states.append(m), STREAM_QOS)
-        drain_subscription(node, DriveSignal, "/bee/drive", self._on_drive, STREAM_QOS)
+        if streams:    # the 500 Hz states and 1 kHz drive blocks (a starved probe falls behind on them)
+            node.create_subscription(ControllerState, "/bee/control/state", lambda m: self.states.append(m),
+                                     STREAM_QOS)
+            drain_subscription(node, DriveSignal, "/bee/drive", self._on_drive, STREAM_QOS)
         self.cli_mode = node.create_client(SetMode, "/bee/control/set_mode")
         self.cli_flight = node.create_client(StartFlight, "/bee/sim/start_flight")
 
@@ -170,11 +174,13 @@ def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_no
     probe.fly_hover("rt/controller_killed")
     mp = _mapper_params()
     mid = mp["v_mid_v"]
-    mapper_doc = yaml.safe_load((ROOT / "config" / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]
-    node_p = mapper_doc.get("node", {})
+    mapper_node = yaml.safe_load((ROOT / "config" / "mapper.yaml").read_text())["drive_mapper"]["ros__parameters"]
+    node_p = dict(mapper_node.get("node", {}))
+    node_p.update({k[len("node."):]: v for s in load_graph(GRAPH)[1] if s.name == "drive_mapper"
+                   for k, v in s.set.items() if k.startswith("node.")})     # the graph's settings win
     timeout_s = node_p.get("watchdog_timeout_s", 5e-3)
     check_s = node_p.get("watchdog_check_s", 5e-4)
-    # the 1 kHz command stream has gaps longer than the 5 ms watchdog timeout on this loaded machine
+    # the 1 kHz stream of command blocks has gaps longer than the 5 ms watchdog timeout on a loaded machine
     # (spurious trips, each cleared by the next command): kill during 10 ms of commanded flapping
     wait_for(lambda: probe.commanded_flapping(mid), 30, "a commanded, flapping drive right before the kill",
              spin=probe.spin)
@@ -208,3 +214,66 @@ def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_no
                   "the mapper's watchdog abort event", spin=probe.spin)
     assert "no command for" in ev.reason and "drive ramped to zero" in ev.reason
     assert t_zero - t_ramp <= int((ramp_s + WATCHDOG_TOLERANCE_S) * 1e9)
+
+
+def _diag_after(probe, name: str, first: int, key: str):
+    """Values of the first /diagnostics status ``name`` with ``key`` among the arrays received after the
+    first ``first`` (arrival order: a starved simulator's event stamps lag the wall clock)."""
+    for arr in list(probe.diags)[first:]:
+        for st in arr.status:
+            if st.name == name:
+                d = {kv.key: kv.value for kv in st.values}
+                if key in d:
+                    return d
+    return None
+
+
+def test_hover_10s_at_10khz_stays_up_unless_the_drive_output_reports_it_was_starved(launch, rclpy_node):
+    """10 s hover with the configured real-time graph (no overrides). Every node must survive it, the drive
+    output must have played every 100 us step of its sample clock and counted its underruns (blocks whose
+    first sample arrived after it was due) on /diagnostics. The robot must stay up unless the graph
+    reports that it was starved (>= 5 % underruns, a slipped sample clock, or the controller lost mocap): on a CPU-starved machine
+    a wall-clock flight can come down, but never silently - a crash with a healthy loop fails the test."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from bee_msgs.msg import FlightEvent
+    from bee_msgs.srv import SetMode, StartFlight
+    procs = _start_graph(launch, {})
+    probe = Probe(rclpy_node, streams=False)   # events and /diagnostics only: the figures come from the nodes
+    probe.diags = []
+    rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: probe.diags.append(m), 50)
+    duration_s = 10.0
+    req = SetMode.Request(mode="hover")
+    req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = SETPOINT
+    assert probe.call(probe.cli_mode, req, "set_mode").accepted
+    fr = StartFlight.Request(flight_id="rt/hover10", seed=1, duration_s=duration_s, linger_s=duration_s)
+    fr.start_position_m.z = SETPOINT[2]
+    wait_for(lambda: probe.call(probe.cli_flight, fr, "start_flight").accepted, 60,
+             "the simulator to accept the flight", spin=probe.spin)
+    ended = wait_for(lambda: probe.event("plant_simulator", FlightEvent.ENDED), duration_s + 60,
+                     "the end of the flight", spin=probe.spin)
+    n_diags = len(probe.diags)     # /diagnostics received before the end of the flight was seen
+    crashed = [e.reason for e in probe.events if e.kind in (FlightEvent.CRASHED, FlightEvent.LANDED)]
+    aborted = [e.reason for e in probe.events if e.kind == FlightEvent.ABORTED and e.source == "controller"]
+    s = wait_for(lambda: _diag_after(probe, "plant_simulator", n_diags, "rt_underruns"), 30,
+                 "the simulator's diagnostics after the flight", spin=probe.spin)
+    c = wait_for(lambda: _diag_after(probe, "controller", n_diags, "flight_pipeline_latency_p99_us"), 30,
+                 "the controller's diagnostics after the flight", spin=probe.spin)
+    g = {k: float(v) for k, v in s.items() if k.startswith(("rt_", "flight_"))}
+    print(f"outcome {ended.reason}; crashed {crashed}; sample clock {g['flight_step_rate_hz']:.0f} Hz, played on "
+          f"time {g['flight_played_rate_hz']:.0f} samples/s; underruns {g['rt_underruns']:.0f} of "
+          f"{g['rt_blocks_in']:.0f} blocks ({100 * g['flight_underrun_share']:.2f} %); pipeline latency p50 "
+          f"{c['flight_pipeline_latency_p50_us']} p99 {c['flight_pipeline_latency_p99_us']} us; skipped blocks "
+          f"{c['flight_skipped_blocks']}; controller aborts {aborted}")
+    assert all(p.proc.poll() is None for p in procs.values()), {n: p.proc.poll() for n, p in procs.items()}
+    # the drive output's sample clock covered every 100 us step of the 10 s (linger = duration: the flight
+    # ends at its duration even if the robot came down); a starved integrator skips ahead (counted)
+    steps, slipped = g["rt_steps"], g["rt_slipped_steps"]
+    n_steps = round(duration_s / 1e-4)
+    assert n_steps <= steps + slipped <= n_steps + 20        # the end is checked after each 2 ms chunk
+    assert g["rt_applied"] + g["rt_held_steps"] == steps      # each step: a fresh sample or the held one
+    # underruns are counted per block on arrival and reported as a share of the blocks of the flight
+    assert 0 <= g["rt_underruns"] <= g["rt_blocks_in"] > 0
+    assert g["flight_underrun_share"] == pytest.approx(g["rt_underruns"] / g["rt_blocks_in"])
+    starved = g["flight_underrun_share"] >= 0.05 or slipped > 0 or any("mocap" in a for a in aborted)
+    if not starved:
+        assert ended.reason == "timeout" and not crashed, (ended.reason, crashed, aborted)

@@ -19,8 +19,11 @@ are mapped and counted (``stamps_back_total``, ``stamps_repeated_total``).
 
 ``DriveSignal.limit_flags`` carries the message's own bits (rail, amplitude, bias, slew, thrust,
 watchdog), translated from the core's; the core's split, torque and non-finite limits have no bit
-in the message and show only in ``limit_hits_total``. Real time: /diagnostics adds the age of each
-command when its drive goes out (publish time - command stamp, system clock).
+in the message and show only in ``limit_hits_total``. Real time: a WrenchBlock of B samples is
+mapped as a whole into one DriveSignal of B samples with the same stamp (the due time of its first
+sample: the controller computes blocks ``rt_lead_s`` ahead); /diagnostics adds how far ahead of
+that due time each drive block goes out (``flight_drive_headroom``: stamp - publish time, system
+clock) and how many went out already due (``flight_late_blocks``: the output will underrun).
 """
 from __future__ import annotations
 
@@ -79,7 +82,7 @@ class DriveMapperNode(Node):
                       "stamps_repeated_total": 0}
         self.pub_drive = self.create_publisher(DriveSignal, "/bee/drive", STREAM_QOS)
         self.pub_event = self.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
-        if self.p.realtime:   # 10 kHz one-sample blocks: take every queued one per dispatch
+        if self.p.realtime:   # real-time blocks: take every queued one per dispatch
             from bee_common.realtime_ros import REALTIME_INPUT_QOS, drain_subscription
             drain_subscription(self, WrenchBlock, "/bee/control/wrench", self.on_wrench, REALTIME_INPUT_QOS)
         else:
@@ -87,7 +90,8 @@ class DriveMapperNode(Node):
         self._flight_id = None
         self._refused_flight = None        # flight whose drive is ramped down after a refused block
         self._last_stamp_ns = None
-        self.cmd_age = Histogram()        # real time: drive publish time - command stamp
+        self.headroom = Histogram()       # real time: block stamp - drive publish time (>= 0: ahead)
+        self.late_blocks = 0              # real time: drive blocks published after their first sample was due
         # time a full ramp takes: the largest amplitude or bias at ramp_down_rate_vps
         full_ramp_s = max(self.mp.max_amplitude_v, self.mp.max_bias_v) / self.mp.ramp_down_rate_vps
         self.watchdog = Watchdog(self.p.watchdog_timeout_s, self.p.watchdog_check_s, full_ramp_s)
@@ -103,7 +107,8 @@ class DriveMapperNode(Node):
         d["nonfinite_samples_total"] = self.core.flag_counts["nonfinite"]
         d.update({f"limit_{name}_samples_total": n for name, n in self.core.flag_counts.items() if name != "nonfinite"})
         if self.p.realtime:
-            d.update(self.cmd_age.summary("flight_cmd_age"))
+            d.update(self.headroom.summary("flight_drive_headroom"))
+            d["flight_late_blocks"] = self.late_blocks
         return d
 
     def on_wrench(self, msg: WrenchBlock) -> None:
@@ -113,7 +118,8 @@ class DriveMapperNode(Node):
             # not by the arrival order of events, so lockstep flights stay reproducible)
             self._flight_id = msg.flight_id
             self.core.reset()
-            self.cmd_age.reset()
+            self.headroom.reset()
+            self.late_blocks = 0
             self._last_stamp_ns = None
         n = len(msg.thrust_n)
         problem = wrench_block_problem(n, len(msg.torque_x_nm), len(msg.torque_y_nm), len(msg.torque_z_nm),
@@ -140,7 +146,10 @@ class DriveMapperNode(Node):
             flags = DriveSignal.WATCHDOG if self._refused_flight == msg.flight_id else 0
         self._publish(msg.header.stamp, msg.dt_s, block, flags)
         if self.p.realtime:
-            self.cmd_age.add_ns(time.time_ns() - stamp_ns)
+            ahead = stamp_ns - time.time_ns()
+            self.headroom.add_ns(ahead)    # a late block counts in the 0 bin and in late_blocks
+            if ahead < 0:
+                self.late_blocks += 1
 
     def _refuse(self, msg: WrenchBlock, problem: str) -> None:
         """A block that cannot be mapped: count it, answer with a ramp-down block (so a lockstep simulator

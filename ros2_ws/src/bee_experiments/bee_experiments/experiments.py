@@ -83,6 +83,10 @@ def _load_campaign_params(sets: dict) -> CampaignParams:
     return from_mapping(CampaignParams, values, prefix="campaign.")
 
 
+LOCKSTEP_GRAPH = "config/graphs/sim_lockstep.yaml"
+REALTIME_GRAPH = "config/graphs/sim_realtime.yaml"
+
+
 def _config_root() -> Path:
     """The directory holding config/ (bee_common.config): graph and parameter paths start there."""
     return config.config_root()
@@ -126,6 +130,8 @@ class Experiment:
         self.started_utc = _now_utc()
         self.seed = int(args.seed)
         self.robot = str(args.robot)
+        self.realtime = bool(getattr(args, "realtime", False))
+        self.loop: list[dict] = []      # real time: the loop figures of every flight (Session.flight)
         if args.resume:
             self.out = Path(args.resume).absolute()
         elif args.out:
@@ -136,11 +142,21 @@ class Experiment:
         self.name = self.out.name
 
     def session(self) -> Session:
-        sp = SessionParams(robot_file=self.robot)
+        sp = SessionParams(robot_file=self.robot, graph=REALTIME_GRAPH if self.realtime else LOCKSTEP_GRAPH)
         return Session(_config_root(), self.out, sp, self.node_sets, log=self.say)
 
     def say(self, text: str) -> None:
         print(text, flush=True)
+
+    def say_loop(self, o) -> None:
+        """Real time: the flight's loop figures in one line."""
+        x = o.loop
+        if not x:
+            return
+        self.say(f"  {o.flight_id}: played {x['played_rate_hz']:.0f} samples/s, underruns {x['underruns']:.0f} / "
+                 f"{x['blocks']:.0f} blocks ({100 * x['underrun_share']:.3f} %), pipeline latency p50 "
+                 f"{x['pipeline_latency_p50_us']:.0f} p99 {x['pipeline_latency_p99_us']:.0f} us, capture -> drive "
+                 f"p99 {x['capture_to_drive_p99_us']:.0f} us, controller misses {100 * x['deadline_miss_share']:.2f} %")
 
     def elapsed(self) -> float:
         return time.monotonic() - self.t_start
@@ -226,6 +242,7 @@ class PerchCampaign(Experiment):
         p = self.p
         self.say(f"perching campaign '{self.name}' -> {self.out}")
         with self.session() as s:
+            self.loop = s.flight_loops
             if self.repaired:
                 s.repair_seed = self.repair_seed   # a resumed campaign flies the same repaired robot
             if not self.trim_done:
@@ -408,6 +425,7 @@ class PerchCampaign(Experiment):
                      duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
                      linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
                      trim_tau_o_nm=self.trim_tau_next)
+        self.say_loop(o)
         self.trim_tau_next = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
@@ -462,7 +480,8 @@ class PerchCampaign(Experiment):
             stop_reason=reason, perches_required=self.p.perches_required, max_iterations=self.p.max_iterations,
             seed=self.seed, robot=self.robot, trim_wall_clock_s=self.trim_wall_s,
             reference_path=self.reference_path, reference_sha256=self.reference_sha,
-            resumed_from=self.resumed_from, config=to_mapping(self.p))
+            resumed_from=self.resumed_from, config=to_mapping(self.p),
+            clock="realtime" if self.realtime else "lockstep", realtime_loop=list(self.loop))
         report.write_campaign_report(self.out, summary, self.attempts, self.reference, self.trim,
                                      self.p.wall_x_m, self.p.hover_setpoint_m, figures=figures,
                                      open_loop=self.open_loop_results)
@@ -493,6 +512,7 @@ class FlightsExperiment(Experiment):
         flights, trims, unusable = [], [], []
         ok, messages = True, []
         with self.session() as s:
+            self.loop = s.flight_loops
             if self.kind == "track":
                 # sec. 5.3: the robot is trimmed before the comparison (closed-loop trimming flights)
                 for i in range(p.trim_flights_min):
@@ -516,6 +536,7 @@ class FlightsExperiment(Experiment):
                         o = s.flight(fid, "hover", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                                      duration_s=dur, seed=seed, scatter_m=p.start_scatter_m, linger_s=0.0,
                                      controller_type=ctype)
+                    self.say_loop(o)
                     if o.outcome != "timeout":
                         ok = False
                         messages.append(f"{fid}: {o.outcome} {o.aborted_reason}".strip())
@@ -548,7 +569,8 @@ class FlightsExperiment(Experiment):
             experiment=self.kind, name=self.name, started_utc=self.started_utc, wall_clock_s=self.elapsed(),
             success=ok, message="; ".join(messages) or "all flights completed", seed=self.seed, robot=self.robot,
             t_from_s=p.rms_from_s if self.kind in ("hover", "trim") else 0.0, config=to_mapping(p),
-            unusable_flights=unusable)
+            unusable_flights=unusable, clock="realtime" if self.realtime else "lockstep",
+            realtime_loop=list(self.loop))
         writer = {"hover": report.write_hover_report, "track": report.write_track_report}.get(self.kind)
         try:
             if writer:
@@ -586,6 +608,9 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
     ap.add_argument("--controller", help="hover/track: single (= single_loop), cascaded, both, "
                     "or a comma-separated list")
+    ap.add_argument("--realtime", action="store_true",
+                    help=f"fly the wall-clock graph ({REALTIME_GRAPH}: same config and seeds as lockstep) and "
+                         "report its loop figures (played rate, underruns, latency, deadline misses)")
     return ap
 
 
