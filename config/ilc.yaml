@@ -16,6 +16,8 @@ ilc_server:
       delta_scale: [0.05, 0.5, 0.05, 0.5, 10.0, 1000.0, 1500.0]
       # Step as a fraction of the stability bound: eq. 59 holds (weighted norm) for 0 < kappa_gain < 2.
       kappa_gain: 1.0
+      # (eq. 58-59 for the model in use: the gradient step never increases the model's |delta| iff
+      # 0 < kappa_gain < 2; the ILC server logs the bound and each update's predicted |delta|.)
       # Zero-phase Gaussian smoothing of the correction (sigma, s); symmetric PSD, so it keeps eq. 59.
       smoothing_s: 0.004
       # Step rule. 'gradient' = eq. 57 with the fixed kappa above: in the closed loop it removed only
@@ -33,7 +35,8 @@ ilc_server:
       # Discard rule (sec. 4.4, 5.6): update only from attempts started in a stable hover.
       start_x_min_m: -0.01        # -1 cm <= X <= 1 cm from the hover setpoint (sec. 5.6)
       start_x_max_m: 0.01
-      start_s_tau_max: 3.0        # rad/s, weighted |S_tau_hat| (eq. 27); our choice, not in the paper
+      start_s_tau_max: 3.0        # rad/s, weighted |S_tau_hat| (eq. 27) in the last hover sample before the switch
+                                  # to t0' (after it the reference jump adds ~1-2 rad/s); our choice, not in the paper
       start_speed_max_mps: 0.1    # our choice
       start_tilt_max_rad: 0.2     # our choice (~11 deg)
       min_duration_s: 0.1         # flights with less usable data carry no useful update (our choice)
@@ -49,3 +52,17 @@ ilc_server:
       fb_k_tau_kgm2ps: 7.0e-8        # K_tau pitch (eq. 30, sec. 6.1) [kg m^2/s]
       fb_r33_min: 0.2                # R33 floor of the thrust law (eq. 23)
       fb_linearise_dt_s: 0.001       # K, G evaluated every 1 ms and interpolated (9 central differences each) [s]
+      # Divergence guard (issue 14; sec. 5.6 "deteriorated flights"): a flight whose |delta| exceeds the base
+      # flight's (the last estimate that did not deteriorate; compared over the samples both have) by more than
+      # guard_margin + guard_sigmas * sigma is a deteriorated step: the step is retried from the base at
+      # backtrack_factor of its length, after max_backtracks tries the base is flown again. sigma: the std of the
+      # difference of two flights' |delta| from mocap noise, derived from guard_noise_floor (the X_ddot, Z_ddot
+      # terms at ~2.3 each) and guard_correlation_s (the Savitzky-Golay window): ~0.55 for 0.4 s of data at
+      # |delta| ~5 (measured: std 0.24 over 10 flights with one estimate, seed 1). See bee_ilc.ilc.DivergenceGuard.
+      guard: true
+      guard_noise_floor: 3.25
+      guard_correlation_s: 0.03
+      guard_sigmas: 2.0
+      guard_margin: 0.3
+      backtrack_factor: 0.5
+      max_backtracks: 2
