@@ -8,6 +8,8 @@ plant_simulator:
                                  # truth_period_steps. Same flight as 20 (2 ms) with half the DDS hops per second
       truth_period_steps: 20     # true pose sampled every 2 ms for the mocap emulator (its 500 Hz capture grid)
       seed: 0
+      clock_period_s: 0.05         # /clock every 50 ms of sim time: nodes with use_sim_time only stamp
+                                   # diagnostics with it (flight data is stamped from the messages)
       stall_timeout_s: 10.0
       body_frame: bee/base_link
       world_frame: world

@@ -126,19 +126,41 @@ def format_help(description: str, groups: Sequence[Group]) -> str:
     return "\n".join(lines)
 
 
-def make_executor():
-    """The executor every node spins.
+SPIN_PERIOD_S = 0.1   # longest a node's main loop stays in the executor without looking at signals
 
-    The SingleThreadedExecutor. rclpy's experimental EventsExecutor (faster for topics) was
-    measured unusable here: it never dispatches service requests and ignores SIGINT/SIGTERM
-    (see docs/performance.md). ``BEE_EXECUTOR=events`` selects it anyway, for measurements.
-    """
+
+def events_executor_selected() -> bool:
+    """True when :func:`make_executor` gives the EventsExecutor. Under it (rclpy 7.1) a subscription
+    callback must take the message alone: a callback that also takes the message info crashes the
+    executor (``SystemError: null argument to internal routine``)."""
     import os
-    if os.environ.get("BEE_EXECUTOR", "single") == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    from rclpy.executors import SingleThreadedExecutor
-    return SingleThreadedExecutor()
+    return os.environ.get("BEE_EXECUTOR", "events") != "single"
+
+
+def make_executor():
+    """The executor every node spins: rclpy's EventsExecutor (``BEE_EXECUTOR=single``: the
+    SingleThreadedExecutor, for comparisons).
+
+    The EventsExecutor dispatches each message from its event queue instead of rebuilding a wait set
+    per message: measured in the lockstep graph (docs/performance.md) it roughly halves the CPU per
+    delivery. Its ``spin()`` (rclpy 7.1) never returns control to Python while it waits: timers, service
+    requests and SIGINT/SIGTERM then go unhandled. :func:`spin` therefore spins it with
+    ``spin_once(timeout)``, under which services, timers and signals all work (tested in
+    tests/integration/test_executor.py).
+    """
+    if not events_executor_selected():
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def spin(executor, period_s: float = SPIN_PERIOD_S) -> None:
+    """Spin until the context shuts down (rclpy's SIGINT/SIGTERM handler shuts it down). The loop
+    returns to Python at least every ``period_s``, so a signal is acted on within that time."""
+    import rclpy
+    while rclpy.ok(context=executor.context):
+        executor.spin_once(timeout_sec=period_s)
 
 
 def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Group],
@@ -158,7 +180,7 @@ def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Grou
         node = factory()
         executor = executor_factory()
         executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except ParameterError as exc:
         print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
         code = EXIT_PARAMETER_ERROR

@@ -1,7 +1,10 @@
 """Flight recorder node: every flight topic to one rosbag2-layout MCAP bag directory per flight.
 
-Subscriptions are raw (``raw=True``): the exact CDR bytes from DDS go into the bag with their
-receive time (``log_time``) and source time (``publish_time``), nothing is deserialised.
+Subscriptions are raw (``raw=True``): the exact CDR bytes from DDS go into the bag, nothing is
+deserialised. Under the SingleThreadedExecutor (``BEE_EXECUTOR=single``) each message goes in with
+its receive time (``log_time``) and source time (``publish_time``) from the message info; under the
+default EventsExecutor, whose callbacks cannot take the message info (rclpy 7.1), both are the
+system time at which the callback runs (as rosbag2 before Jazzy wrote them).
 
 Start / stop:
 * ``/bee/recorder/start`` (bee_msgs/StartRecording, name relative to ``recorder.root``) opens a
@@ -31,7 +34,7 @@ from rclpy.serialization import deserialize_message
 from std_srvs.srv import Trigger
 
 from bee_control.node_support import (Diagnostics, Group, declare_group, discovery_pending,
-                                      reject_unknown_parameters, run_node)
+                                      events_executor_selected, reject_unknown_parameters, run_node)
 from bee_control.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_control.schema import param
 from bee_msgs.msg import FlightEvent, RecorderProgress, SimTick
@@ -117,16 +120,24 @@ class RecorderNode(Node):
         latched = TOPICS[topic][1] is LATCHED_QOS
         tick = topic == "/bee/sim/tick"
 
-        def cb(data: bytes, info) -> None:
+        def record(data: bytes, log_ns: int, pub_ns: int) -> None:
             self.last_msg_wall = time.monotonic()
             self.total[topic] += 1
             if latched:
-                self.latched[topic] = (data, int(info["source_timestamp"]))
+                self.latched[topic] = (data, pub_ns)
             w = self.writer
             if w is not None:
-                w.write(topic, data, int(info["received_timestamp"]), int(info["source_timestamp"]))
+                w.write(topic, data, log_ns, pub_ns)
                 if tick:
                     self._progress(data)
+
+        if events_executor_selected():
+            def cb(data: bytes) -> None:
+                now_ns = time.time_ns()
+                record(data, now_ns, now_ns)
+        else:
+            def cb(data: bytes, info) -> None:
+                record(data, int(info["received_timestamp"]), int(info["source_timestamp"]))
         return cb
 
     def _progress(self, tick_cdr: bytes) -> None:

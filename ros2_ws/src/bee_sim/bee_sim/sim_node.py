@@ -78,6 +78,10 @@ class SimParams:
                                           "streams' KEEP_LAST depth of 200")
     recorder_wait_s: float = param(2.0, 0.01, 600.0, "s", "wall time to wait for a lagging recorder before "
                                    "running on without it for the rest of the flight")
+    clock_period_s: float = param(0.05, 0.0, 10.0, "s", "lockstep: /clock is published at the window starts "
+                                  "at least this far apart in sim time (and at every flight start and end); "
+                                  "nodes with use_sim_time only stamp /diagnostics and the Feedforward with it, "
+                                  "all flight data is stamped from the messages (0 = every window)")
     drift_between_flights: bool = param(False, doc="random walk of the true actuator errors before every flight "
                                         "but the first (robot.drift_*; seeded by the flight seed)")
 
@@ -128,6 +132,8 @@ class PlantSimulatorNode(Node):
         self._rtf_wall0 = time.perf_counter()
         self._rtf_sim0 = 0
         self.rtf = 0.0
+        self._clock_period_ns = msg_util.s_to_ns(self.p.clock_period_s)
+        self._clock_ns: int | None = None   # sim time last published on /clock
 
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10)
         self.pub_tick = self.create_publisher(SimTick, "/bee/sim/tick", STREAM_QOS)
@@ -192,6 +198,7 @@ class PlantSimulatorNode(Node):
         self._last_progress = time.monotonic()
         self._rtf_wall0, self._rtf_sim0 = time.perf_counter(), self.t_ns
         self._truth = [self._truth_sample()]
+        self._publish_clock()
         self._send_tick()
         if self.rt is not None:
             self.rt.flight_started()
@@ -345,6 +352,7 @@ class PlantSimulatorNode(Node):
     def _publish_clock(self) -> None:
         if self.rt is not None:
             return  # real time: wall time, no /clock
+        self._clock_ns = self.t_ns
         self.pub_clock.publish(ClockMsg(clock=msg_util.ns_to_time(self.t_ns)))
 
     def _publish_odom(self) -> None:
@@ -372,7 +380,8 @@ class PlantSimulatorNode(Node):
     def _send_tick(self) -> None:
         f = self.flight
         st = self.plant.state
-        self._publish_clock()
+        if self._clock_ns is None or self.t_ns - self._clock_ns >= self._clock_period_ns:
+            self._publish_clock()
         self._publish_odom()
         tick = SimTick()
         tick.header.stamp = msg_util.ns_to_time(self.t_ns)
