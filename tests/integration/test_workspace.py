@@ -193,6 +193,7 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, out + err
         assert "Ctrl-C stops all" in out and "stopping" in out
+        assert "did not stop on SIGINT" not in err, err   # every node stopped within its 10 s grace
         # every node left the graph: at once after a clean shutdown; a node that had to be killed
         # (said on stderr) stays listed until its DDS lease expires (20 s), hence the deadline
         wait_for(lambda: not set(GRAPH_NODES) & set(_listed(rclpy_node)), 60,
