@@ -63,10 +63,11 @@ def main() -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
-    from bee_ilc.bag_read import open_bag
-    from bee_ilc.session import Session, SessionParams
+    from bee_experiments.session import Session, SessionParams
+    from bee_record.bag_read import open_bag
     from rclpy.qos import qos_profile_system_default
     from rosgraph_msgs.msg import Clock
+    from bee_common.qos import EVENT_QOS
     from bee_msgs.msg import RecorderProgress
 
     run_dir = Path(tempfile.mkdtemp(prefix="bench_lockstep_", dir=args.out))
@@ -84,7 +85,6 @@ def main() -> int:
                     counted[topic] += 1
                 return cb
             s.client.node.create_subscription(Clock, "/clock", counter("/clock"), qos_profile_system_default)
-            from bee_control.qos import EVENT_QOS
             s.client.node.create_subscription(RecorderProgress, "/bee/recorder/progress",
                                               counter("/bee/recorder/progress"), EVENT_QOS)
             s.client.pause(1.0)

@@ -1,4 +1,4 @@
-"""The nodes' executor (bee_control.node_support.run_node, the EventsExecutor by default): a node answers
+"""The nodes' executor (bee_common.node_support.run_node, the EventsExecutor by default): a node answers
 its services, records raw messages, and stops cleanly on SIGINT and SIGTERM (rclpy 7.1's
 ``EventsExecutor.spin()`` does none of the first and last, hence the ``spin_once`` loop)."""
 from __future__ import annotations
@@ -17,10 +17,10 @@ pytestmark = pytest.mark.graph
 def test_a_node_answers_its_service_records_and_stops_on_a_signal(launch, rclpy_node, tmp_path, sig):
     from bee_msgs.msg import FlightEvent
     from bee_msgs.srv import StartRecording
-    from bee_control.qos import EVENT_QOS
-    from bee_ilc.bag_read import open_bag
+    from bee_common.qos import EVENT_QOS
+    from bee_record.bag_read import open_bag
     from std_srvs.srv import Trigger
-    rec = launch("bee_ilc", "recorder_node", "--ros-args", "--params-file", str(ROOT / "config" / "recorder.yaml"),
+    rec = launch("bee_record", "flight_recorder_node", "--ros-args", "--params-file", str(ROOT / "config" / "recorder.yaml"),
                  "-p", f"recorder.root:={tmp_path / 'flights'}", "-p", "recorder.topics:=/bee/flight/event",
                  "-r", "__node:=flight_recorder")
     pub = rclpy_node.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import importlib
 import os
 import signal
 import subprocess
@@ -13,17 +14,18 @@ import pytest
 
 from conftest import ROOT, wait_for
 
-PACKAGES = ["bee_control", "bee_sim", "bee_ilc"]
+PACKAGES = ["bee_control", "bee_sim", "bee_record", "bee_ilc", "bee_experiments", "bee_tools"]  # bee_common: none
 
 
-def entry_points(pkg: str) -> list[str]:
-    """Console-script names declared in the package's setup.py (parsed, not imported)."""
+def entry_points(pkg: str) -> dict[str, str]:
+    """Console-script name -> module of the package's setup.py (parsed, not imported)."""
     tree = ast.parse((ROOT / "ros2_ws" / "src" / pkg / "setup.py").read_text())
-    names = []
+    names = {}
     for node in ast.walk(tree):
         if isinstance(node, ast.Constant) and isinstance(node.value, str) and " = " in node.value \
                 and ":" in node.value:
-            names.append(node.value.split(" = ")[0].strip())
+            name, target = node.value.split(" = ")
+            names[name.strip()] = target.split(":")[0].strip()
     assert names, f"no console_scripts found in {pkg}/setup.py"
     return names
 
@@ -31,25 +33,28 @@ def entry_points(pkg: str) -> list[str]:
 @pytest.mark.parametrize("pkg", PACKAGES)
 def test_every_entry_point_is_installed_and_answers_help(pkg):
     install = ROOT / "ros2_ws" / "install" / pkg / "lib" / pkg
-    for exe in entry_points(pkg):
+    for exe, module in entry_points(pkg).items():
         path = install / exe
         assert path.is_file() and os.access(path, os.X_OK), f"{path} missing or not executable"
         out = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=60)
         assert out.returncode == 0, f"{exe} --help failed:\n{out.stdout}\n{out.stderr}"
         assert "Usage" in out.stdout or "usage" in out.stdout, f"{exe} --help printed no usage"
+        for group in getattr(importlib.import_module(module), "GROUPS", ()):   # nodes: every group they declare
+            assert f"{group.prefix}" in out.stdout, f"{exe} --help does not list the {group.prefix} parameters"
 
 
 def test_bee_run_resolves_through_the_ament_index():
     out = subprocess.run([str(ROOT / "bee"), "run", "bee_control", "drive_mapper_node", "--help"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "mapper.rail_v" in out.stdout or "mapper." in out.stdout
+    assert "mapper.v_rail_v" in out.stdout
     bad = subprocess.run([str(ROOT / "bee"), "run", "bee_control", "no_such_node"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0
     assert "no executable 'no_such_node'" in bad.stderr
 
 
+@pytest.mark.graph
 def test_out_of_range_parameter_is_refused_with_its_name(launch):
     node = launch("bee_sim", "plant_simulator_node", "--ros-args",
                   "--params-file", str(ROOT / "config" / "robot.yaml"),
@@ -61,6 +66,7 @@ def test_out_of_range_parameter_is_refused_with_its_name(launch):
     assert "range" in node.output()
 
 
+@pytest.mark.graph
 def test_window_off_the_truth_grid_is_refused_with_its_name(launch):
     node = launch("bee_sim", "plant_simulator_node", "--ros-args",
                   "--params-file", str(ROOT / "config" / "robot.yaml"),
@@ -70,6 +76,7 @@ def test_window_off_the_truth_grid_is_refused_with_its_name(launch):
     assert "sim.window_steps" in node.output() and "sim.truth_period_steps" in node.output()
 
 
+@pytest.mark.graph
 def test_unknown_parameter_is_refused_with_its_name(launch):
     node = launch("bee_control", "drive_mapper_node", "--ros-args",
                   "--params-file", str(ROOT / "config" / "mapper.yaml"),
@@ -79,18 +86,19 @@ def test_unknown_parameter_is_refused_with_its_name(launch):
     assert "mapper.rail_voltz" in node.output()
 
 
+@pytest.mark.graph
 def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path):
     """bee_control's mapper answers WrenchBlock with DriveSignal; bee_ilc's recorder records it
     after a StartRecording service call; the bag read back holds exactly what was sent."""
     from bee_msgs.msg import DriveSignal, WrenchBlock
     from bee_msgs.srv import StartRecording
     from std_srvs.srv import Trigger
-    from bee_control.qos import STREAM_QOS
-    from bee_ilc.bag_read import open_bag
+    from bee_common.qos import STREAM_QOS
+    from bee_record.bag_read import open_bag
 
     launch("bee_control", "drive_mapper_node", "--ros-args",
            "--params-file", str(ROOT / "config" / "mapper.yaml"))
-    launch("bee_ilc", "recorder_node", "--ros-args", "-p", f"recorder.root:={tmp_path}",
+    launch("bee_record", "flight_recorder_node", "--ros-args", "-p", f"recorder.root:={tmp_path}",
            "-p", "recorder.topics:=/bee/control/wrench,/bee/drive")
     got = []
     rclpy_node.create_subscription(DriveSignal, "/bee/drive", got.append, STREAM_QOS)
@@ -181,9 +189,55 @@ def _listed(node):
     return [n for n, _ in node.get_node_names_and_namespaces()]
 
 
+def _processes_on_domain(domain: str) -> list[str]:
+    """Command lines of the processes (any parent: grandchildren too) running on this ROS domain, except
+    this test process."""
+    out = []
+    for pid in (d for d in os.listdir("/proc") if d.isdigit() and int(d) != os.getpid()):
+        try:
+            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue                                            # exited meanwhile, or not ours to read
+        if f"ROS_DOMAIN_ID={domain}".encode() in env:
+            out.append(f"{pid}: {cmd[:160]}")
+    return out
+
+
+def _listed_fresh(ros_env, probe) -> list[str]:
+    """Node names as a new participant sees them once discovery has run (it has found ``probe``, a live
+    node of this test). A long-lived observer's graph cache can keep the nodes of a participant that left
+    for good: rmw_fastrtps adds a participant's nodes from its ros_discovery_info samples without checking
+    that the participant is still there, so a sample taken after the participant's removal (the taking
+    thread starved, the writer's last, empty update lost with the writer) re-adds nodes that nothing will
+    ever remove again. A fresh participant only hears live writers: what `ros2 node list --no-daemon`
+    shows a user."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        node = rclpy.create_node(f"fresh_observer_{os.getpid()}", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        wait_for(lambda: probe.get_name() in _listed(node), 30, "a fresh observer to discover the probe",
+                 spin=lambda: ex.spin_once(timeout_sec=0.05))
+        deadline = time.monotonic() + 1.0                       # answers of other live participants
+        while time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        names = _listed(node)
+        ex.shutdown()
+        node.destroy_node()
+        return names
+    finally:
+        ctx.try_shutdown()
+
+
 GRAPH_NODES = ["plant_simulator", "mocap_emulator", "controller", "drive_mapper", "flight_recorder", "ilc_server"]
 
 
+@pytest.mark.graph
 def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node):
     proc = _bee_up(ros_env, "sim_lockstep.yaml")
     try:
@@ -194,10 +248,13 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
         assert proc.returncode == 0, out + err
         assert "Ctrl-C stops all" in out and "stopping" in out
         assert "did not stop on SIGINT" not in err, err   # every node stopped within its 10 s grace
-        # every node left the graph: at once after a clean shutdown; a node that had to be killed
-        # (said on stderr) stays listed until its DDS lease expires (20 s), hence the deadline
-        wait_for(lambda: not set(GRAPH_NODES) & set(_listed(rclpy_node)), 60,
-                 f"the nodes to leave (bee up said: {err.strip()!r})", spin=rclpy_node.spin_once)
+        # no process of the graph outlived ./bee up (children, or grandchildren outside its process groups)
+        assert _processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], err
+        # every node left the graph, as a new participant sees it (see _listed_fresh for why not this
+        # test's long-lived probe); a node that had to be killed (said on stderr) stays listed for other
+        # participants until its DDS lease expires (20 s), hence the deadline
+        wait_for(lambda: not set(GRAPH_NODES) & set(_listed_fresh(ros_env, rclpy_node)), 60,
+                 f"the nodes to leave (bee up said: {err.strip()!r})", poll_s=1.0)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -209,6 +266,7 @@ def _stray_mapper(launch):
            "-r", "__node:=drive_mapper")
 
 
+@pytest.mark.graph
 def test_bee_up_refuses_a_domain_with_a_graph_on_it(launch, ros_env, rclpy_node):
     _stray_mapper(launch)
     wait_for(lambda: "drive_mapper" in _listed(rclpy_node), 30, "the stray mapper", spin=rclpy_node.spin_once)
@@ -221,6 +279,7 @@ def test_bee_up_refuses_a_domain_with_a_graph_on_it(launch, ros_env, rclpy_node)
     assert _listed(rclpy_node).count("drive_mapper") == 1
 
 
+@pytest.mark.graph
 def test_bee_up_stops_its_graph_when_another_appears_on_the_domain(launch, ros_env, rclpy_node):
     """Discovery can miss a running graph for seconds (or it starts later): the watch during the run
     stops this graph instead of letting two mappers drive one robot."""
@@ -236,11 +295,12 @@ def test_bee_up_stops_its_graph_when_another_appears_on_the_domain(launch, ros_e
         assert "stopping this graph" in err
         # the graph's nodes left; the stray one (not ours to stop) is still there
         try:
-            wait_for(lambda: _listed(rclpy_node).count("drive_mapper") == 1
-                     and not (set(GRAPH_NODES) - {"drive_mapper"}) & set(_listed(rclpy_node)), 60,
-                     "the graph's nodes to leave", spin=rclpy_node.spin_once)
+            wait_for(lambda: (lambda names: names.count("drive_mapper") == 1
+                              and not (set(GRAPH_NODES) - {"drive_mapper"}) & set(names))(
+                         _listed_fresh(ros_env, rclpy_node)), 60, "the graph's nodes to leave", poll_s=1.0)
         except AssertionError as exc:
-            raise AssertionError(f"{exc}; still listed: {sorted(_listed(rclpy_node))}; bee up said: {err!r}")
+            raise AssertionError(f"{exc}; still listed: {sorted(_listed_fresh(ros_env, rclpy_node))}; "
+                                 f"bee up said: {err!r}")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
