@@ -247,6 +247,7 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, out + err
         assert "Ctrl-C stops all" in out and "stopping" in out
+        assert "did not stop on SIGINT" not in err, err   # every node stopped within its 10 s grace
         # no process of the graph outlived ./bee up (children, or grandchildren outside its process groups)
         assert _processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], err
         # every node left the graph, as a new participant sees it (see _listed_fresh for why not this

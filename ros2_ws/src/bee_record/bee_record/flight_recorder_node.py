@@ -1,10 +1,13 @@
 """Flight recorder node: every flight topic to one rosbag2-layout MCAP bag directory per flight.
 
-Subscriptions are raw (``raw=True``): the exact CDR bytes from DDS go into the bag with their
-receive time (``log_time``) and source time (``publish_time``), nothing is deserialised. Log times are
-always the system (wall) clock, as rosbag2's: DDS's receive timestamps, and the wall clock for the latched
-messages written when a record opens; never the node's ROS clock (sim time in lockstep), so one record has
-one clock and its metadata's start and duration are the recording's.
+Subscriptions are raw (``raw=True``): the exact CDR bytes from DDS go into the bag, nothing is
+deserialised. Log times are always the system (wall) clock, as rosbag2's, never the node's ROS clock
+(sim time in lockstep), so one record has one clock and its metadata's start and duration are the
+recording's. Under the SingleThreadedExecutor (``BEE_EXECUTOR=single``) each message goes in with DDS's
+receive time (``log_time``) and source time (``publish_time``) from the message info; under the default
+EventsExecutor, whose callbacks cannot take the message info (rclpy 7.1), both are the system time at
+which the callback runs (as rosbag2 before Jazzy wrote them); the latched messages written when a record
+opens get the wall clock.
 
 Start / stop:
 * ``/bee/recorder/start`` (bee_msgs/StartRecording, name relative to ``recorder.root``) opens a
@@ -36,7 +39,7 @@ from rclpy.serialization import deserialize_message
 from std_srvs.srv import Trigger
 
 from bee_common.node_support import (Diagnostics, Group, declare_groups, discovery_pending,
-                                      reject_unknown_parameters, run_node)
+                                      events_executor_selected, reject_unknown_parameters, run_node)
 from bee_common.qos import EVENT_QOS, LATCHED_QOS, STREAM_QOS
 from bee_common.schema import param
 from bee_msgs.msg import FlightEvent, RecorderProgress, SimTick
@@ -127,17 +130,25 @@ class RecorderNode(Node):
         latched = TOPICS[topic][1] is LATCHED_QOS
         tick = topic == "/bee/sim/tick"
 
-        def cb(data: bytes, info) -> None:
+        def record(data: bytes, log_ns: int, pub_ns: int) -> None:
             self.last_msg_wall = time.monotonic()
             self.total[topic] += 1
             if latched:
-                self.latched[topic] = (data, int(info["source_timestamp"]))
+                self.latched[topic] = (data, pub_ns)
             w = self.writer
             if w is not None:
-                rx = int(info["received_timestamp"]) or time.time_ns()     # 0: the rmw did not fill it in
-                w.write(topic, data, rx, int(info["source_timestamp"]))
+                w.write(topic, data, log_ns, pub_ns)
                 if tick:
                     self._progress(data)
+
+        if events_executor_selected():
+            def cb(data: bytes) -> None:
+                now_ns = time.time_ns()
+                record(data, now_ns, now_ns)
+        else:
+            def cb(data: bytes, info) -> None:
+                rx = int(info["received_timestamp"]) or time.time_ns()     # 0: the rmw did not fill it in
+                record(data, rx, int(info["source_timestamp"]))
         return cb
 
     def _progress(self, tick_cdr: bytes) -> None:
