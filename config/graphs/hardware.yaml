@@ -23,3 +23,9 @@ nodes:
     executable: recorder_node
     params: [config/recorder.yaml]
     set: {use_sim_time: false}
+  - name: ilc_server
+    package: bee_ilc
+    executable: ilc_server_node
+    params: [config/ilc.yaml]
+    # ComputeFeedforward between attempts (./bee perch --live); records and ILC state under runs/live
+    set: {use_sim_time: false}

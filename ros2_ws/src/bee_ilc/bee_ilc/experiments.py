@@ -34,6 +34,7 @@ from bee_control.schema import from_mapping, param, to_mapping
 from bee_ilc import flight_data, report
 from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque_from_record
 from bee_ilc.ilc_state import atomic_write_bytes, sha256_file
+from bee_ilc.live import FlightSkipped, OperatorQuit
 from bee_ilc.session import FlightGraphError, Session, SessionParams
 from bee_ilc.trajectory import load_reference
 
@@ -103,6 +104,20 @@ def parse_controllers(text: str) -> list[str]:
         raise ValueError("--controller: no controller given")
     return out
 
+def live_judgement(robot_file: str, wall_x_m: float):
+    """What the live campaign judges outcomes with: the robot's contact points (its robot file), the
+    wall (campaign.wall_x_m), the floor, and the motion capture's noise and period (config/mocap.yaml;
+    for a VICON: the lab's measured values)."""
+    from bee_ilc.mocap_outcome import NoiseModel, geometry_from_robot_file
+    doc = yaml.safe_load((ROOT_REPO / "config" / "mocap.yaml").read_text())["mocap_emulator"]["ros__parameters"]
+    m = doc["mocap"]
+    rdoc = yaml.safe_load(Path(robot_file).read_text())["plant_simulator"]["ros__parameters"]
+    facing = float(rdoc.get("wall", {}).get("max_pad_facing_rad", math.radians(50.0)))
+    noise = NoiseModel(position_noise_m=float(m["position_noise_m"]), orientation_noise_rad=float(m["orientation_noise_rad"]),
+                       period_s=float(m["period_s"]), max_pad_facing_rad=facing)
+    return geometry_from_robot_file(robot_file, wall_x_m), noise
+
+
 class Experiment:
     """Shared machinery: output directory, session, Ctrl-C handling, timing."""
 
@@ -126,7 +141,13 @@ class Experiment:
 
     def session(self) -> Session:
         sp = SessionParams(robot_file=self.robot)
-        return Session(ROOT_REPO, self.out, sp, self.node_sets, log=self.say)
+        flights = None
+        if getattr(self.args, "live", False):
+            from bee_ilc.live import LiveFlights, LiveParams, Operator
+            geom, noise = live_judgement(self.robot, self.p.wall_x_m)
+            flights = LiveFlights(geom, noise, Operator(yes=self.args.yes, say=self.say),
+                                  LiveParams(hook=self.args.operator_hook or ""), log=self.say)
+        return Session(ROOT_REPO, self.out, sp, self.node_sets, log=self.say, flights=flights)
 
     def say(self, text: str) -> None:
         print(text, flush=True)
@@ -265,9 +286,14 @@ class PerchCampaign(Experiment):
         outcomes = []
         for i in range(self.trim_flown, self.trim_phase_start + p.trim_flights_max):
             self.trim_flown = i + 1
-            o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
-                         start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + i,
-                         scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.trim_tau_next)
+            try:
+                o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
+                             start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + i,
+                             scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.trim_tau_next)
+            except FlightSkipped:
+                self.say(f"  trim flight {i}: skipped by the operator")
+                self._save_progress()
+                continue
             self.trim_tau_next = []
             self._add_trim(o.record_path, i)
             outcomes.append(o.outcome)
@@ -306,10 +332,15 @@ class PerchCampaign(Experiment):
             k = self.open_loop_flown
             self.open_loop_flown += 1
             self.open_loop_left -= 1
-            o = s.flight(f"trim/open_loop{k:02d}", "open_loop", setpoint=p.hover_setpoint_m,
-                         start_m=p.hover_setpoint_m, duration_s=p.open_loop_flight_s,
-                         seed=self.seed * 1000 + 500 + k, scatter_m=0.0, linger_s=0.0,
-                         trim_tau_o_nm=self.trim_tau_next)
+            try:
+                o = s.flight(f"trim/open_loop{k:02d}", "open_loop", setpoint=p.hover_setpoint_m,
+                             start_m=p.hover_setpoint_m, duration_s=p.open_loop_flight_s,
+                             seed=self.seed * 1000 + 500 + k, scatter_m=0.0, linger_s=0.0,
+                             trim_tau_o_nm=self.trim_tau_next)
+            except FlightSkipped:
+                self.say(f"  open-loop flight {k}: skipped by the operator")
+                self._save_progress()
+                continue
             try:
                 r = residual_torque_from_record(flight_data.read_flight(o.record_path), self.ol_params)
             except (OpenLoopTrimError, ValueError, OSError) as exc:
@@ -344,10 +375,15 @@ class PerchCampaign(Experiment):
         seed = self.seed * 1000 + 100 + len(self.attempts)
         if it > 0:
             s.wait_feedforward(it)
-        o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
-                     duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
-                     linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
-                     trim_tau_o_nm=self.trim_tau_next)
+        try:
+            o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
+                         duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
+                         linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
+                         trim_tau_o_nm=self.trim_tau_next)
+        except FlightSkipped:   # not flown: the same attempt is asked for again (or quit)
+            self.attempt_in_iteration -= 1
+            self.say(f"  {flight_id}: skipped by the operator")
+            return
         self.trim_tau_next = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
@@ -383,7 +419,8 @@ class PerchCampaign(Experiment):
             closest_x_m=o.closest_x_m, contact_tilt_deg=math.degrees(o.contact_tilt_rad),
             contact_speed_mps=o.contact_speed_mps, delta_norm=delta, ilc_accepted=accepted,
             ilc_reason=reason or o.aborted_reason, start_x_m=start_x, duration_s=duration,
-            end_wall_clock_s=self.elapsed(), delta_rms=delta_rms, traj=traj)
+            end_wall_clock_s=self.elapsed(), delta_rms=delta_rms, traj=traj,
+            outcome_source=o.outcome_source, mocap_outcome=o.mocap_outcome, mocap_evidence=o.mocap_evidence)
         self.attempts.append(res)
         self.say(report.attempt_line(res, p.wall_x_m))
         self._save_progress()
@@ -407,9 +444,9 @@ class PerchCampaign(Experiment):
                                      self.p.wall_x_m, self.p.hover_setpoint_m, figures=figures,
                                      open_loop=self.open_loop_results)
 
-    def interrupted(self) -> int:
+    def interrupted(self, why: str = "interrupted (Ctrl-C)") -> int:
         self._save_progress()
-        self._write_report(False, "interrupted (Ctrl-C); continue with --resume " + str(self.out))
+        self._write_report(False, f"{why}; continue with --resume " + str(self.out))
         self.say(f"\ninterrupted: everything recorded so far is in {self.out}; continue with "
                  f"./bee perch --resume {self.out}")
         return 130
@@ -501,6 +538,16 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
     ap.add_argument("--controller", help="hover/track: single (= single_loop), cascaded, both, "
                     "or a comma-separated list")
+    if kind == "perch":
+        ap.add_argument("--live", action="store_true", help="fly against the graph already running on this "
+                        "ROS domain (config/graphs/hardware.yaml, or a rehearsal graph), using no simulator "
+                        "service or event: the operator readies the robot before each flight, outcomes come "
+                        "from mocap (confirmed or corrected by the operator)")
+        ap.add_argument("--yes", action="store_true", help="--live: fly every flight and accept every outcome "
+                        "without asking (tests, rehearsals)")
+        ap.add_argument("--operator-hook", dest="operator_hook", metavar="CMD",
+                        help="--live: command run after 'fly' before each flight (flight in BEE_* environment "
+                        "variables); rehearsal: 'python3 -m bee_sim.rehearsal_operator'")
     return ap
 
 
@@ -526,6 +573,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         return exp.run()
+    except OperatorQuit:
+        return exp.interrupted("quit by the operator") if isinstance(exp, PerchCampaign) else 130
     except KeyboardInterrupt:
         return exp.interrupted() if isinstance(exp, PerchCampaign) else 130
     except (GraphError, FlightGraphError) as exc:

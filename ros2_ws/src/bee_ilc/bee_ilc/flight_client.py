@@ -35,6 +35,40 @@ class FlightGraphError(RuntimeError):
     """A service or event of the flight graph did not answer in time, or refused."""
 
 
+class LiveWatch:
+    """What a live flight is watched by: the pose stream, the controller's mode and its events."""
+
+    KIND_CODES = {v: k for k, v in KIND_NAMES.items()}
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.poses: list = []            # (capture time s, (x, y, z), (qx, qy, qz, qw))
+        self.last_pose_wall = time.monotonic()
+        self.mode = None                 # ControllerState.mode of the newest state
+        self.perch_started = False
+        self.aborted = False
+        self.aborted_reason = ""
+
+    def on_pose(self, msg) -> None:
+        p, q = msg.pose.position, msg.pose.orientation
+        self.poses.append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, (p.x, p.y, p.z),
+                           (q.x, q.y, q.z, q.w)))
+        self.last_pose_wall = time.monotonic()
+
+    def on_state(self, msg) -> None:
+        self.mode = int(msg.mode)
+
+    def on_event(self, ev) -> None:
+        if ev.source != "controller":    # only the controller's events: no simulator fact
+            return
+        if ev.kind == FlightEvent.PERCH_START:
+            self.perch_started = True
+        elif ev.kind == FlightEvent.ABORTED:
+            self.aborted, self.aborted_reason = True, ev.reason
+
+
 class FlightClient:
     def __init__(self, node_name: str = "campaign", context=None) -> None:
         import rclpy
@@ -56,11 +90,48 @@ class FlightClient:
         self.cli_ilc = n.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
         self.events: list[FlightEvent] = []
         self.feedforward: Feedforward | None = None
+        self.live: LiveWatch | None = None
+        self._pub_event = None
         n.create_subscription(FlightEvent, "/bee/flight/event", self.events.append, EVENT_QOS)
         n.create_subscription(Feedforward, "/bee/ilc/feedforward", self._on_ff, LATCHED_QOS)
 
     def _on_ff(self, msg: Feedforward) -> None:
         self.feedforward = msg
+
+    # -------------------------------------------------------------- live graph (no simulator)
+    def watch_live(self) -> LiveWatch:
+        """Subscribe to what a live flight is judged by (poses, controller state and events) and
+        publish flight events of our own (ARMED / ENDED name and close a flight)."""
+        if self.live is None:
+            from bee_control.qos import STREAM_QOS
+            from bee_msgs.msg import ControllerState
+            from geometry_msgs.msg import PoseStamped
+            self.live = LiveWatch()
+            n = self.node
+            n.create_subscription(PoseStamped, "/bee/mocap/pose", self.live.on_pose, STREAM_QOS)
+            n.create_subscription(ControllerState, "/bee/control/state", self.live.on_state, STREAM_QOS)
+            n.create_subscription(FlightEvent, "/bee/flight/event", self.live.on_event, EVENT_QOS)
+            self._pub_event = n.create_publisher(FlightEvent, "/bee/flight/event", EVENT_QOS)
+        return self.live
+
+    def live_reset(self) -> None:
+        for _ in range(3):   # take what is queued for the previous flight first
+            self.executor.spin_once(timeout_sec=0.0)
+        self.live.reset()
+
+    def publish_event(self, kind: str, flight_id: str, reason: str) -> None:
+        """Stamped with the newest pose's capture time (the graph's clock: sim time in lockstep)."""
+        ev = FlightEvent()
+        if self.live is not None and self.live.poses:
+            t = self.live.poses[-1][0]
+            ev.header.stamp.sec, ev.header.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9)) % 1000000000
+        else:
+            ev.header.stamp = self.node.get_clock().now().to_msg()
+        ev.kind = LiveWatch.KIND_CODES[kind]
+        ev.source = self.node.get_name()
+        ev.flight_id = flight_id
+        ev.reason = reason
+        self._pub_event.publish(ev)
 
     # -------------------------------------------------------------- waiting
     def spin_until(self, cond: Callable[[], object], timeout_s: float, what: str,

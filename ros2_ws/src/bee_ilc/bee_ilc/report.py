@@ -108,6 +108,9 @@ class AttemptResult:
     duration_s: float = NAN
     end_wall_clock_s: float = NAN
     delta_rms: tuple = ()   # RMS per delta component (SI; ComputeFeedforward.delta_rms), () if not computed
+    outcome_source: str = "simulator"   # who said the outcome: simulator | mocap | operator (an override)
+    mocap_outcome: str = ""   # live: the mocap classifier's outcome (differs from outcome on an override)
+    mocap_evidence: str = ""  # live: the classifier's evidence line
     traj: AttemptTrajectory | None = None
 
     def __post_init__(self) -> None:

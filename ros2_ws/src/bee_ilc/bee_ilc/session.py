@@ -32,6 +32,9 @@ class FlightOutcome:
     aborted_reason: str
     wall_s: float                # wall-clock duration of the flight
     sim_s: float                 # simulated duration
+    outcome_source: str = "simulator"   # simulator (contact events) | mocap (bee_ilc.mocap_outcome) | operator
+    mocap_outcome: str = ""      # live: the classifier's outcome (kept when the operator corrects it)
+    mocap_evidence: str = ""     # live: the classifier's evidence line
 
     @property
     def perched(self) -> bool:
@@ -47,15 +50,53 @@ class SessionParams:
                                     "the domain before refusing it (stale entries of a killed graph expire)")
 
 
+class SimulatedFlights:
+    """How a simulated flight starts and ends: ``/bee/sim/start_flight`` places the robot, the
+    simulator's contact events and its ENDED event tell the outcome. The other implementation
+    of the same three methods is :class:`bee_ilc.live.LiveFlights` (a running graph, no simulator)."""
+
+    starts_graph = True
+
+    def wait_graph(self, s: "Session") -> None:
+        s.client.wait_graph(s.params.connect_timeout_s, s.has_recorder, s.has_ilc, s.alive)
+        s.client.check_domain_is_ours([spec.name for spec in s.graph.specs], s.params.duplicate_wait_s,
+                                      s.alive, s.params.connect_timeout_s)
+
+    def fly(self, s: "Session", flight_id: str, mode: str, *, setpoint, start_m, duration_s: float, seed: int,
+            scatter_m: float, linger_s: float, reference_path: str, ff_iteration: int, controller_type: str,
+            start_delay_s: float, record: bool, trim_tau_o_nm) -> FlightOutcome:
+        c = s.client
+        c.refuse_shared_domain()
+        c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
+                   alive=s.alive, trim_tau_o_nm=trim_tau_o_nm)
+        if record and s.has_recorder:
+            c.start_recording(flight_id, alive=s.alive)
+        t0 = time.monotonic()
+        try:
+            events = c.fly(flight_id, start_m, scatter_m, seed, duration_s, linger_s, alive=s.alive,
+                           repair_seed=s.repair_seed)
+        finally:
+            path = c.stop_recording(alive=s.alive) if record and s.has_recorder else ""
+        wall = time.monotonic() - t0
+        return summarise_events(flight_id, path, events, wall)
+
+
 class Session:
     def __init__(self, root: Path, out_dir: Path, params: SessionParams,
                  node_overrides: Mapping[str, Mapping[str, object]] | None = None,
-                 log=print) -> None:
+                 log=print, flights=None) -> None:
         self.root = Path(root)
         self.out_dir = Path(out_dir)
         self.params = params
         self.log = log
+        self.flights = flights or SimulatedFlights()
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.client: FlightClient | None = None
+        self.repair_seed = 0   # nonzero: every flight asks for the robot repaired with this seed (sec. 5.6)
+        if not self.flights.starts_graph:   # live: attach to the graph already running on the domain
+            self.graph = None
+            self.has_recorder = self.has_ilc = True
+            return
         name, specs = load_graph(self.root / params.graph)
         for s in specs:
             if s.name == "plant_simulator":
@@ -72,12 +113,12 @@ class Session:
             overrides.setdefault(node, {}).update(kv)
         self.graph = Graph(specs, self.root, overrides=overrides, out=open(self.out_dir / "graph.log", "a"),
                            log_dir=self.out_dir / "logs")
-        self.client: FlightClient | None = None
         self.has_recorder = "flight_recorder" in present
         self.has_ilc = "ilc_server" in present
-        self.repair_seed = 0   # nonzero: every flight asks for the robot repaired with this seed (sec. 5.6)
 
     def alive(self) -> None:
+        if self.graph is None:
+            return
         dead = self.graph.dead_required()
         if dead:
             raise GraphError(f"required node '{dead[0]}' exited with code {dead[1]} "
@@ -86,17 +127,18 @@ class Session:
     def __enter__(self) -> "Session":
         self.out_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
-        self.graph.start()
+        if self.graph is not None:
+            self.graph.start()
         try:
             self.client = FlightClient()
-            self.client.wait_graph(self.params.connect_timeout_s, self.has_recorder, self.has_ilc, self.alive)
-            self.client.check_domain_is_ours([spec.name for spec in self.graph.specs],
-                                             self.params.duplicate_wait_s, self.alive,
-                                             self.params.connect_timeout_s)
+            self.flights.wait_graph(self)
         except BaseException:
             self.close()
             raise
-        self.log(f"graph up in {time.monotonic() - t0:.1f} s ({len(self.graph.specs)} node processes)")
+        if self.graph is not None:
+            self.log(f"graph up in {time.monotonic() - t0:.1f} s ({len(self.graph.specs)} node processes)")
+        else:
+            self.log(f"attached to the running graph in {time.monotonic() - t0:.1f} s")
         return self
 
     def __exit__(self, *exc) -> None:
@@ -106,28 +148,20 @@ class Session:
         if self.client is not None:
             self.client.close()
             self.client = None
-        self.graph.stop()
+        if self.graph is not None:
+            self.graph.stop()
 
     # ------------------------------------------------------------------ flights
     def flight(self, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float,
                seed: int, scatter_m: float = 0.0, linger_s: float = 0.3, reference_path: str = "",
                ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
                record: bool = True, trim_tau_o_nm=()) -> FlightOutcome:
-        """One flight; ``trim_tau_o_nm`` (3 values) sets the controller's torque offset estimates first."""
-        c = self.client
-        c.refuse_shared_domain()
-        c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
-                   alive=self.alive, trim_tau_o_nm=trim_tau_o_nm)
-        if record and self.has_recorder:
-            c.start_recording(flight_id, alive=self.alive)
-        t0 = time.monotonic()
-        try:
-            events = c.fly(flight_id, start_m, scatter_m, seed, duration_s, linger_s, alive=self.alive,
-                           repair_seed=self.repair_seed)
-        finally:
-            path = c.stop_recording(alive=self.alive) if record and self.has_recorder else ""
-        wall = time.monotonic() - t0
-        return summarise_events(flight_id, path, events, wall)
+        """One flight; ``trim_tau_o_nm`` (3 values) sets the controller's torque offset estimates first.
+        How it starts and how its outcome is known: ``self.flights`` (simulated or live)."""
+        return self.flights.fly(self, flight_id, mode, setpoint=setpoint, start_m=start_m, duration_s=duration_s,
+                                seed=seed, scatter_m=scatter_m, linger_s=linger_s, reference_path=reference_path,
+                                ff_iteration=ff_iteration, controller_type=controller_type,
+                                start_delay_s=start_delay_s, record=record, trim_tau_o_nm=trim_tau_o_nm)
 
     def compute_feedforward(self, record_path: str):
         return self.client.compute_feedforward(record_path, alive=self.alive)
@@ -156,4 +190,4 @@ def summarise_events(flight_id: str, record_path: str, events, wall_s: float) ->
         wall_s=wall_s, sim_s=(t(ended) - t(armed)) if ended and armed else math.nan)
 
 
-__all__ = ["Session", "SessionParams", "FlightOutcome", "FlightGraphError", "GraphError"]
+__all__ = ["Session", "SessionParams", "SimulatedFlights", "FlightOutcome", "FlightGraphError", "GraphError"]

@@ -78,6 +78,11 @@ class SimParams:
                                           "streams' KEEP_LAST depth of 200")
     recorder_wait_s: float = param(2.0, 0.01, 600.0, "s", "wall time to wait for a lagging recorder before "
                                    "running on without it for the rest of the flight")
+    hold_until_drive: bool = param(False, doc="hardware-like rehearsal: a flight starts with the robot held on its "
+                                   "stand (not integrated, mocap sees it) until the drive is switched on, as an "
+                                   "operator's robot waits for the controller to fly it")
+    hold_drive_v: float = param(1.0, 0.0, 300.0, "V", "hold_until_drive: the robot leaves the stand at the first drive "
+                                "sample this far from the mid-rail voltage (robot.v_mid_v: the drive's 'off')")
     drift_between_flights: bool = param(False, doc="random walk of the true actuator errors before every flight "
                                         "but the first (robot.drift_*; seeded by the flight seed)")
 
@@ -93,6 +98,7 @@ class _Flight:
     outcome: str = "timeout"
     closest_x_m: float = -math.inf
     events: int = 0
+    held: bool = False   # on the stand until the drive is on (sim.hold_until_drive)
 
 
 def _fmt(values) -> str:
@@ -185,7 +191,8 @@ class PlantSimulatorNode(Node):
         # Align flights to the window grid; sim time never goes backwards.
         self.flight = _Flight(flight_id=req.flight_id, seed=int(req.seed), t0_ns=self.t_ns,
                               end_ns=self.t_ns + msg_util.s_to_ns(req.duration_s),
-                              linger_ns=msg_util.s_to_ns(max(0.0, req.linger_s)))
+                              linger_ns=msg_util.s_to_ns(max(0.0, req.linger_s)),
+                              held=self.p.hold_until_drive and not req.on_floor)
         self.stats["flights_total"] += 1
         self._held_since = None
         self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m{change}")
@@ -239,8 +246,10 @@ class PlantSimulatorNode(Node):
         events = []
         m = self.p.truth_period_steps
         vl, vr = msg.voltage_left_v, msg.voltage_right_v
+        self._release_if_driven(f, vl, vr)
         for i in range(0, n, m):
-            events += self.plant.step_block(vl[i:i + m], vr[i:i + m])
+            if not f.held:
+                events += self.plant.step_block(vl[i:i + m], vr[i:i + m])
             self.t_ns += self.truth_ns
             self._truth.append(self._truth_sample())
         self.window += 1
@@ -251,6 +260,15 @@ class PlantSimulatorNode(Node):
                 self._held_since = time.monotonic()   # sent by on_recorder_progress or _check_stall
             else:
                 self._send_tick()
+
+    def _release_if_driven(self, f: _Flight, v_left_v, v_right_v) -> None:
+        """sim.hold_until_drive: the robot leaves its stand at the first drive sample that is on; until
+        then it is not integrated (its wings stay on the spun-up orbit, the flight's clock runs)."""
+        mid, lim = self.robot.v_mid_v, self.p.hold_drive_v
+        if f.held and any(abs(v - mid) > lim for v in (*v_left_v, *v_right_v)):
+            f.held = False
+            self.get_logger().info(f"flight '{f.flight_id}': drive on, the robot leaves its stand at "
+                                   f"{(self.t_ns - f.t0_ns) * 1e-9:.3f} s")
 
     def _recorder_lags(self) -> bool:
         """Lockstep backpressure: the recorder of this flight is more than recorder_max_lag_windows behind."""
@@ -273,7 +291,8 @@ class PlantSimulatorNode(Node):
         f = self.flight
         if f is None:
             return False
-        events = self.plant.step_block(v_left_v, v_right_v)
+        self._release_if_driven(f, v_left_v, v_right_v)
+        events = [] if f.held else self.plant.step_block(v_left_v, v_right_v)
         self.t_ns = t_end_ns
         if not self._after_steps(f, events):
             return False

@@ -1,0 +1,38 @@
+graph: sim_rehearsal
+description: >
+  Rehearsal of the real robot's campaign (./bee perch --live): the lockstep simulated graph with the
+  simulator in hardware-like mode (sim.hold_until_drive: each flight starts with the robot held on its
+  stand until the controller switches the drive on). The live campaign uses no simulator service or
+  event; the operator hook (python3 -m bee_sim.rehearsal_operator) puts the robot back on its stand
+  between attempts. On the real-time graph the same switch: ./bee up config/graphs/sim_realtime.yaml
+  --set plant_simulator.sim.hold_until_drive=true.
+nodes:
+  - name: plant_simulator
+    package: bee_sim
+    executable: plant_simulator_node
+    params: [config/robot.yaml, config/sim.yaml]
+    set: {sim.hold_until_drive: true}
+  - name: mocap_emulator
+    package: bee_sim
+    executable: mocap_emulator_node
+    params: [config/mocap.yaml]
+    set: {use_sim_time: true}
+  - name: controller
+    package: bee_control
+    executable: controller_node
+    params: [config/controller.yaml]
+    set: {use_sim_time: true}
+  - name: drive_mapper
+    package: bee_control
+    executable: drive_mapper_node
+    params: [config/mapper.yaml]
+    set: {use_sim_time: true}
+  - name: flight_recorder
+    package: bee_ilc
+    executable: recorder_node
+    params: [config/recorder.yaml]
+  - name: ilc_server
+    package: bee_ilc
+    executable: ilc_server_node
+    params: [config/ilc.yaml]
+    set: {use_sim_time: true}

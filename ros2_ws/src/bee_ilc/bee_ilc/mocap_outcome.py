@@ -1,0 +1,225 @@
+"""Outcome of a flight from motion capture alone (issue 13): perched, bounced, crashed, fell short, aborted.
+
+Plain core (numbers in, numbers out): the capture-stamped pose stream (positions, xyzw
+quaternions; dropouts, noise and rare outliers as delivered), the wall and floor planes, the
+robot's contact points (pads and body/wing points in the body frame, robot.yaml) and the mocap
+noise. No simulator fact is used, so the live campaign can tell a real robot's outcome; the
+simulator's contact events only validate it (bench/outcome_validation.py, README).
+
+Evidence (all from a 5-sample running median of the stream, which no isolated outlier passes):
+
+* **gap to the wall** per sample: ``wall_x - max_i (p + R r_i)_x`` over every contact point;
+  the wall was *touched* when the smallest gap is within ``touch_tol`` = 4 sigma of one sample's
+  reach (position noise + orientation noise times the robot's reach) plus the distance the robot
+  can travel unseen around its closest sample (speed there x the sample spacing, dropouts
+  included). A near miss turns at its closest point (speed ~ 0 there), so 1-2 mm stays a miss.
+* **at rest**: over the last ``rest_s`` the delivered samples stay within ``still_tol`` (5 sigma)
+  of their median.
+* **on the wall**: at rest, the pads' plane is on the wall (gap within ``touch_tol``), the point
+  nearest the wall is a pad, the pads face the wall (angle -k vs +I under ``max_pad_facing_rad``)
+  and the lowest contact point is clear of the floor (a robot fallen onto the floor beside the
+  wall is not perched).
+* **on the floor**: the lowest contact point is within ``touch_tol`` of the floor.
+
+Decision: aborted (the controller aborted before the perch started, or the stream ended long
+before the flight did: tracking lost) > perched (touched, at rest on the wall) > crashed (a
+body/wing point was nearest the wall when it touched) > bounced (pads touched, not held) >
+fell short (never touched). ``perch_started`` False (a hover flight) gives 'landed'/'crashed'
+on the floor or 'flying' at the end.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+
+OUTCOMES = ("perched", "bounced", "crashed", "fell_short", "aborted", "landed", "flying")
+
+
+@dataclasses.dataclass(frozen=True)
+class Geometry:
+    """Wall / floor planes and the robot's contact points (body frame)."""
+    wall_x_m: float
+    floor_z_m: float
+    pads_m: np.ndarray          # (k, 3)
+    body_points_m: np.ndarray   # (m, 3)
+
+    @staticmethod
+    def from_robot(wall_x_m: float, floor_z_m: float, pad_positions_m: Sequence[float],
+                   body_points_m: Sequence[float]) -> "Geometry":
+        return Geometry(float(wall_x_m), float(floor_z_m), np.asarray(pad_positions_m, float).reshape(-1, 3),
+                        np.asarray(body_points_m, float).reshape(-1, 3))
+
+    @property
+    def reach_m(self) -> float:
+        return float(np.max(np.linalg.norm(np.vstack([self.pads_m, self.body_points_m]), axis=1)))
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseModel:
+    """What the classifier knows of the motion capture (config/mocap.yaml for the emulator,
+    the lab's measured values for a VICON)."""
+    position_noise_m: float = 1.5e-4
+    orientation_noise_rad: float = 5e-3
+    period_s: float = 2e-3
+    rest_s: float = 0.1                 # 'motion stopped for some time'
+    max_pad_facing_rad: float = math.radians(50.0)
+    tracking_lost_s: float = 0.1        # stream ended this long before the flight's end: tracking lost
+
+
+@dataclasses.dataclass(frozen=True)
+class MocapOutcome:
+    outcome: str
+    touched: bool
+    min_gap_m: float            # smallest gap of any contact point to the wall (median stream)
+    t_closest_s: float
+    touch_tol_m: float
+    nearest_point: str          # 'pad' | 'body' at the closest approach
+    closest_x_m: float          # CoM X at the closest approach
+    approach_speed_mps: float   # X speed into the wall around the closest approach
+    tilt_at_closest_rad: float
+    at_rest: bool
+    rest_spread_m: float
+    still_tol_m: float
+    end_gap_m: float            # gap at the end (rest position)
+    end_pad_facing_rad: float
+    end_floor_clearance_m: float
+    end_height_m: float         # CoM Z at the end
+    samples: int
+    outliers_rejected: int
+    last_sample_s: float
+    reason: str
+
+    @property
+    def perched(self) -> bool:
+        return self.outcome == "perched"
+
+    def evidence(self) -> str:
+        """One line for the operator."""
+        return (f"closest gap {self.min_gap_m * 1e3:+.2f} mm (touch <= {self.touch_tol_m * 1e3:.2f} mm, "
+                f"{self.nearest_point} nearest, {self.approach_speed_mps:.2f} m/s, tilt "
+                f"{math.degrees(self.tilt_at_closest_rad):.0f} deg); end: "
+                f"{'at rest' if self.at_rest else 'moving'} (spread {self.rest_spread_m * 1e3:.2f} mm), "
+                f"gap {self.end_gap_m * 1e3:+.2f} mm, pads {math.degrees(self.end_pad_facing_rad):.0f} deg from "
+                f"flush, {self.end_floor_clearance_m * 1e3:.1f} mm above the floor; {self.samples} samples; "
+                f"{self.reason}")
+
+    def to_json_dict(self) -> dict:
+        return {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                for k, v in dataclasses.asdict(self).items()}
+
+
+def rotations(quat_xyzw: np.ndarray) -> np.ndarray:
+    """(n, 4) xyzw -> (n, 3, 3) body -> world."""
+    q = np.asarray(quat_xyzw, float)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=1)], axis=1)
+
+
+def _running_median(a: np.ndarray, half: int = 2) -> np.ndarray:
+    n = len(a)
+    if n <= 2 * half:
+        return np.median(a, axis=0, keepdims=True).repeat(n, axis=0)
+    pad = np.concatenate([a[:1].repeat(half, 0), a, a[-1:].repeat(half, 0)])
+    win = np.stack([pad[i:i + n] for i in range(2 * half + 1)], axis=0)
+    return np.median(win, axis=0)
+
+
+def classify(t_s, position_m, quat_xyzw, geom: Geometry, noise: NoiseModel = NoiseModel(), *,
+             perch_started: bool = True, aborted_before_perch: bool = False,
+             flight_end_s: float | None = None) -> MocapOutcome:
+    """Outcome of one flight from its delivered poses (capture stamps ``t_s``, any order)."""
+    t = np.asarray(t_s, float).reshape(-1)
+    p = np.asarray(position_m, float).reshape(-1, 3)
+    q = np.asarray(quat_xyzw, float).reshape(-1, 4)
+    ok = np.isfinite(t) & np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
+    t, p, q = t[ok], p[ok], q[ok]
+    order = np.argsort(t, kind="stable")
+    t, p, q = t[order], p[order], q[order]
+    n = len(t)
+    sig_p = noise.position_noise_m
+    sig_reach = math.hypot(sig_p, noise.orientation_noise_rad * geom.reach_m)
+    still_tol = 5.0 * sig_p + 1e-6
+    nan = math.nan
+    if n < 5:
+        return MocapOutcome("aborted", False, nan, nan, 4 * sig_reach, "", nan, nan, nan, False, nan, still_tol,
+                            nan, nan, nan, nan, n, 0, float(t[-1]) if n else nan,
+                            "fewer than 5 poses delivered: tracking lost")
+    # robust stream: the 5-sample running median of the positions; outliers are far from it
+    pm = _running_median(p)
+    outliers = int(np.sum(np.linalg.norm(p - pm, axis=1) > 10.0 * sig_p + 1e-3))
+    r = rotations(q)
+    pts = np.vstack([geom.pads_m, geom.body_points_m])
+    n_pads = len(geom.pads_m)
+    world = pm[:, None, :] + np.einsum("nij,kj->nki", r, pts)           # (n, k, 3)
+    reach_x = _running_median(world[:, :, 0].max(axis=1))
+    gap = geom.wall_x_m - reach_x
+    k = int(np.argmin(gap))
+    nearest = "pad" if int(np.argmax(world[k, :, 0])) < n_pads else "body"
+    # travel unseen around the closest sample: its X speed (3-sample slopes each side) x spacing
+    lo, hi = max(0, k - 3), min(n - 1, k + 3)
+    v_before = (pm[k, 0] - pm[lo, 0]) / (t[k] - t[lo]) if k > lo else 0.0
+    v_after = (pm[hi, 0] - pm[k, 0]) / (t[hi] - t[k]) if hi > k else 0.0
+    spacing = max(t[k] - t[k - 1] if k > 0 else noise.period_s, t[k + 1] - t[k] if k < n - 1 else noise.period_s)
+    speed = max(abs(v_before), abs(v_after))
+    touch_tol = 4.0 * sig_reach + speed * spacing
+    touched = bool(gap[k] <= touch_tol)
+    tilt_k = math.acos(max(-1.0, min(1.0, r[k, 2, 2])))
+    # end state over the last rest_s
+    end = t >= t[-1] - noise.rest_s
+    spread = float(np.max(np.linalg.norm(p[end] - np.median(p[end], axis=0), axis=1)[
+        np.argsort(np.linalg.norm(p[end] - np.median(p[end], axis=0), axis=1))[:max(1, int(0.9 * end.sum()))]]))
+    enough = end.sum() >= max(5, int(0.3 * noise.rest_s / noise.period_s))
+    at_rest = bool(enough and spread <= still_tol)
+    end_world = np.median(world[end], axis=0)                            # (k, 3)
+    end_gap = float(geom.wall_x_m - end_world[:, 0].max())
+    end_nearest_pad = int(np.argmax(end_world[:, 0])) < n_pads
+    tilt_end = math.acos(max(-1.0, min(1.0, float(np.median(r[end][:, 2, 2])))))
+    facing = math.acos(max(-1.0, min(1.0, -float(np.median(r[end][:, 0, 2])))))
+    clearance = float(end_world[:, 2].min() - geom.floor_z_m)
+    height = float(np.median(pm[end, 2]))
+    on_wall = (at_rest and end_gap <= 4.0 * sig_reach and end_nearest_pad and facing <= noise.max_pad_facing_rad
+               and clearance > 4.0 * sig_reach + 1e-3)
+    on_floor = clearance <= 4.0 * sig_reach + 1e-3
+    lost = flight_end_s is not None and flight_end_s - t[-1] > noise.tracking_lost_s and not at_rest
+    if aborted_before_perch and perch_started is False:
+        outcome, why = "aborted", "the controller aborted the flight"
+    elif aborted_before_perch:
+        outcome, why = "aborted", "the controller aborted before the perch started"
+    elif touched and on_wall:
+        outcome, why = "perched", "touched the wall and came to rest on its pads"
+    elif lost:
+        outcome, why = "aborted", f"tracking lost {flight_end_s - t[-1]:.2f} s before the flight ended"
+    elif not perch_started:
+        outcome = "landed" if on_floor and tilt_end < math.radians(30.0) and at_rest else \
+            ("crashed" if on_floor else "flying")
+        why = "no perch: " + ("on the floor" if on_floor else "off the floor at the end")
+    elif touched and nearest == "body":
+        outcome, why = "crashed", "a body/wing point hit the wall"
+    elif touched:
+        outcome, why = "bounced", "the pads touched the wall, the robot did not stay"
+    else:
+        outcome, why = "fell_short", "never reached the wall"
+    return MocapOutcome(outcome, touched, float(gap[k]), float(t[k]), float(touch_tol), nearest, float(pm[k, 0]),
+                        float(max(v_before, v_after, 0.0)), float(tilt_k), at_rest, spread, still_tol, end_gap,
+                        facing, clearance, height, n, outliers, float(t[-1]), why)
+
+
+def geometry_from_robot_file(path: str, wall_x_m: float | None = None) -> Geometry:
+    """Wall, floor and contact points from a robot parameter file (config/robot.yaml layout)."""
+    import yaml
+    doc = yaml.safe_load(open(path))["plant_simulator"]["ros__parameters"]
+    robot, wall, floor = doc.get("robot", {}), doc.get("wall", {}), doc.get("floor", {})
+    from bee_sim.plant import RobotParams
+    from bee_sim.contact import WallParams, FloorParams
+    d = RobotParams()
+    return Geometry.from_robot(wall.get("x_m", WallParams().x_m) if wall_x_m is None else wall_x_m,
+                               floor.get("z_m", FloorParams().z_m),
+                               robot.get("pad_positions_m", d.pad_positions_m),
+                               robot.get("body_points_m", d.body_points_m))

@@ -1,0 +1,148 @@
+"""The mocap-only outcome classifier on synthetic pose streams with the emulator's noise, dropouts and
+outliers (bee_sim.mocap_emulator), for the default robot's geometry and a larger one."""
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import pytest
+
+from bee_ilc.live import Operator, OperatorQuit, _read_key
+from bee_ilc.mocap_outcome import Geometry, NoiseModel, classify
+from bee_sim.mocap_emulator import MocapEmulator, MocapParams
+from bee_sim.plant import RobotParams
+
+WALL_X = 0.104
+NOISE = MocapParams()
+
+
+def _geom(scale: float = 1.0) -> Geometry:
+    r = RobotParams()
+    return Geometry.from_robot(WALL_X, 0.0, np.asarray(r.pad_positions_m) * scale, np.asarray(r.body_points_m) * scale)
+
+
+def _quat_pitch(theta: float) -> tuple:
+    """Rotation about world Y by -theta: positive theta turns the pads (-k) towards the wall (+X)."""
+    return (0.0, -math.sin(theta / 2), 0.0, math.cos(theta / 2))
+
+
+def _stream(path, seed: int, near_wall=lambda p: WALL_X - p[0] < NOISE.near_wall_distance_m):
+    """path(t) -> (position, theta); captured by the emulator every 2 ms for 1.2 s."""
+    emu = MocapEmulator(NOISE, np.random.default_rng(seed))
+    ts, ps, qs = [], [], []
+    for k in range(600):
+        t = k * NOISE.period_s
+        pos, th = path(t)
+        s = emu.capture(t, pos, _quat_pitch(th), near_wall(pos))
+        if s is not None:
+            ts.append(s.capture_time_s)
+            ps.append(s.position_m)
+            qs.append(s.quat_xyzw)
+    return np.array(ts), np.array(ps), np.array(qs)
+
+
+def _noise() -> NoiseModel:
+    return NoiseModel(position_noise_m=NOISE.position_noise_m, orientation_noise_rad=NOISE.orientation_noise_rad,
+                      period_s=NOISE.period_s)
+
+
+def _pad_depth(g: Geometry) -> float:
+    """CoM to the pads' plane along -k."""
+    return float(-g.pads_m[:, 2].mean())
+
+
+def _approach(g: Geometry, stop_gap_m: float, perch: bool, t_hit: float = 0.5, v: float = 0.3):
+    """Flies towards the wall at v, tilting to 90 deg; reaches the wall plane with its pads minus
+    ``stop_gap_m`` at t_hit, then stays on the wall (perch) or falls to the floor."""
+    h = _pad_depth(g)
+    x_hit = WALL_X - h - stop_gap_m
+    fall_rest_z = h
+
+    def path(t):
+        if t <= t_hit:   # decelerating approach: zero X speed at the closest point for a near miss
+            s = (t_hit - t)
+            x = x_hit - (v * s if stop_gap_m == 0.0 else 0.5 * (v / 0.2) * min(s, 0.2) ** 2 + v * max(0.0, s - 0.2))
+            return (x, 0.0, 0.08), math.radians(90.0) * min(1.0, t / t_hit)
+        if perch:
+            return (x_hit, 0.0, 0.08), math.radians(90.0)
+        dt = t - t_hit
+        z = max(fall_rest_z, 0.08 - 0.5 * 9.81 * dt * dt)
+        return (x_hit - 0.01 * min(dt, 0.2), 0.0, z), math.radians(90.0)
+    return path
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.4])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_perched_and_near_misses_of_1_and_2_mm_are_told_apart(scale, seed):
+    g = _geom(scale)
+    out = classify(*_stream(_approach(g, 0.0, True), seed), g, _noise())
+    assert out.outcome == "perched", out.evidence()
+    for miss in (1e-3, 2e-3):
+        o = classify(*_stream(_approach(g, miss, False), seed), g, _noise())
+        assert o.outcome == "fell_short", (miss, o.evidence())
+        assert not o.touched
+        assert abs(o.min_gap_m - miss) < 4 * o.touch_tol_m   # measured gap ~ the true one
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_touch_that_does_not_hold_is_a_bounce_not_a_perch(seed):
+    g = _geom()
+    out = classify(*_stream(_approach(g, 0.0, False), seed), g, _noise())
+    assert out.touched and out.outcome == "bounced", out.evidence()
+
+
+def test_resting_on_the_floor_beside_the_wall_is_not_perched():
+    """At the wall's X, pads flush, but on the floor (a robot that slid down the sheet)."""
+    g = _geom()
+    h = _pad_depth(g)
+    path = lambda t: ((WALL_X - h, 0.0, 0.003), math.radians(90.0))  # noqa: E731
+    out = classify(*_stream(path, 5), g, _noise())
+    assert out.touched and not out.perched, out.evidence()
+
+
+def test_a_perched_robot_that_still_moves_at_the_end_is_not_perched():
+    g = _geom()
+    h = _pad_depth(g)
+    path = lambda t: ((WALL_X - h, 0.0, 0.08 - 0.02 * t), math.radians(90.0))  # noqa: E731 - sliding down
+    out = classify(*_stream(path, 6), g, _noise())
+    assert not out.at_rest and not out.perched, out.evidence()
+
+
+def test_outliers_do_not_fake_a_touch():
+    """Outliers of 1 cm every 50 frames near the wall: the median stream never reaches it."""
+    g = _geom()
+    t, p, q = _stream(_approach(g, 2e-3, False), 7)
+    p = p.copy()
+    p[::50, 0] += 0.01
+    out = classify(t, p, q, g, _noise())
+    assert out.outcome == "fell_short" and out.outliers_rejected >= len(p[::50]) - 2, out.evidence()
+
+
+def test_aborted_and_lost_tracking():
+    g = _geom()
+    t, p, q = _stream(_approach(g, 0.0, True), 8)
+    assert classify(t, p, q, g, _noise(), aborted_before_perch=True).outcome == "aborted"
+    assert classify(t[:3], p[:3], q[:3], g, _noise()).outcome == "aborted"
+    early = t < 0.3   # the stream stops 0.9 s before the flight ends, robot still moving
+    assert classify(t[early], p[early], q[early], g, _noise(), flight_end_s=1.2).outcome == "aborted"
+
+
+def test_thresholds_scale_with_noise_and_robot():
+    g, g2 = _geom(), _geom(1.5)
+    t, p, q = _stream(_approach(g, 0.0, True), 9)
+    a = classify(t, p, q, g, _noise())
+    b = classify(t, p, q, g2, _noise())
+    c = classify(t, p, q, g, NoiseModel(position_noise_m=3 * NOISE.position_noise_m,
+                                        orientation_noise_rad=NOISE.orientation_noise_rad))
+    assert b.touch_tol_m > a.touch_tol_m          # a larger robot: orientation noise moves its points more
+    assert c.still_tol_m == pytest.approx(3 * a.still_tol_m, rel=0.01)
+
+
+def test_operator_keys():
+    out = io.StringIO()
+    assert _read_key("? ", "fsq", io.StringIO("x\nf\n"), out) == "f"        # a wrong key asks again
+    with pytest.raises(OperatorQuit):
+        _read_key("? ", "fsq", io.StringIO(""), out)                          # end of input = quit
+    op = Operator(yes=True, say=lambda s: None)
+    assert op.ready("flight") == "fly" and op.confirm("perched", "evidence") == ""
