@@ -27,5 +27,5 @@ nodes:
     package: bee_ilc
     executable: ilc_server_node
     params: [config/ilc.yaml]
-    # ComputeFeedforward between attempts (./bee perch --live); records and ILC state under runs/live
+    # ComputeFeedforward between attempts (./bee perch --live); reads records under runs/flights
     set: {use_sim_time: false}

@@ -146,3 +146,46 @@ def test_operator_keys():
         _read_key("? ", "fsq", io.StringIO(""), out)                          # end of input = quit
     op = Operator(yes=True, say=lambda s: None)
     assert op.ready("flight") == "fly" and op.confirm("perched", "evidence") == ""
+
+
+class _FakeClient:
+    """The calls LiveFlights makes on the flight client, logged; the watch is interrupted."""
+
+    def __init__(self):
+        self.calls = []
+        self.live = type("W", (), {"poses": []})()
+
+    def refuse_shared_domain(self):
+        pass
+
+    def start_recording(self, name):
+        self.calls.append(("record", name))
+
+    def live_reset(self):
+        pass
+
+    def publish_event(self, kind, flight_id, reason):
+        self.calls.append((kind, flight_id))
+
+    def set_mode(self, mode, *a, **k):
+        self.calls.append(("mode", mode))
+
+    def spin_until(self, *a, **k):
+        raise KeyboardInterrupt()          # Ctrl-C while waiting for the flight
+
+    def stop_recording(self):
+        self.calls.append(("stop", ""))
+        return ""
+
+
+def test_ctrl_c_in_a_live_flight_sets_idle_closes_the_flight_and_the_record():
+    from bee_ilc.live import LiveFlights
+    c = _FakeClient()
+    s = type("S", (), {"client": c, "repair_seed": 0})()
+    lf = LiveFlights(_geom(), _noise(), Operator(yes=True, say=lambda t: None))
+    with pytest.raises(KeyboardInterrupt):
+        lf.fly(s, "iter00/attempt01", "perch", setpoint=(0, 0, 0.08), start_m=(0, 0, 0.08), duration_s=5.0,
+               seed=1, scatter_m=0.0, linger_s=0.3, reference_path="r.npz", ff_iteration=0, controller_type="",
+               start_delay_s=0.0, record=True, trim_tau_o_nm=())
+    assert c.calls == [("record", "iter00/attempt01"), ("armed", "iter00/attempt01"), ("mode", "perch"),
+                       ("mode", "idle"), ("ended", "iter00/attempt01"), ("stop", "")]

@@ -124,6 +124,7 @@ class LiveFlights:
     def __init__(self, geometry: Geometry, noise: NoiseModel, operator: Operator, params: LiveParams = LiveParams(),
                  log=print) -> None:
         self.geom, self.noise, self.op, self.p, self.log = geometry, noise, operator, params, log
+        self.held_to_end = False   # the last hover flight reached its duration (the campaign's 'timeout')
 
     # -- graph
     def wait_graph(self, s) -> None:
@@ -134,9 +135,7 @@ class LiveFlights:
                          f"ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}?)")
         c.spin_until(lambda: c.node.count_publishers("/bee/mocap/pose") >= 1, t, "a publisher of /bee/mocap/pose")
         c.watch_live()
-        dup = c.duplicate_nodes()
-        if dup:
-            c.refuse_shared_domain()
+        c.refuse_shared_domain()
 
     # -- one flight
     def fly(self, s, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float, seed: int,
@@ -247,7 +246,7 @@ class LiveFlights:
         m = classify(t, p, q, self.geom, self.noise, perch_started=perching and w.perch_started,
                      aborted_before_perch=w.aborted and not w.perch_started)
         outcome = m.outcome
-        if mode in ("hover", "trajectory") and getattr(self, "held_to_end", False) and outcome != "aborted":
+        if mode in ("hover", "trajectory") and self.held_to_end and outcome != "aborted":
             outcome = "timeout"          # the campaign's word for 'held the flight to its end'
         elif perching and not w.perch_started and not w.aborted:
             outcome = "aborted"          # the hover gate never opened
