@@ -6,6 +6,10 @@
   is detected by the simulator, the record is closed, ``/bee/ilc/compute_feedforward`` turns it
   into the next estimate, repeat; stops on success (``perches_required`` perches at one iteration)
   or after ``max_iterations``. ``--resume DIR`` continues a campaign from its saved state.
+  ``--live``: the same campaign against a graph already running (the real robot, or a rehearsal):
+  no simulator service or event, the operator readies each flight, outcomes from mocap
+  (:mod:`bee_ilc.live`, :mod:`bee_ilc.mocap_outcome`); only how a flight starts and how its
+  outcome is known differ (the session's flight interface).
 * ``hover`` (figure 8), ``track`` (figures 9-11), ``trim`` (figure 16).
 
 Common options: ``--seed N``, ``--out DIR``, ``--set key=value`` (``campaign.key`` for the
