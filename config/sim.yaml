@@ -11,5 +11,8 @@ plant_simulator:
       stall_timeout_s: 10.0
       body_frame: bee/base_link
       world_frame: world
+      hold_until_drive: false        # true (config/graphs/sim_rehearsal.yaml): each flight starts with the robot held
+                                     # on its stand until the drive leaves mid-rail (hardware-like rehearsal)
+      hold_drive_v: 1.0              # ... by more than this
       drift_between_flights: false   # true: random walk of the true actuator errors before each flight
                                      # but the first (robot.drift_*, sec. 5.6 hinge fatigue); seeded per flight
