@@ -1,4 +1,4 @@
-"""Validate the mocap-only outcome classifier (bee_ilc.mocap_outcome) against the simulator's contact events.
+"""Validate the mocap-only outcome classifier (bee_experiments.mocap_outcome) against the simulator's contact events.
 
 In-process perching campaigns (bench/perch_study.py's machinery: plant, mocap emulator with its
 noise, dropouts, near-wall losses and outliers, controller, mapper, ILC) fly attempts of many
@@ -31,7 +31,8 @@ from bee_control.reference import FeedforwardTable  # noqa: E402
 from bee_control.window_loop import ModeRequest  # noqa: E402
 from bee_control.mapper import DriveMapper  # noqa: E402
 from bee_ilc import flight_data  # noqa: E402
-from bee_ilc.mocap_outcome import Geometry, NoiseModel, classify, rotations  # noqa: E402
+from bee_common.rotations import rotations_from_quats as rotations  # noqa: E402
+from bee_experiments.mocap_outcome import Geometry, NoiseModel, classify  # noqa: E402
 from bee_sim.closed_loop import run_flight  # noqa: E402
 
 TRUTH_ROWS = ("perched", "pads touched", "body touched", "near miss <= 3 mm", "no touch")

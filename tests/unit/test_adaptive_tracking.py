@@ -4,7 +4,6 @@ Perfect state from the model (no mocap, no noise), 10 kHz, RK4 plant with held i
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -15,9 +14,10 @@ from bee_control.adaptive_tracking import (SAT_GAMMA_FLOOR, SAT_R33_FLOOR, SAT_T
                                            AdaptiveTrackingController, TrackingParams,
                                            estimated_jerk, lyapunov_v)
 from bee_control.cascaded import CascadedController, CascadedParams
-from bee_control.estimator import Estimate, quat_to_rotation
+from bee_common.rotations import quat_to_rotation
+from bee_control.estimator import Estimate
 from bee_control.reference import Feedforward2D, PolynomialTrajectory, ReferenceSample, Setpoint
-from bee_control.schema import override
+from bee_common.schema import override
 from nominal_model import ModelTruth, NominalModel, hover_attitude, run_closed_loop
 
 TRUTH = AdaptiveEstimates(0.8, 0.08, -0.06, (0.3e-6, -0.2e-6, 0.05e-6))
@@ -310,11 +310,10 @@ def test_printed_eq24_expansion_also_stabilises():
 
 
 def test_params_reject_bad_values():
-    from bee_control.schema import from_mapping
+    from bee_common.schema import from_mapping
     with pytest.raises(ValueError, match="gamma_measurement"):
         from_mapping(TrackingParams, {"gamma_measurement": "mean"})
     with pytest.raises(ValueError, match="lambda_1_per_s"):
         from_mapping(TrackingParams, {"lambda_1_per_s": -1.0})
     with pytest.raises(ValueError, match="initial estimates"):
         AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates(math.nan))
-    assert dataclasses.is_dataclass(TrackingParams())

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from bee_ilc.live import Operator, OperatorQuit, _read_key
-from bee_ilc.mocap_outcome import Geometry, NoiseModel, classify
+from bee_experiments.live import Operator, OperatorQuit, _read_key
+from bee_experiments.mocap_outcome import Geometry, NoiseModel, classify
 from bee_sim.mocap_emulator import MocapEmulator, MocapParams
 from bee_sim.plant import RobotParams
 
@@ -179,7 +179,7 @@ class _FakeClient:
 
 
 def test_ctrl_c_in_a_live_flight_sets_idle_closes_the_flight_and_the_record():
-    from bee_ilc.live import LiveFlights
+    from bee_experiments.live import LiveFlights
     c = _FakeClient()
     s = type("S", (), {"client": c, "repair_seed": 0})()
     lf = LiveFlights(_geom(), _noise(), Operator(yes=True, say=lambda t: None))

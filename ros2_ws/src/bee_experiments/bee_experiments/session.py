@@ -1,0 +1,194 @@
+"""A running simulated flight graph plus the campaign's client of it (used by every experiment).
+
+:class:`Session` brings up the lockstep graph (``config/graphs/sim_lockstep.yaml``) with the
+experiment's overrides (records, ILC state and trim file inside the experiment's directory),
+waits until it is connected, and offers one method per kind of flight. Every wait also checks
+that no required node has died (the error names it and its exit code).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Mapping
+
+from bee_common.graph_runner import Graph, GraphError, load_graph
+from bee_common.schema import param
+
+from bee_common.events import name_of
+from bee_experiments.flight_client import FlightClient, FlightGraphError
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightOutcome:
+    """What the campaign learns from the events of one flight."""
+    flight_id: str
+    record_path: str
+    outcome: str                 # reason of the ENDED event: perched | crashed | landed | timeout | ...
+    closest_x_m: float           # max X reached (world)
+    contact_tilt_rad: float      # nan without wall contact
+    contact_speed_mps: float     # normal speed at first contact, nan without contact
+    perch_started: bool
+    aborted_reason: str
+    wall_s: float                # wall-clock duration of the flight
+    sim_s: float                 # simulated duration
+    outcome_source: str = "simulator"   # simulator (contact events) | mocap (bee_experiments.mocap_outcome) | operator
+    mocap_outcome: str = ""      # live: the classifier's outcome (kept when the operator corrects it)
+    mocap_evidence: str = ""     # live: the classifier's evidence line
+
+    @property
+    def perched(self) -> bool:
+        return self.outcome == "perched"
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionParams:
+    graph: str = param("config/graphs/sim_lockstep.yaml", doc="graph description to bring up")
+    robot_file: str = param("config/robot.yaml", doc="true robot of the simulator (--robot FILE)")
+    connect_timeout_s: float = param(90.0, 1.0, 600.0, "s", "time allowed for the graph to come up")
+    duplicate_wait_s: float = param(25.0, 0.0, 600.0, "s", "time allowed for node names to become unique on "
+                                    "the domain before refusing it (stale entries of a killed graph expire)")
+
+
+class SimulatedFlights:
+    """How a simulated flight starts and ends: ``/bee/sim/start_flight`` places the robot, the
+    simulator's contact events and its ENDED event tell the outcome. The other implementation
+    of the same three methods is :class:`bee_experiments.live.LiveFlights` (a running graph, no simulator)."""
+
+    starts_graph = True
+
+    def wait_graph(self, s: "Session") -> None:
+        s.client.wait_graph(s.params.connect_timeout_s, s.has_recorder, s.has_ilc, s.alive)
+        s.client.check_domain_is_ours([spec.name for spec in s.graph.specs], s.params.duplicate_wait_s,
+                                      s.alive, s.params.connect_timeout_s)
+
+    def fly(self, s: "Session", flight_id: str, mode: str, *, setpoint, start_m, duration_s: float, seed: int,
+            scatter_m: float, linger_s: float, reference_path: str, ff_iteration: int, controller_type: str,
+            start_delay_s: float, record: bool, trim_tau_o_nm) -> FlightOutcome:
+        c = s.client
+        c.refuse_shared_domain()
+        c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
+                   alive=s.alive, trim_tau_o_nm=trim_tau_o_nm)
+        if record and s.has_recorder:
+            c.start_recording(flight_id, alive=s.alive)
+        t0 = time.monotonic()
+        try:
+            events = c.fly(flight_id, start_m, scatter_m, seed, duration_s, linger_s, alive=s.alive,
+                           repair_seed=s.repair_seed)
+        finally:
+            path = c.stop_recording(alive=s.alive) if record and s.has_recorder else ""
+        wall = time.monotonic() - t0
+        return summarise_events(flight_id, path, events, wall)
+
+
+class Session:
+    def __init__(self, root: Path, out_dir: Path, params: SessionParams,
+                 node_overrides: Mapping[str, Mapping[str, object]] | None = None,
+                 log=print, flights=None) -> None:
+        self.root = Path(root)
+        self.out_dir = Path(out_dir)
+        self.params = params
+        self.log = log
+        self.flights = flights or SimulatedFlights()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.client: FlightClient | None = None
+        self.repair_seed = 0   # nonzero: every flight asks for the robot repaired with this seed (sec. 5.6)
+        if not self.flights.starts_graph:   # live: attach to the graph already running on the domain
+            self.graph = None
+            self.has_recorder = self.has_ilc = True
+            return
+        name, specs = load_graph(self.root / params.graph)
+        for s in specs:
+            if s.name == "plant_simulator":
+                s.params = [params.robot_file if p == "config/robot.yaml" else p for p in s.params]
+        overrides = {
+            "flight_recorder": {"recorder.root": str(self.out_dir / "flights")},
+            "ilc_server": {"server.flights_root": str(self.out_dir / "flights"),
+                           "server.state_dir": str(self.out_dir / "ilc_state")},
+            "controller": {"node.trim_file": str(self.out_dir / "trim_estimates.yaml")},
+        }
+        present = {s.name for s in specs}
+        overrides = {k: v for k, v in overrides.items() if k in present}
+        for node, kv in (node_overrides or {}).items():
+            overrides.setdefault(node, {}).update(kv)
+        self.graph = Graph(specs, self.root, overrides=overrides, out=open(self.out_dir / "graph.log", "a"),
+                           log_dir=self.out_dir / "logs")
+        self.has_recorder = "flight_recorder" in present
+        self.has_ilc = "ilc_server" in present
+
+    def alive(self) -> None:
+        if self.graph is None:
+            return
+        dead = self.graph.dead_required()
+        if dead:
+            raise GraphError(f"required node '{dead[0]}' exited with code {dead[1]} "
+                             f"(see {self.out_dir / 'logs' / (dead[0] + '.log')})")
+
+    def __enter__(self) -> "Session":
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        t0 = time.monotonic()
+        if self.graph is not None:
+            self.graph.start()
+        try:
+            self.client = FlightClient()
+            self.flights.wait_graph(self)
+        except BaseException:
+            self.close()
+            raise
+        if self.graph is not None:
+            self.log(f"graph up in {time.monotonic() - t0:.1f} s ({len(self.graph.specs)} node processes)")
+        else:
+            self.log(f"attached to the running graph in {time.monotonic() - t0:.1f} s")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self.graph is not None:
+            self.graph.stop()
+
+    # ------------------------------------------------------------------ flights
+    def flight(self, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float,
+               seed: int, scatter_m: float = 0.0, linger_s: float = 0.3, reference_path: str = "",
+               ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
+               record: bool = True, trim_tau_o_nm=()) -> FlightOutcome:
+        """One flight; ``trim_tau_o_nm`` (3 values) sets the controller's torque offset estimates first.
+        How it starts and how its outcome is known: ``self.flights`` (simulated or live)."""
+        return self.flights.fly(self, flight_id, mode, setpoint=setpoint, start_m=start_m, duration_s=duration_s,
+                                seed=seed, scatter_m=scatter_m, linger_s=linger_s, reference_path=reference_path,
+                                ff_iteration=ff_iteration, controller_type=controller_type,
+                                start_delay_s=start_delay_s, record=record, trim_tau_o_nm=trim_tau_o_nm)
+
+    def compute_feedforward(self, record_path: str):
+        return self.client.compute_feedforward(record_path, alive=self.alive)
+
+    def wait_feedforward(self, iteration: int) -> None:
+        self.client.wait_feedforward(iteration, alive=self.alive)
+
+
+def summarise_events(flight_id: str, record_path: str, events, wall_s: float) -> FlightOutcome:
+    by_kind = {}
+    for e in events:
+        by_kind.setdefault(name_of(e.kind), []).append(e)
+    ended = by_kind.get("ended", [None])[-1]
+    armed = by_kind.get("armed", [None])[0]
+    contact = (by_kind.get("contact") or [None])[0]
+    t = lambda e: e.header.stamp.sec + e.header.stamp.nanosec * 1e-9  # noqa: E731
+    aborted = by_kind.get("aborted")
+    return FlightOutcome(
+        flight_id=flight_id, record_path=record_path,
+        outcome=ended.reason if ended else "unknown",
+        closest_x_m=float(ended.closest_x_m) if ended else math.nan,
+        contact_tilt_rad=float(contact.tilt_rad) if contact else math.nan,
+        contact_speed_mps=float(contact.normal_speed_mps) if contact else math.nan,
+        perch_started="perch_start" in by_kind,
+        aborted_reason=aborted[0].reason if aborted else "",
+        wall_s=wall_s, sim_s=(t(ended) - t(armed)) if ended and armed else math.nan)
+
+
+__all__ = ["Session", "SessionParams", "SimulatedFlights", "FlightOutcome", "FlightGraphError", "GraphError"]
