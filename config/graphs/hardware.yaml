@@ -29,3 +29,9 @@ nodes:
     params: [config/ilc.yaml]
     # ComputeFeedforward between attempts (./bee perch --live); reads records under runs/flights
     set: {use_sim_time: false}
+  - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
+    package: bee_tools
+    executable: foxglove_bridge_node
+    params: [config/foxglove.yaml]
+    required: false
+    enabled: false
