@@ -23,6 +23,12 @@ nodes:
     executable: flight_recorder_node
     params: [config/recorder.yaml]
     set: {use_sim_time: false}
+  - name: ilc_server
+    package: bee_ilc
+    executable: ilc_server_node
+    params: [config/ilc.yaml]
+    # ComputeFeedforward between attempts (./bee perch --live); reads records under runs/flights
+    set: {use_sim_time: false}
   - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
     package: bee_tools
     executable: foxglove_bridge_node

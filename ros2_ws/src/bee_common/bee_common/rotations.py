@@ -109,3 +109,14 @@ def pitch_theta(quat_xyzw: np.ndarray) -> np.ndarray:
     kx = 2.0 * (x * z + w * y)
     kz = 1.0 - 2.0 * (x * x + y * y)
     return np.arctan2(-kx, kz)
+
+
+def rotations_from_quats(quat_xyzw: np.ndarray) -> np.ndarray:
+    """(n, 4) xyzw quaternions -> (n, 3, 3) rotation matrices (body -> world), vectorised."""
+    q = np.asarray(quat_xyzw, float)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=1)], axis=1)
