@@ -45,6 +45,20 @@ def _mapper_params() -> dict:
     return doc["mapper"]
 
 
+def _block_ahead_ns() -> int:
+    """How far ahead of its computation a real-time command block is stamped at most: the controller's
+    node.rt_lead_s plus one block (node.rt_block_samples x node.rt_period_s), from its schema defaults,
+    config/controller.yaml and the graph's settings."""
+    from bee_common.schema import from_mapping
+    from bee_control.controller_node import ControllerNodeParams
+    doc = yaml.safe_load((ROOT / "config" / "controller.yaml").read_text())["controller"]["ros__parameters"]
+    node = dict(doc.get("node", {}))
+    node.update({k[len("node."):]: v for s in load_graph(GRAPH)[1] if s.name == "controller"
+                 for k, v in s.set.items() if k.startswith("node.")})
+    p = from_mapping(ControllerNodeParams, node)
+    return int(round((p.rt_lead_s + p.rt_block_samples * p.rt_period_s) * 1e9))
+
+
 def _start_graph(launch, overrides: dict) -> dict:
     _, specs = load_graph(GRAPH)
     procs = {}
@@ -193,7 +207,9 @@ def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_no
     # the last block the mapper made from a command, and the watchdog's blocks after it
     i_cmd = max(i for i, b in enumerate(blocks) if not b[3] & DriveSignal.WATCHDOG)
     t_cmd = blocks[i_cmd][0]
-    assert t_cmd <= t_kill, "a command block stamped after the controller was killed"
+    # a block is stamped with the due time of its first sample, computed node.rt_lead_s ahead of it: the
+    # last block made before the kill may be stamped up to that lead plus one block's length after it
+    assert t_cmd <= t_kill + _block_ahead_ns(), "a command block stamped after the controller was killed"
     ramp = blocks[i_cmd + 1:]
     assert ramp and all(b[3] & DriveSignal.WATCHDOG for b in ramp)       # nothing else drives any more
     t_ramp = ramp[0][0]
