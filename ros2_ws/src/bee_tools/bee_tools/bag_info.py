@@ -21,7 +21,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+from bee_record.bag_read import BagError, check_mcap_magic
 RECOVER_HINT = "python -m bee_record.bag_recover"
 
 
@@ -69,13 +69,11 @@ class BagInfo:
 
 
 def _check_magic(path: Path) -> None:
+    """BagInfoError unless ``path`` is an MCAP file (bee_record's check, under this module's error)."""
     try:
-        with open(path, "rb") as f:
-            head = f.read(len(MCAP_MAGIC))
-    except OSError as exc:
-        raise BagInfoError(f"cannot read {str(path)!r}: {exc.strerror}") from None
-    if head != MCAP_MAGIC:
-        raise BagInfoError(f"{str(path)!r} {'is empty' if not head else 'is not an MCAP file'}")
+        check_mcap_magic(path)
+    except BagError as exc:
+        raise BagInfoError(str(exc)) from None
 
 
 def _read_summary(path: Path):

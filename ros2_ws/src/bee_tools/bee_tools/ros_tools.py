@@ -71,19 +71,25 @@ def _own_topic(name: str) -> bool:
     return name in ("/rosout", "/parameter_events")
 
 
-def topic_list(probe: Probe, settle_s: float = 0.5, max_s: float = 3.0) -> list[tuple[str, list[str]]]:
-    """Topics and types on the domain; waits until the list has not changed for ``settle_s``
-    (discovery has no "done"), at most ``max_s``."""
+def _settled(probe: Probe, names_and_types, settle_s: float, max_s: float) -> list[tuple[str, list[str]]]:
+    """``names_and_types()`` once it has not changed for ``settle_s`` (discovery has no "done"), at most
+    ``max_s``; sorted (name, sorted types)."""
     last, since = None, time.monotonic()
     deadline = since + max_s
     while time.monotonic() < deadline:
-        now = sorted((n, sorted(t)) for n, t in probe.node.get_topic_names_and_types())
+        now = sorted((n, sorted(t)) for n, t in names_and_types())
         if now != last:
             last, since = now, time.monotonic()
         elif now and time.monotonic() - since >= settle_s:
             break
         probe.spin(0.05)
     return last or []
+
+
+def topic_list(probe: Probe, settle_s: float = 0.5, max_s: float = 3.0) -> list[tuple[str, list[str]]]:
+    """Topics and types on the domain; waits until the list has not changed for ``settle_s``
+    (discovery has no "done"), at most ``max_s``."""
+    return _settled(probe, lambda: probe.node.get_topic_names_and_types(), settle_s, max_s)
 
 
 def topic_info(probe: Probe, topic: str, timeout_s: float, out: IO[str]) -> int:
@@ -113,16 +119,8 @@ def service_list(probe: Probe, settle_s: float = 0.5, max_s: float = 3.0) -> lis
     """Services and types (``ros2 service list -t``), without every node's parameter services."""
     hidden = ("/describe_parameters", "/get_parameters", "/get_parameter_types", "/list_parameters",
               "/set_parameters", "/set_parameters_atomically", "/get_type_description")
-    last, since = None, time.monotonic()
-    deadline = since + max_s
-    while time.monotonic() < deadline:
-        now = sorted((n, sorted(t)) for n, t in probe.node.get_service_names_and_types() if not n.endswith(hidden))
-        if now != last:
-            last, since = now, time.monotonic()
-        elif now and time.monotonic() - since >= settle_s:
-            break
-        probe.spin(0.05)
-    return last or []
+    return _settled(probe, lambda: [(n, t) for n, t in probe.node.get_service_names_and_types()
+                                    if not n.endswith(hidden)], settle_s, max_s)
 
 
 def topic_type(probe: Probe, topic: str, timeout_s: float) -> str:
