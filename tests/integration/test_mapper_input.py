@@ -100,6 +100,11 @@ def test_malformed_wrench_blocks_are_refused_and_the_drive_ramps_down(launch, rc
     assert max(abs(v - mid) for m in drive[69 * N * DT_NS] for v in m.voltage_left_v) > 10.0
     assert not drive[69 * N * DT_NS][0].limit_flags & DriveSignal.WATCHDOG
 
+    # the counters before the wild blocks (a /diagnostics after every block so far was handled): the
+    # checks below are increments, whatever the earlier part of the test already counted
+    base = wait_for(lambda: dict(diag) if int(diag.get("blocks_in", 0)) >= 70 else None, 10,
+                    "/diagnostics after the blocks of flight f2", spin=spin)
+    count = lambda key: int(diag.get(key, 0)) - int(base.get(key, 0))  # noqa: E731
     # values a broken controller could send: NaN, inf, absurd; then a repeated and an older stamp
     wild = _block("f2", 70)
     wild.thrust_n = [math.nan, math.inf, 1e300, -1e300, 1.0, HOVER_N] * 3 + [HOVER_N] * 2
@@ -116,7 +121,7 @@ def test_malformed_wrench_blocks_are_refused_and_the_drive_ramps_down(launch, rc
         assert all(math.isfinite(v) and 0.0 <= v <= rail for v in m.voltage_left_v + m.voltage_right_v)
     # 9 non-finite samples; the absurd finite ones (1e300 N, 1e300 N m) are counted too where the inverse
     # overflows (at most 6 more)
-    wait_for(lambda: (diag.get("stamps_repeated_total"), diag.get("stamps_back_total")) == ("1", "1")
-             and 9 <= int(diag.get("nonfinite_samples_total", 0)) <= 15, 10,
-             f"the wild samples and the stamps counted on /diagnostics ({diag})", spin=spin)
+    wait_for(lambda: (count("stamps_repeated_total"), count("stamps_back_total")) == (1, 1)
+             and 9 <= count("nonfinite_samples_total") <= 15, 10,
+             f"the wild samples and the stamps counted on /diagnostics (before them: {base})", spin=spin)
     assert mapper.proc.poll() is None, mapper.output()[-2000:]
