@@ -1,0 +1,85 @@
+"""Compiled numerical kernels: numba on the same Python source (one implementation of each equation).
+
+A kernel is a plain Python function written in the subset numba compiles (floats, ints, booleans,
+tuples and 1-D/2-D float64 NumPy arrays; no objects, no dicts, no exceptions with formatted text).
+:func:`kernel` compiles it with ``numba.njit`` (no fastmath: IEEE arithmetic as in CPython, so results
+agree with the interpreted source to the last few ulps; ``nogil``: another thread of the node, e.g.
+its executor, runs while a kernel computes; ``cache``: compiled once per machine and source version).
+The interpreted source stays reachable as ``fn.py_func`` (tests compare both), and the environment
+variable ``BEE_JIT=0`` (or numba missing) runs every kernel interpreted.
+
+Compilation happens on a kernel's first call (seconds; from the on-disk cache after the first time,
+tens of ms). Real-time code must not pay it inside its loop: register a warm-up with
+:func:`on_warm_up` next to the kernels and call :func:`warm_up` when the node starts
+(``python -m bee_common.jit`` compiles everything, e.g. after ``make setup``).
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from typing import Callable
+
+try:  # numba is a pinned dependency (requirements.txt); without it kernels run interpreted
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised only on installs without numba
+    _numba = None
+
+ENABLED = _numba is not None and os.environ.get("BEE_JIT", "1") != "0"
+
+#: modules whose import registers warm-ups (``python -m bee_common.jit`` imports them all)
+KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
+
+_warm_ups: list[tuple[str, Callable[[], None]]] = []
+
+
+def kernel(fn: Callable | None = None, **options) -> Callable:
+    """Decorator: ``numba.njit(cache=True, nogil=True, **options)`` when enabled, else ``fn`` itself
+    (with ``fn.py_func = fn``, so ``kernel.py_func`` always names the interpreted source)."""
+    def wrap(f: Callable) -> Callable:
+        if not ENABLED:
+            f.py_func = f
+            return f
+        opts = {"cache": True, "nogil": True}
+        opts.update(options)
+        return _numba.njit(**opts)(f)
+    return wrap(fn) if fn is not None else wrap
+
+
+def on_warm_up(name: str) -> Callable[[Callable[[], None]], Callable[[], None]]:
+    """Decorator: register ``f()`` (calls the module's kernels once with typical arguments)."""
+    def reg(f: Callable[[], None]) -> Callable[[], None]:
+        _warm_ups.append((name, f))
+        return f
+    return reg
+
+
+def warm_up(names: tuple[str, ...] | None = None) -> list[tuple[str, float]]:
+    """Run the registered warm-ups (all, or those in ``names``); returns (name, seconds) each."""
+    done = []
+    for name, f in _warm_ups:
+        if names is None or name in names:
+            t0 = time.perf_counter()
+            f()
+            done.append((name, time.perf_counter() - t0))
+    return done
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bee_common.jit``: compile (or load from cache) every kernel, print the times."""
+    for mod in KERNEL_MODULES:
+        importlib.import_module(mod)
+    if not ENABLED:
+        print("bee_common.jit: kernels run interpreted (BEE_JIT=0 or numba missing)")
+        return 0
+    total = 0.0
+    for name, s in warm_up():
+        total += s
+        print(f"  {name:<32s} {s:6.2f} s")
+    print(f"bee_common.jit: {len(_warm_ups)} kernel groups ready in {total:.1f} s (numba {_numba.__version__})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
