@@ -261,6 +261,36 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
             proc.wait(10)
 
 
+@pytest.mark.graph
+def test_a_sigkilled_bee_up_takes_every_node_with_it(ros_env, rclpy_node):
+    """SIGKILL leaves ./bee no chance to stop its graph, and the nodes run in sessions of their own: only
+    the parent-death signal (SIGTERM) set before exec stops them. Deadline: a node exits within ~1.5 s of
+    SIGTERM (test_executor allows 10 s under load), plus the time for /proc to show it gone."""
+    proc = _bee_up(ros_env, "sim_lockstep.yaml", "--domain-check-s", "0")
+    try:
+        wait_for(lambda: set(GRAPH_NODES) <= set(_listed(rclpy_node)), 90, "the six nodes of the graph",
+                 spin=rclpy_node.spin_once)
+        children = [p for p in _processes_on_domain(ros_env["ROS_DOMAIN_ID"])
+                    if int(p.split(":")[0]) != proc.pid]
+        assert len(children) >= len(GRAPH_NODES), children
+        os.kill(proc.pid, signal.SIGKILL)        # ./bee execs python: this is the graph runner itself
+        proc.wait(10)
+        try:
+            wait_for(lambda: _processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], 15,
+                     "every node of the killed runner to exit", poll_s=0.1)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; still running: {_processes_on_domain(ros_env['ROS_DOMAIN_ID'])}")
+    finally:
+        for line in _processes_on_domain(ros_env["ROS_DOMAIN_ID"]):   # never leave a graph behind
+            try:
+                os.killpg(int(line.split(":")[0]), signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+
+
 def _stray_mapper(launch):
     launch("bee_control", "drive_mapper_node", "--ros-args", "--params-file", str(ROOT / "config" / "mapper.yaml"),
            "-r", "__node:=drive_mapper")

@@ -5,7 +5,9 @@
 * :class:`Graph` starts every node of a graph description (``config/graphs/*.yaml``) as its
   own OS process with its parameter files, prefixes each output line with the node name,
   stops everything on Ctrl-C, and stops the graph when a required node dies, naming it and
-  its exit code.
+  its exit code. Every node gets SIGTERM when the process that started it dies, even by SIGKILL
+  (:func:`dies_with_parent`): nodes run in sessions of their own (Ctrl-C reaches them only through
+  :meth:`Graph.stop`), so nothing else would stop them.
 
 Graph description::
 
@@ -33,6 +35,41 @@ from pathlib import Path
 from typing import IO, Callable, Mapping, Sequence
 
 import yaml
+
+
+def _load_prctl():
+    """libc's prctl, resolved once in the parent: the child between fork and exec must not import or
+    load anything (other threads of the parent may hold locks that are never released in the child)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _load_prctl()
+_PR_SET_PDEATHSIG = 1
+
+
+def dies_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
+    """A ``preexec_fn`` that makes the child get ``sig`` when its parent dies (Linux PR_SET_PDEATHSIG,
+    kept across exec): a SIGKILLed ``./bee`` takes its graph with it instead of leaving nodes that drive
+    the robot. The signal follows the death of the parent *thread* that forked, so start children from a
+    thread that lives as long as they should (the main one). A parent that died before the call is caught
+    by comparing the parent pid with the one at fork time. None where prctl is unavailable."""
+    if _PRCTL is None:
+        return None
+    parent = os.getpid()
+    sig = int(sig)
+
+    def preexec() -> None:
+        if _PRCTL(_PR_SET_PDEATHSIG, sig, 0, 0, 0) != 0:
+            os._exit(126)                      # refuse to run a node that could outlive us
+        if os.getppid() != parent:             # the parent died between fork and prctl
+            os._exit(126)
+    return preexec
 
 
 class GraphError(RuntimeError):
@@ -161,7 +198,7 @@ class Graph:
             env.setdefault("PYTHONUNBUFFERED", "1")
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                     env=env, cwd=self.root, start_new_session=True, text=True,
-                                    errors="replace")
+                                    errors="replace", preexec_fn=dies_with_parent(signal.SIGTERM))
             self.procs[spec.name] = proc
             t = threading.Thread(target=self._pump, args=(spec.name.ljust(width), proc), daemon=True)
             t.start()
