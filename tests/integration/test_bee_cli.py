@@ -71,6 +71,39 @@ def test_bad_arguments_are_refused_in_one_line_before_anything_starts(tmp_path):
         assert not out.exists(), (args, "an output folder was made: something started")
 
 
+# a file system as a user may meet it, made in a mount namespace of the command only (CI runs as root, and
+# root ignores permission bits): $D read-only, or a 64 KiB tmpfs already full
+UNWRITABLE = {
+    "read-only": ('mount --bind -o ro "$D" "$D"', "Read-only file system"),
+    "full": ('mount -t tmpfs -o size=64k tmpfs "$D" && cp "$D.keep/earlier" "$D/" && '
+             '(cat /dev/urandom > "$D/filler" 2>/dev/null; true)', "No space left on device"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(UNWRITABLE))
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_flight(tmp_path, kind):
+    """Records, ILC state and progress go to the output folder: read-only or full, ./bee refuses it in one line
+    naming the folder and the reason, starts nothing, and leaves what is there untouched."""
+    d = tmp_path / "runs"
+    d.mkdir()
+    (d / "earlier").write_bytes(b"an earlier record\n" * 100)
+    (tmp_path / "runs.keep").mkdir()
+    (tmp_path / "runs.keep" / "earlier").write_bytes((d / "earlier").read_bytes())
+    mount, why = UNWRITABLE[kind]
+    script = (f'{mount} && ls -a "$D" > "$D.before" 2>&1; "$@"; rc=$?; ls -a "$D" > "$D.after"; '
+              f'cmp -s "$D/earlier" "$D.keep/earlier" || echo changed > "$D.changed"; exit $rc')
+    proc = subprocess.run(["unshare", "-m", "sh", "-c", script, "sh", sys.executable,
+                           str(ROOT / "tools" / "bee_cli.py"), "hover", "--out", str(d / "hover-1")],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT, env={**os.environ, "D": str(d)})
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert len(lines) == 1 and f"--out {d / 'hover-1'}:" in lines[0] and why in lines[0], proc.stderr
+    assert "graph up" not in proc.stdout
+    # nothing made there, the earlier file unchanged (seen inside the namespace)
+    assert (tmp_path / "runs.before").read_text() == (tmp_path / "runs.after").read_text()
+    assert not (tmp_path / "runs.changed").exists()
+
+
 def test_an_internal_error_is_one_line_with_the_traceback_in_the_output_folder(tmp_path, monkeypatch, capsys):
     sys.path.insert(0, str(ROOT / "tools"))
     import bee_cli

@@ -45,3 +45,28 @@ def fsync_dir(directory: str | Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def check_writable(directory: str | Path, probe_bytes: int = 4096) -> None:
+    """OSError naming ``directory`` unless a file of ``probe_bytes`` can be written (and fsync'ed) in it,
+    or in its nearest existing parent when it does not exist yet: a read-only or full file system is
+    found before anything starts, not in the middle of a flight. The probe file is removed."""
+    target = Path(directory).absolute()
+    where = target
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        if not where.is_dir():
+            raise NotADirectoryError(f"{where} is not a directory")
+        fd, tmp = tempfile.mkstemp(prefix=".bee-write-probe.", dir=where)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(b"\0" * probe_bytes)
+                fh.flush()
+                os.fsync(fh.fileno())
+        finally:
+            os.unlink(tmp)
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        raise OSError(exc.errno, f"cannot write to {target}"
+                      + (f" (its parent {where})" if where != target else "") + f": {why}") from None

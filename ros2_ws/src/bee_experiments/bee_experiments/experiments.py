@@ -40,7 +40,7 @@ from bee_ilc import flight_data
 from bee_experiments import report
 from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque_from_record
 from bee_common import config
-from bee_common.atomic_io import atomic_write_bytes
+from bee_common.atomic_io import atomic_write_bytes, check_writable
 from bee_ilc.ilc_state import sha256_file
 from bee_experiments.live import FlightSkipped, OperatorQuit
 from bee_experiments.session import FlightGraphError, Session, SessionParams
@@ -716,6 +716,14 @@ def check_options(kind: str, args, p: CampaignParams, sets: dict, graph_nodes: s
             raise ValueError("--resume continues in its own directory: give --resume or --out, not both")
         if not (Path(args.resume) / "progress.json").is_file():
             raise ValueError(f"--resume {args.resume}: no progress.json there (not a campaign directory)")
+    # records, ILC state, progress and report go there: a read-only or full folder is refused now, not
+    # after the first flight (the recorder then also refuses to open a record there)
+    out_opt, out_dir = (("--resume", args.resume) if args.resume is not None else ("--out", args.out)
+                        if args.out is not None else ("output folder", Path.cwd() / "runs"))
+    try:
+        check_writable(out_dir)
+    except OSError as exc:
+        raise ValueError(f"{out_opt} {out_dir}: {exc.strerror}") from None
     if args.max_iterations is not None:
         lo, hi = _range(CampaignParams, "max_iterations")
         if not lo <= args.max_iterations <= hi:

@@ -24,6 +24,7 @@ import dataclasses
 import errno
 import math
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -241,6 +242,14 @@ class BagWriter:
                                   str(path)) from None
         self._bag_dir = path
         self._mcap_path = path / f"{path.name}_0.mcap"
+        self._file = None
+        try:
+            self._start(chunk_size, compression, flush_period_s)
+        except BaseException:   # disk full, I/O error: no half-made record stays behind
+            self._remove()
+            raise
+
+    def _start(self, chunk_size: int, compression: str, flush_period_s: float) -> None:
         self._file = open(self._mcap_path, "xb")
         self._writer = Writer(self._file, chunk_size=chunk_size,
                               compression=_COMPRESSION[compression])
@@ -391,6 +400,24 @@ class BagWriter:
             self._channel_ids = {}
         self._flushed_counts = dict(self._counts)
         write_metadata_yaml(self._bag_dir, metadata)
+        return self._bag_dir
+
+    def _remove(self) -> None:
+        self._closed = True
+        self._channel_ids = {}
+        if self._file is not None:
+            try:
+                self._file.close()
+            except OSError:      # the buffered tail cannot be written (disk full): it is discarded
+                pass
+        shutil.rmtree(self._bag_dir)   # a directory this writer created (it refuses existing ones)
+
+    def abort(self) -> Path:
+        """Give the record up after a write error (disk full, I/O error): close the file and delete the bag
+        directory, so that no half-written record is left for a reader to mistake for a flight. Returns the
+        directory that was removed; OSError if it cannot be removed (then it has no metadata.yaml, and
+        :mod:`bee_record.bag_recover` names it as crashed)."""
+        self._remove()
         return self._bag_dir
 
     def __enter__(self) -> "BagWriter":

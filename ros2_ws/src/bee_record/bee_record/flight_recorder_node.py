@@ -23,6 +23,12 @@ Start / stop:
   the graph is never quiet: stop closes the bag ``close_after_s`` after the first stop request;
 * with ``recorder.auto_from_events`` the ARMED / ENDED flight events do the same by flight id.
 
+A records root that is read-only or full: start answers ``success=false`` with the error and the path (the
+flight is not flown); a write that fails mid-record (disk full) gives the record up and removes its
+directory (never a half-written record), the flight runs on unrecorded, and the next stop answers
+``success=false, message='record failed: cannot write <path>: <why>; ...'`` (the campaign stops there).
+Records closed before stay as they are. Counted on /diagnostics as ``record_failures_total``.
+
 A recorder killed mid-flight leaves a file readable up to its last flush (``flush_period_s``);
 ``bee_record.bag_recover`` rewrites it into a complete bag.
 """
@@ -109,6 +115,8 @@ class RecorderNode(Node):
         self.last_msg_wall = time.monotonic()
         self.total = {t: 0 for t in wanted}
         self.last_path = ""
+        self.failed = ""          # why the last record was given up (answered by the next stop)
+        self.failures = 0
         self.topics = wanted
         self.latched: dict[str, tuple[bytes, int]] = {}   # last message of latched topics
         self._ticks_since_report = 0
@@ -137,7 +145,11 @@ class RecorderNode(Node):
                 self.latched[topic] = (data, pub_ns)
             w = self.writer
             if w is not None:
-                w.write(topic, data, log_ns, pub_ns)
+                try:
+                    w.write(topic, data, log_ns, pub_ns)
+                except OSError as exc:
+                    self._fail(exc)
+                    return
                 if tick:
                     self._progress(data)
 
@@ -180,9 +192,16 @@ class RecorderNode(Node):
         # a latched topic (the feedforward in use) is part of every record, as rosbag2 does for
         # transient-local publishers when it starts
         now_ns = time.time_ns()          # the log-time clock of every message (wall), not the ROS clock
-        for topic, (data, pub_ns) in self.latched.items():
-            w.write(topic, data, now_ns, pub_ns)
+        try:
+            for topic, (data, pub_ns) in self.latched.items():
+                w.write(topic, data, now_ns, pub_ns)
+        except OSError as exc:
+            self.writer = w
+            self._fail(exc)
+            msg, self.failed = self.failed, ""
+            return False, msg
         self.writer = w
+        self.failed = ""
         self.closing = False
         self.get_logger().info(f"recording to {w.path}")
         return True, str(w.path)
@@ -198,7 +217,10 @@ class RecorderNode(Node):
 
     def on_stop(self, _req, resp: Trigger.Response):
         if self.writer is None:
-            if self.last_path:
+            if self.failed:         # the flight's record was given up: say so, never "closed"
+                resp.success, resp.message = False, self.failed
+                self.failed = ""
+            elif self.last_path:
                 resp.success, resp.message = True, self.last_path
                 self.last_path = ""
             else:
@@ -229,21 +251,43 @@ class RecorderNode(Node):
                 return
         elif now - self.last_msg_wall < self.p.quiet_s:
             return
-        path = self.writer.close(custom_data={"recorder": "beeflight"})
+        try:
+            path = self.writer.close(custom_data={"recorder": "beeflight"})
+        except OSError as exc:
+            self._fail(exc)
+            return
         self.last_path = str(path)
         counts = self.writer.message_counts()
         self.writer = None
         self.closing = False
         self.get_logger().info(f"closed {path}: {sum(counts.values())} messages")
 
+    def _fail(self, exc: OSError) -> None:
+        """A write, flush or close failed (records root full, read-only, I/O error): the record is given up
+        and removed, so no half-written record is left; the next stop answers why (the flight itself runs
+        on unrecorded, and the campaign stops on that answer)."""
+        w, self.writer = self.writer, None
+        self.closing = False
+        self.failures += 1
+        try:
+            removed = f"the partial record {w.abort()} was removed"
+        except OSError as rm_exc:
+            removed = f"the partial record {w.path} could not be removed ({rm_exc}): it has no metadata.yaml"
+        self.failed = f"record failed: cannot write {w.path}: {exc.strerror or exc}; {removed}"
+        self.get_logger().error(self.failed)
+
     def close(self) -> None:
         if self.writer is not None:
-            self.writer.close(custom_data={"recorder": "beeflight", "closed_by": "shutdown"})
+            try:
+                self.writer.close(custom_data={"recorder": "beeflight", "closed_by": "shutdown"})
+            except OSError as exc:
+                self._fail(exc)
             self.writer = None
 
     def _diag(self) -> dict:
         d = {f"received{t.replace('/', '_')}": n for t, n in self.total.items()}
         d["recording"] = str(self.writer.path) if self.writer else ""
+        d["record_failures_total"] = self.failures
         return d
 
 
