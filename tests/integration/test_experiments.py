@@ -101,3 +101,107 @@ def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, 
         assert r.iteration == 0
     assert index.read_bytes() == before
     assert node.proc.poll() is None
+
+
+T0_S = 1.0          # synthetic flight: armed; hovers at the origin until the perch start
+T_PERCH_S = 1.5     # perch start, reference time 0
+ORIGIN_M = (0.0, 0.0, 0.08)
+
+
+def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool = False,
+                  abort_at_s: float | None = None, ended: bool = True, traj_end_s: float | None = None):
+    """A perching attempt as the graph records it (mocap poses, controller states, events, the latched
+    feedforward), flown along ``reference`` with a 2 mm Z error: learnable unless one defect is asked for."""
+    import math
+    from rclpy.serialization import serialize_message
+    from bee_msgs.msg import ControllerState, Feedforward, FlightEvent
+    from geometry_msgs.msg import PoseStamped
+    from bee_record.bag import BagWriter, qos_profile_dict
+    t_ref, s2 = reference.t_s, reference.state2d
+    end = traj_end_s if traj_end_s is not None else float(t_ref[-1]) - 0.01
+    stamp = lambda msg, t: (setattr(msg.header.stamp, "sec", int(t)),                  # noqa: E731
+                            setattr(msg.header.stamp, "nanosec", int(round((t - int(t)) * 1e9))))
+    msgs = []
+    for k in range(int(round((T_PERCH_S + end - T0_S) / 0.002)) + 1):
+        t = T0_S + k * 0.002
+        tau = min(max(t - T_PERCH_S, 0.0), float(t_ref[-1]))
+        x, z, th = (float(np.interp(tau, t_ref, s2[:, i])) for i in (0, 2, 4))
+        dz = 0.002 * math.sin(math.pi * tau / 0.65) if t >= T_PERCH_S else 0.0
+        p = PoseStamped()
+        stamp(p, t)
+        p.pose.position.x, p.pose.position.z = ORIGIN_M[0] + x, ORIGIN_M[2] + z + dz
+        p.pose.orientation.y, p.pose.orientation.w = math.sin(-th / 2), math.cos(-th / 2)   # theta about -J
+        if nan_poses and 1.7 <= t < 1.72:
+            p.pose.position.x = math.nan
+        s = ControllerState(mode=4 if t >= T_PERCH_S else 3)
+        stamp(s, t)
+        s.traj_time_s = (t - T_PERCH_S) if t >= T_PERCH_S else math.nan
+        s.ref_position_m.x, s.ref_position_m.z = ORIGIN_M[0] + x, ORIGIN_M[2] + z
+        msgs += [("/bee/mocap/pose", p, t), ("/bee/control/state", s, t)]
+    events = [(FlightEvent.ARMED, T0_S, "plant_simulator", ""), (FlightEvent.PERCH_START, T_PERCH_S, "controller", ""),
+              (FlightEvent.TRAJECTORY_DONE, T_PERCH_S + end, "controller", "")]
+    if abort_at_s is not None:
+        events.append((FlightEvent.ABORTED, abort_at_s, "drive_mapper", "watchdog: no command for 5 ms"))
+    if ended:
+        events.append((FlightEvent.ENDED, T_PERCH_S + end + 0.01, "plant_simulator", "timeout"))
+    for kind, t, source, reason in events:
+        e = FlightEvent(kind=kind, source=source, flight_id="f", reason=reason)
+        stamp(e, t)
+        msgs.append(("/bee/flight/event", e, t))
+    ff = Feedforward(campaign="c", iteration=0, reference_sha256=sha, t0_s=0.0, dt_s=0.002,
+                     thrust_mps2=[0.0] * ff_samples, tau_bar_radps2=[0.0] * ff_samples)
+    msgs.append(("/bee/ilc/feedforward", ff, T0_S))
+    types = {"/bee/mocap/pose": "geometry_msgs/msg/PoseStamped", "/bee/control/state": "bee_msgs/msg/ControllerState",
+             "/bee/flight/event": "bee_msgs/msg/FlightEvent", "/bee/ilc/feedforward": "bee_msgs/msg/Feedforward"}
+    with BagWriter(path) as w:
+        for topic, type_name in types.items():
+            w.add_topic(topic, type_name, [qos_profile_dict()])
+        for topic, msg, t in sorted(msgs, key=lambda m: m[2]):
+            w.write(topic, serialize_message(msg), int(t * 1e9), int(t * 1e9))
+
+
+def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclpy_node, tmp_path):
+    """NaN poses, a record of another reference (hash, grid length, reference time), an aborted flight and one
+    that never ended are refused with the reason and the state unchanged; the same record without the defect
+    is learnt from (so each refusal is for its defect)."""
+    from bee_msgs.srv import ComputeFeedforward
+    from bee_ilc.ilc_state import sha256_file
+    from bee_ilc.trajectory import load_reference
+    ref_file = ROOT / "config" / "perch_reference.npz"
+    reference, sha = load_reference(ref_file), sha256_file(ref_file)
+    n = 326                                   # the server's grid: 0.65 s at 2 ms
+    root = tmp_path / "flights"
+    cases = {
+        # 571 poses: 1.0 s to the trajectory end 2.14 s every 2 ms; 10 NaN from 1.70 s
+        "nan_poses": (dict(nan_poses=True), "10 of 571 mocap positions are not finite (NaN/inf), the first at t = 1.700 s"),
+        "other_hash": (dict(sha="0" * 64), "feedforward of another reference (sha256 000000000000"),
+        "other_length": (dict(ff_samples=401), "a feedforward of 401 samples, this server's reference grid has 326"),
+        "longer_reference": (dict(traj_end_s=0.8), "reference time up to 0.8"),
+        "aborted": (dict(abort_at_s=1.8), "aborted by drive_mapper at t = 1.800 s (watchdog: no command for 5 ms)"),
+        "never_ended": (dict(ended=False), "no ENDED event"),
+    }
+    for name, (kw, _) in cases.items():
+        _write_record(root / name, reference, **{"sha": sha, "ff_samples": n, **kw})
+    _write_record(root / "good", reference, sha=sha, ff_samples=n)
+    state = tmp_path / "ilc_state"
+    node = launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
+                  "-p", f"server.flights_root:={root}", "-p", f"server.state_dir:={state}",
+                  "-p", f"server.reference_path:={ref_file}")
+    cli = rclpy_node.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
+    wait_for(cli.service_is_ready, 60, "ILC service", spin=rclpy_node.spin_once)
+    index = state / "index.json"
+    wait_for(index.exists, 10, "ILC state index")
+    before = index.read_bytes()
+
+    def ask(name):
+        fut = cli.call_async(ComputeFeedforward.Request(record_path=name))
+        wait_for(fut.done, 60, f"answer for {name}", spin=rclpy_node.spin_once)
+        return fut.result()
+    for name, (_, expect) in cases.items():
+        r = ask(name)
+        assert not r.accepted and r.iteration == 0, (name, r.reason)
+        assert r.reason.startswith("record refused: ") and expect in r.reason, (name, r.reason)
+    assert index.read_bytes() == before
+    r = ask("good")
+    assert r.accepted and r.iteration == 1, r.reason
+    assert node.proc.poll() is None

@@ -89,3 +89,44 @@ def test_start_s_tau_is_the_hover_before_the_reference_switch():
     rec = dataclasses.replace(rec, state_s_tau=s_tau)
     start = start_conditions(rec, setpoint_x_m=0.0)
     assert start.s_tau_norm == pytest.approx(np.hypot(1.0, 0.5), rel=1e-12)
+
+
+def _ended(rec, *extra):
+    from bee_ilc.flight_data import FeedforwardSeen
+    ended = Event("ended", 2.7, "crashed", (0.1, 0.0, 0.0), 0.0, 0.0, 0.1, "plant_simulator")
+    return dataclasses.replace(rec, events=tuple(sorted(rec.events + extra + (ended,), key=lambda e: e.t_s)),
+                               feedforwards=(FeedforwardSeen("ab" * 32, 3, 326, 0.002),))
+
+
+def test_what_happens_after_the_free_flight_does_not_make_a_record_unlearnable():
+    """Failed attempts feed the ILC (the campaign's every non-perch): a crash on the floor or an abort after the
+    contact ends nothing the ILC uses (its data end at the contact), so only defects before it refuse."""
+    from bee_ilc.flight_data import unlearnable
+    ev = lambda kind, t, src="controller": Event(kind, t, "tilt limit", (0, 0, 0), 0.0, 0.0, 0.1, src)  # noqa: E731
+    check = lambda rec: unlearnable(rec, "ab" * 32, 326, 0.65, 0.002)  # noqa: E731
+    base = _record(noise_m=0.0)
+    assert check(_ended(base)) is None
+    assert check(_ended(base, ev("crashed", 2.5, "plant_simulator"), ev("aborted", 2.45))) is None
+    assert "aborted by controller at t = 2.300 s (tilt limit)" in check(_ended(base, ev("aborted", 2.3)))
+    assert "no ENDED event" in check(dataclasses.replace(_ended(base), events=base.events))
+
+
+@pytest.mark.parametrize("setup,limit", [
+    (dict(tilt_rad=1.2), True), (dict(stale_s=0.15), False), (dict(valid=False), False), (dict(nan=True), False)])
+def test_only_the_controllers_tilt_limit_counts_as_the_attempts_outcome(setup, limit):
+    """The abort reasons as the flight manager words them (the ILC reads them from the record's events): a
+    robot beyond its tilt limit lost control by itself, like a crash; a stale mocap or a bad estimate is the
+    chain failing, and a flight flown on it is not learnt from."""
+    from bee_control.flight_manager import FlightManager, FlightManagerParams
+    from bee_ilc.flight_data import is_flight_limit_abort, unlearnable
+    from test_flight_manager import DT, FakeController, FakeEstimator
+    est = FakeEstimator()
+    fm = FlightManager(FlightManagerParams(), FakeController(), est)
+    fm.set_mode("hover", 0.0, setpoint_m=(0.0, 0.0, 0.0))
+    fm.step(0.0)
+    est.set(**setup)
+    reason = next(r for k, r in fm.step(DT).events if k == "aborted")
+    ev = Event("aborted", 2.3, reason, (0, 0, 0), 0.0, 0.0, 0.1, "controller")
+    assert is_flight_limit_abort(ev) is limit
+    why = unlearnable(_ended(_record(noise_m=0.0), ev), "ab" * 32, 326, 0.65, 0.002)
+    assert (why is None) if limit else ("aborted by controller" in why and reason in why), why

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +56,8 @@ class FlightRecord:
     truth_t_s: np.ndarray        # (k,)
     truth_pos: np.ndarray        # (k, 3)
     truth_quat: np.ndarray       # (k, 4)
+    # the ILC feedforwards in force during the flight (latched /bee/ilc/feedforward), in record order
+    feedforwards: tuple = ()     # FeedforwardSeen
 
     def first(self, *kinds: str) -> Event | None:
         for ev in self.events:
@@ -70,6 +73,15 @@ class FlightRecord:
 
 
 
+@dataclasses.dataclass(frozen=True)
+class FeedforwardSeen:
+    """What a record says about the U_d estimate it was flown with."""
+    reference_sha256: str
+    iteration: int
+    n_samples: int
+    dt_s: float
+
+
 def _stamp(h) -> float:
     return h.stamp.sec + h.stamp.nanosec * 1e-9
 
@@ -78,7 +90,7 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
     """Read one flight record; BagError (a ValueError) when the bag is missing/truncated/wrong."""
     from rclpy.serialization import deserialize_message
     from bee_common.events import name_of
-    from bee_msgs.msg import ControllerState, FlightEvent
+    from bee_msgs.msg import ControllerState, Feedforward, FlightEvent
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
     bag = open_bag(bag_dir)
@@ -89,7 +101,9 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
     mt, mp, mq, st, smode, stt, sst, sref, truth_t, truth_p, truth_q, events = ([] for _ in range(12))
     est = {k: [] for k in ("tau_o_x", "tau_o_y", "tau_o_z", "eps_i", "eps_j", "t_o", "x", "y", "z")}
     flight_id = ""
-    for m in bag.messages(["/bee/mocap/pose", "/bee/control/state", "/bee/flight/event", "/bee/truth/odom"]):
+    feedforwards = []
+    optional = [t for t in ("/bee/truth/odom", "/bee/ilc/feedforward") if t in topics]   # no truth on a robot
+    for m in bag.messages(["/bee/mocap/pose", "/bee/control/state", "/bee/flight/event", *optional]):
         if m.topic == "/bee/mocap/pose":
             p = deserialize_message(m.data, PoseStamped)
             mt.append(_stamp(p.header))
@@ -113,6 +127,10 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
             events.append(Event(name_of(e.kind), _stamp(e.header), e.reason,
                                 (e.position_m.x, e.position_m.y, e.position_m.z), e.tilt_rad,
                                 e.normal_speed_mps, e.closest_x_m, e.source))
+        elif m.topic == "/bee/ilc/feedforward":
+            f = deserialize_message(m.data, Feedforward)
+            feedforwards.append(FeedforwardSeen(f.reference_sha256, int(f.iteration), len(f.thrust_mps2),
+                                                float(f.dt_s)))
         else:
             o = deserialize_message(m.data, Odometry)
             truth_t.append(_stamp(o.header))
@@ -128,10 +146,71 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
         state_t_s=arr(st), state_mode=np.asarray(smode, dtype=int), state_traj_time_s=arr(stt),
         state_s_tau=arr(sst, 3), state_ref_pos=arr(sref, 3),
         state_est={k: arr(v) for k, v in est.items()},
-        truth_t_s=arr(truth_t), truth_pos=arr(truth_p, 3), truth_quat=arr(truth_q, 4))
+        truth_t_s=arr(truth_t), truth_pos=arr(truth_p, 3), truth_quat=arr(truth_q, 4),
+        feedforwards=tuple(feedforwards))
 
 
 PERCH_MODE = 4
+# The controller's flight-state limit (bee_control.flight_manager's safety check: "tilt 115 deg beyond 115 deg"):
+# the robot itself left its envelope, an outcome of the attempt like a crash (learnt from up to there). Every
+# other abort is the chain failing (mocap stale, estimate invalid, drive watchdog, malformed commands, operator).
+_LIMIT_ABORT = re.compile(r"tilt \d+ deg beyond \d+ deg")
+
+
+def is_flight_limit_abort(ev: Event) -> bool:
+    """An ABORTED event that the robot's own motion tripped (the tilt limit), not a failure of the chain."""
+    return ev.kind == "aborted" and ev.source == "controller" and bool(_LIMIT_ABORT.fullmatch(ev.reason))
+
+
+def unlearnable(rec: FlightRecord, reference_sha256: str, grid_n: int, t_ref_end_s: float,
+                tol_s: float) -> str | None:
+    """Why the ILC must not learn from ``rec``, or None. The record must be of a flight that ended (an
+    ENDED event: without one the flight, a node or the recorder crashed and the record is incomplete),
+    not aborted before its free flight ended (an ABORTED event before the first contact / landing /
+    crash: the drive was not the controller's plan; the tilt limit is the attempt's outcome, not a failure,
+    :func:`is_flight_limit_abort`), with finite mocap poses (the measured state comes
+    from them; a NaN there is a corrupt record, not a tracking loss), and flown for this reference: the
+    feedforward in force carries this reference's sha256 and ``grid_n`` samples, and the controller's
+    reference time in the free flight stays within the reference's end ``t_ref_end_s`` (+ ``tol_s``)."""
+    if rec.first("ended") is None:
+        return ("the flight has no ENDED event: it (or a node, or the recorder) crashed before the flight "
+                "ended, the record is incomplete")
+    free_end = rec.first(*TERMINAL_KINDS)
+    for ev in rec.events:
+        if free_end is not None and ev.t_s > free_end.t_s:
+            break
+        if is_flight_limit_abort(ev):          # the attempt's own outcome: the free flight ends there
+            break
+        if ev.kind == "aborted":
+            return (f"the flight was aborted by {ev.source or 'an unknown node'} at t = {ev.t_s:.3f} s "
+                    f"({ev.reason or 'no reason given'}) before its free flight ended")
+    for name, a in (("positions", rec.mocap_pos), ("orientations", rec.mocap_quat)):
+        bad = ~np.all(np.isfinite(a), axis=1) if a.size else np.zeros(0, bool)
+        if bad.any():
+            return (f"{int(bad.sum())} of {bad.size} mocap {name} are not finite (NaN/inf), the first at "
+                    f"t = {float(rec.mocap_t_s[np.flatnonzero(bad)[0]]):.3f} s")
+    if not np.all(np.isfinite(rec.mocap_t_s)):
+        return "mocap capture stamps are not finite (NaN/inf)"
+    perch = rec.state_mode == PERCH_MODE
+    for name, a in (("S_tau", rec.state_s_tau[perch]), ("reference positions", rec.state_ref_pos[perch])):
+        if a.size and not np.all(np.isfinite(a)):
+            return f"controller states of the perching segment have non-finite {name} (NaN/inf)"
+    if not rec.feedforwards:
+        return ("no /bee/ilc/feedforward in the record: which reference and estimate it was flown with is "
+                "unknown")
+    for ff in rec.feedforwards:
+        if ff.reference_sha256 != reference_sha256:
+            return (f"flown with the feedforward of another reference (sha256 {ff.reference_sha256[:12] or 'empty'}"
+                    f"..., this server's reference {reference_sha256[:12]}...)")
+        if ff.n_samples != grid_n:
+            return (f"flown with a feedforward of {ff.n_samples} samples, this server's reference grid has "
+                    f"{grid_n}")
+    tt = rec.state_traj_time_s[perch & (rec.state_t_s <= usable_end_s(rec))]   # the free flight learnt from
+    tt = tt[np.isfinite(tt)]
+    if tt.size and float(tt.max()) > t_ref_end_s + tol_s:
+        return (f"the controller flew reference time up to {float(tt.max()):.3f} s, this server's reference "
+                f"ends at {t_ref_end_s:.3f} s (a record of another reference)")
+    return None
 
 
 def perch_time_map(rec: FlightRecord) -> tuple[float, float] | None:

@@ -1,7 +1,9 @@
 """ILC server node: ``/bee/ilc/compute_feedforward`` turns a flight record into the next U_d estimate.
 
 For each call: the record path must lie under ``server.flights_root`` (no ``..``, no symlink out);
-the bag is read (a missing, truncated or wrong-topic record is refused, state unchanged); the mocap
+the bag is read (a missing, truncated or wrong-topic record is refused, state unchanged); a record it
+cannot learn from is refused naming why (``flight_data.unlearnable``: no ENDED event, aborted before its
+free flight ended, non-finite poses, flown for another reference); the mocap
 trajectory is turned into the eq. 43 state and its derivative (``bee_ilc.flight_data``); the
 section 4.4 discard rule and the eq. 57 update run in the ``bee_ilc.ilc`` core; the result is
 committed atomically with its provenance to the campaign's ILC state (``bee_ilc.ilc_state``) and
@@ -125,6 +127,10 @@ class IlcServerNode(Node):
             rec = flight_data.read_flight(path)
         except (ValueError, OSError) as exc:  # BagError is a ValueError
             return self._refuse(resp, f"record refused: {exc}")
+        why = flight_data.unlearnable(rec, self.ref_sha, self.problem.n, float(self.problem.t_s[-1]),
+                                      float(self.problem.dt_s))
+        if why:
+            return self._refuse(resp, f"record refused: {why}")
         meas = flight_data.measured_2d(rec, self._ref_xz, self.problem.dt_s, self.p.smoothing_window_s)
         if meas is None:
             return self._refuse(resp, "record has no perching segment (no PERCH mode in the controller states)")
