@@ -44,6 +44,16 @@ BAD_ARGUMENTS = [
     (["hover", "--robot", "config/mapper.yaml"], "--robot config/mapper.yaml"),
     (["hover", "--set", "plant_simulator.robot.mass_kg=-1"], "robot.mass_kg"),
     (["hover", "--bogus"], "--bogus"),
+    # values that must agree across files (bee_common.config_checks): one line naming both parameters
+    (["hover", "--set", "controller.tracking.lambda_2_per_s2=300"],
+     "ilc_server ilc.fb_lambda[1] = 200 (config/ilc.yaml) disagrees with controller tracking.lambda_2_per_s2 = 300 "
+     "(--set): the ILC's closed-loop F models the controller's feedback"),
+    (["perch", "--set", "ilc_server.ilc.fb_inertia_kgm2=2.5e-9"],
+     "ilc_server ilc.fb_inertia_kgm2 = 2.5e-09 (--set) disagrees with controller tracking.inertia_kgm2[1] = 2e-09 "
+     "(config/controller.yaml)"),
+    (["perch", "--set", "campaign.hover_setpoint_m=[0.005,0.0,0.08]"],
+     "ilc_server server.hover_setpoint_x_m = 0 (default of ServerParams) disagrees with campaign "
+     "campaign.hover_setpoint_m[0] = 0.005 (--set)"),
 ]
 
 
@@ -102,6 +112,24 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_flight(tm
     # nothing made there, the earlier file unchanged (seen inside the namespace)
     assert (tmp_path / "runs.before").read_text() == (tmp_path / "runs.after").read_text()
     assert not (tmp_path / "runs.changed").exists()
+
+
+def test_a_campaign_reference_the_ilc_server_does_not_learn_for_is_refused(tmp_path):
+    """campaign.reference_path is what the controller flies; the ILC server loads its own file: another
+    reference there (same format, other numbers) would have every record refused, or learnt for the wrong one."""
+    import numpy as np
+    ref = dict(np.load(ROOT / "config" / "perch_reference.npz", allow_pickle=False))
+    ref["position_m"] = ref["position_m"] * 1.01
+    other = tmp_path / "other_reference.npz"
+    np.savez(other, **ref)
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "bee_cli.py"), "perch", "--out", str(tmp_path / "out"),
+                           "--set", f"campaign.reference_path={other}"], capture_output=True, text=True, timeout=300,
+                          cwd=ROOT)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, (proc.returncode, proc.stderr)
+    assert ("ilc_server server.reference_path = config/perch_reference.npz (default of ServerParams) disagrees "
+            f"with campaign campaign.reference_path = {other} (--set)") in lines[0] and "files differ" in lines[0], lines
+    assert not (tmp_path / "out").exists()
 
 
 def test_an_internal_error_is_one_line_with_the_traceback_in_the_output_folder(tmp_path, monkeypatch, capsys):

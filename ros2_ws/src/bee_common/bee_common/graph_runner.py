@@ -168,8 +168,27 @@ def load_graph(path: str | Path, enable: Sequence[str] = ()) -> tuple[str, list[
     return str(doc.get("graph", path.stem)), specs
 
 
+def graph_parameters(specs: Sequence[NodeSpec], root: Path,
+                     overrides: Mapping[str, Mapping[str, object]] | None = None) -> dict:
+    """node -> {parameter: (value, where from)} as the graph would start them (files, the graph's ``set``,
+    then the overrides)."""
+    from bee_common.config_checks import node_parameters
+    overrides = overrides or {}
+    return {s.name: node_parameters(s.name, s.params, root, [("the graph's set", s.set),
+                                                             ("--set", overrides.get(s.name, {}))])
+            for s in specs}
+
+
+def config_disagreements(specs: Sequence[NodeSpec], root: Path,
+                         overrides: Mapping[str, Mapping[str, object]] | None = None) -> list[str]:
+    """Values that must agree across the nodes' files and do not (bee_common.config_checks), one line each."""
+    from bee_common.config_checks import disagreements
+    return disagreements(graph_parameters(specs, root, overrides), root=root)
+
+
 class Graph:
-    """A running set of node processes."""
+    """A running set of node processes. Refuses (GraphError, before anything starts) a graph whose nodes'
+    parameters disagree where they must agree (:func:`config_disagreements`)."""
 
     def __init__(self, specs: Sequence[NodeSpec], root: Path, *,
                  overrides: Mapping[str, Mapping[str, object]] | None = None,
@@ -181,6 +200,9 @@ class Graph:
         unknown = set(self.overrides) - {s.name for s in self.specs}
         if unknown:
             raise GraphError(f"--set names node(s) not in the graph: {sorted(unknown)}")
+        problems = config_disagreements(self.specs, self.root, self.overrides)
+        if problems:
+            raise GraphError(problems[0] + (f" (and {len(problems) - 1} more such pair(s))" if len(problems) > 1 else ""))
         self.env = dict(os.environ if env is None else env)
         self.out = out if out is not None else sys.stdout
         self.log_dir = log_dir

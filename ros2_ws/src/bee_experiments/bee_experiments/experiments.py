@@ -767,6 +767,27 @@ def check_options(kind: str, args, p: CampaignParams, sets: dict, graph_nodes: s
     if kind == "perch" and not math.isclose(groups["wall"].x_m, p.wall_x_m, abs_tol=1e-6):
         raise ValueError(f"campaign.wall_x_m = {p.wall_x_m:g} m: the robot file {args.robot} puts the wall at "
                          f"wall.x_m = {groups['wall'].x_m:g} m (they must match)")
+    problems = _config_disagreements(kind, p, sets)
+    if problems:
+        raise ValueError(problems[0] + (f" (and {len(problems) - 1} more such pair(s))" if len(problems) > 1 else ""))
+
+
+def _config_disagreements(kind: str, p: CampaignParams, sets: dict) -> list[str]:
+    """Values that must agree between the flight graph's files and the campaign (bee_common.config_checks),
+    one line each naming both parameters; the campaign's part only for ./bee perch (the ILC's user)."""
+    from bee_common.config_checks import disagreements
+    from bee_common.graph_runner import graph_parameters, load_graph
+    root = _config_root()
+    _, specs = load_graph(root / SessionParams().graph)
+    params = graph_parameters(specs, root, {k: v for k, v in sets.items() if k != "campaign"})
+    if kind == "perch":
+        # the --set campaign.* items were taken out of ``sets`` into ``p``: a value unlike the file's came from them
+        filed = _load_campaign_params({})
+        src = lambda key: "config/campaign.yaml" if getattr(filed, key) == getattr(p, key) else "--set"  # noqa: E731
+        params["campaign"] = {
+            "campaign.hover_setpoint_m": (tuple(p.hover_setpoint_m), src("hover_setpoint_m")),
+            "campaign.reference_path": (str(config.resolve(p.reference_path).absolute()), src("reference_path"))}
+    return disagreements(params, root=root)
 
 
 def _graph_nodes() -> set[str]:
