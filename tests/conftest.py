@@ -211,3 +211,18 @@ def assert_record_on_one_clock(record_path, flight_wall_s: float) -> None:
     assert abs(dur_ns * 1e-9 - flight_wall_s) <= 1.0, (
         f"{record_path}: metadata duration {dur_ns * 1e-9:.3f} s, flight {flight_wall_s:.3f} s; per topic "
         f"(first, last) log times: {times}")
+
+
+def processes_on_domain(domain: str) -> list[str]:
+    """Command lines of the processes (any parent: grandchildren too) running on this ROS domain, except
+    this test process."""
+    out = []
+    for pid in (d for d in os.listdir("/proc") if d.isdigit() and int(d) != os.getpid()):
+        try:
+            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue                                            # exited meanwhile, or not ours to read
+        if f"ROS_DOMAIN_ID={domain}".encode() in env:
+            out.append(f"{pid}: {cmd[:160]}")
+    return out

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, _all_procs, _kill, wait_for
+from conftest import ROOT, _all_procs, _kill, processes_on_domain, wait_for
 
 pytestmark = pytest.mark.graph
 
@@ -145,3 +145,25 @@ def test_a_read_only_records_root_refuses_the_record_naming_the_path(ros_env, rc
         assert proc.poll() is None
     finally:
         _stop(proc)
+
+
+def test_a_hover_whose_output_folder_fills_up_ends_with_the_record_failure_named(ros_env, tmp_path):
+    """./bee hover into a 384 KiB file system: room for the graph's logs and ILC state, not for the 2.5 s
+    flight's record (~1 MB). The flight flies to its end unrecorded, ./bee exits 1 with one line naming the
+    record and the reason, no half-written record is left, and nothing is left running."""
+    import sys
+    d = tmp_path / "out"
+    d.mkdir()
+    script = ('mount -t tmpfs -o size=384k tmpfs "$D" && { "$@"; rc=$?; find "$D" -type f | sort > "$D.files"; '
+              'exit $rc; }')
+    proc = subprocess.run(["unshare", "-m", "sh", "-c", script, "sh", sys.executable,
+                           str(ROOT / "tools" / "bee_cli.py"), "hover", "--duration", "2.5", "--out", str(d / "h")],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT,
+                          env={**os.environ, **ros_env, "D": str(d)})
+    err = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+    assert proc.returncode == 1, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
+    assert len(err) == 1 and "record failed: cannot write" in err[0] and "No space left on device" in err[0], err
+    assert "Traceback" not in proc.stdout + proc.stderr
+    files = (tmp_path / "out.files").read_text().split()
+    assert not [f for f in files if "/flights/" in f], files            # nothing half-written
+    assert processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == []

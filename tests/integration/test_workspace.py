@@ -8,11 +8,10 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, wait_for
+from conftest import ROOT, processes_on_domain, wait_for
 
 PACKAGES = ["bee_control", "bee_sim", "bee_record", "bee_ilc", "bee_experiments", "bee_tools"]  # bee_common: none
 
@@ -189,21 +188,6 @@ def _listed(node):
     return [n for n, _ in node.get_node_names_and_namespaces()]
 
 
-def _processes_on_domain(domain: str) -> list[str]:
-    """Command lines of the processes (any parent: grandchildren too) running on this ROS domain, except
-    this test process."""
-    out = []
-    for pid in (d for d in os.listdir("/proc") if d.isdigit() and int(d) != os.getpid()):
-        try:
-            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue                                            # exited meanwhile, or not ours to read
-        if f"ROS_DOMAIN_ID={domain}".encode() in env:
-            out.append(f"{pid}: {cmd[:160]}")
-    return out
-
-
 def _listed_fresh(ros_env, probe) -> list[str]:
     """Node names as a new participant sees them once discovery has run (it has found ``probe``, a live
     node of this test). A long-lived observer's graph cache can keep the nodes of a participant that left
@@ -249,7 +233,7 @@ def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node
         assert "Ctrl-C stops all" in out and "stopping" in out
         assert "did not stop on SIGINT" not in err, err   # every node stopped within its 10 s grace
         # no process of the graph outlived ./bee up (children, or grandchildren outside its process groups)
-        assert _processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], err
+        assert processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], err
         # every node left the graph, as a new participant sees it (see _listed_fresh for why not this
         # test's long-lived probe); a node that had to be killed (said on stderr) stays listed for other
         # participants until its DDS lease expires (20 s), hence the deadline
@@ -270,18 +254,18 @@ def test_a_sigkilled_bee_up_takes_every_node_with_it(ros_env, rclpy_node):
     try:
         wait_for(lambda: set(GRAPH_NODES) <= set(_listed(rclpy_node)), 90, "the six nodes of the graph",
                  spin=rclpy_node.spin_once)
-        children = [p for p in _processes_on_domain(ros_env["ROS_DOMAIN_ID"])
+        children = [p for p in processes_on_domain(ros_env["ROS_DOMAIN_ID"])
                     if int(p.split(":")[0]) != proc.pid]
         assert len(children) >= len(GRAPH_NODES), children
         os.kill(proc.pid, signal.SIGKILL)        # ./bee execs python: this is the graph runner itself
         proc.wait(10)
         try:
-            wait_for(lambda: _processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], 15,
+            wait_for(lambda: processes_on_domain(ros_env["ROS_DOMAIN_ID"]) == [], 15,
                      "every node of the killed runner to exit", poll_s=0.1)
         except AssertionError as exc:
-            raise AssertionError(f"{exc}; still running: {_processes_on_domain(ros_env['ROS_DOMAIN_ID'])}")
+            raise AssertionError(f"{exc}; still running: {processes_on_domain(ros_env['ROS_DOMAIN_ID'])}")
     finally:
-        for line in _processes_on_domain(ros_env["ROS_DOMAIN_ID"]):   # never leave a graph behind
+        for line in processes_on_domain(ros_env["ROS_DOMAIN_ID"]):   # never leave a graph behind
             try:
                 os.killpg(int(line.split(":")[0]), signal.SIGKILL)
             except (ProcessLookupError, PermissionError):

@@ -227,20 +227,40 @@ class Graph:
             self._threads.append(t)
 
     def _pump(self, label: str, proc: subprocess.Popen) -> None:
-        log = None
+        """Copy a node's output to ``out`` and its log file. A write that fails (disk full, closed stream)
+        stops that copy, never the draining: a node blocked on a full pipe would stop flying."""
+        log, out = None, self.out
         if self.log_dir is not None:
-            self.log_dir.mkdir(parents=True, exist_ok=True)
-            log = open(self.log_dir / f"{label.strip()}.log", "a", encoding="utf-8")
+            try:
+                self.log_dir.mkdir(parents=True, exist_ok=True)
+                log = open(self.log_dir / f"{label.strip()}.log", "a", encoding="utf-8")
+            except OSError:
+                log = None
         try:
             for line in proc.stdout:
-                with self._lock:
-                    self.out.write(f"[{label}] {line}" if line.endswith("\n") else f"[{label}] {line}\n")
-                    self.out.flush()
-                if log:
-                    log.write(line)
+                if out is not None:
+                    try:
+                        with self._lock:
+                            out.write(f"[{label}] {line}" if line.endswith("\n") else f"[{label}] {line}\n")
+                            out.flush()
+                    except (OSError, ValueError):
+                        out = None
+                if log is not None:
+                    try:
+                        log.write(line)
+                    except (OSError, ValueError):
+                        log = self._close_quietly(log)
         finally:
-            if log:
-                log.close()
+            self._close_quietly(log)
+
+    @staticmethod
+    def _close_quietly(f) -> None:
+        if f is not None:
+            try:
+                f.close()
+            except OSError:
+                pass
+        return None
 
     def dead_required(self) -> tuple[str, int] | None:
         """(name, exit code) of the first required node that has exited, else None."""

@@ -831,7 +831,10 @@ def main(argv: list[str] | None = None) -> int:
     except (GraphError, FlightGraphError) as exc:
         print(f"\n./bee {kind}: {exc}", file=sys.stderr)
         if isinstance(exp, PerchCampaign):
-            exp._save_progress()
+            try:
+                exp._save_progress()
+            except OSError as save_exc:     # the output folder filled up too (the recorder's failure above)
+                print(f"./bee {kind}: progress not saved: {save_exc}", file=sys.stderr)
         return 1
     except Exception as exc:      # no traceback reaches a user: one line, the traceback in the output folder
         log = report_internal_error(exp.out, f"./bee {kind}", exc)
