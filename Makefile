@@ -28,6 +28,7 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SRC_FILES)
 	  colcon --log-base log build --symlink-install \
 	    --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$$VIRTUAL_ENV/bin/python" > log/last_build.txt 2>&1 \
 	  || { cat log/last_build.txt; exit 1; }
+	@source tools/env.sh && python -m bee_common.jit > ros2_ws/log/jit_warm_up.txt 2>&1 || { cat ros2_ws/log/jit_warm_up.txt; exit 1; }
 	@touch $@
 
 setup build: $(BUILD_STAMP)

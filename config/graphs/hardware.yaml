@@ -22,16 +22,19 @@ nodes:
     package: bee_record
     executable: flight_recorder_node
     params: [config/recorder.yaml]
+    nice: 10                     # off the flight chain: yields the cores to it under load (buffers meanwhile)
     set: {use_sim_time: false}
   - name: ilc_server
     package: bee_ilc
     executable: ilc_server_node
     params: [config/ilc.yaml]
+    nice: 10                     # works between flights
     # ComputeFeedforward between attempts (./bee perch --live); reads records under runs/flights
     set: {use_sim_time: false}
   - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
     package: bee_tools
     executable: foxglove_bridge_node
     params: [config/foxglove.yaml]
+    nice: 15                     # watching must never slow the flight
     required: false
     enabled: false

@@ -10,9 +10,11 @@ nodes:
     package: bee_sim
     executable: plant_simulator_node
     params: [config/robot.yaml, config/sim.yaml]
-    # rt.spin_s 0: the simulator integrates every step that has passed at each wake-up, so busy-waiting
-    # for exact deadlines buys no physics and takes CPU the rest of the graph needs (bench_realtime.py)
-    set: {sim.realtime: true, rt.spin_s: 0.0}
+    # the simulator integrates every step that has passed at each wake-up (rt.spin_s 0, the default:
+    # busy-waiting buys no physics); hold_until_drive: each flight starts with the robot on its stand
+    # until the drive comes on, as on the bench (without it the robot falls while the controller's
+    # first poses and blocks are still on their way: 8 cm of free fall take 0.13 s)
+    set: {sim.realtime: true, sim.hold_until_drive: true}
   - name: mocap_emulator
     package: bee_sim
     executable: mocap_emulator_node
@@ -34,15 +36,18 @@ nodes:
     package: bee_record
     executable: flight_recorder_node
     params: [config/recorder.yaml]
+    nice: 10                     # off the flight chain: yields the cores to it under load (buffers meanwhile)
     # the controller streams blocks between flights, so the graph is never quiet: close 0.3 s after stop
     set: {use_sim_time: false, recorder.close_after_s: 0.3}
   - name: ilc_server
     package: bee_ilc
     executable: ilc_server_node
     params: [config/ilc.yaml]
+    nice: 10                     # works between flights
   - name: foxglove_bridge        # optional: watch the flight live in Foxglove (--enable foxglove_bridge)
     package: bee_tools
     executable: foxglove_bridge_node
     params: [config/foxglove.yaml]
+    nice: 15                     # watching must never slow the flight
     required: false
     enabled: false

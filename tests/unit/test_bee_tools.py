@@ -3,6 +3,7 @@ message YAML, rate statistics, preflight verdicts, bag info against metadata.yam
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import statistics
 
@@ -340,3 +341,31 @@ def test_foxglove_layout_file_is_the_generated_one_and_plots_existing_fields():
     doc = (ROOT / "docs" / "interfaces.md").read_text()
     for topic, type_name in foxglove_layout.TOPIC_TYPES.items():
         assert f"`{topic}` | {type_name.replace('/msg/', '/')}" in doc    # the graph's topics and types
+
+
+def test_graph_nodes_run_at_their_niceness_and_bad_values_are_refused(tmp_path, monkeypatch):
+    from bee_common.graph_runner import Graph, GraphError, load_graph
+    prefix = tmp_path / "prefix"
+    (prefix / "share" / "ament_index" / "resource_index" / "packages").mkdir(parents=True)
+    (prefix / "share" / "ament_index" / "resource_index" / "packages" / "fakepkg").write_text("")
+    exe = prefix / "lib" / "fakepkg" / "sleeper"
+    exe.parent.mkdir(parents=True)
+    exe.write_text("#!/bin/sh\nexec sleep 30\n")
+    exe.chmod(0o755)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    g = tmp_path / "g.yaml"
+    g.write_text("nodes:\n  - {name: chain, package: fakepkg, executable: sleeper}\n"
+                 "  - {name: recorder, package: fakepkg, executable: sleeper, nice: 7}\n")
+    _, specs = load_graph(g)
+    graph = Graph(specs, tmp_path, out=open(tmp_path / "out.txt", "w"))
+    graph.start()
+    try:
+        own = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, graph.procs["chain"].pid) == own
+        assert os.getpriority(os.PRIO_PROCESS, graph.procs["recorder"].pid) == 7   # absolute (setpriority), whatever the runner runs at
+    finally:
+        graph.stop(timeout_s=5.0)
+    for bad in ("-1", "20", "high", "true"):
+        g.write_text(f"nodes:\n  - {{name: a, package: fakepkg, executable: sleeper, nice: {bad}}}\n")
+        with pytest.raises(GraphError, match="'nice' must be an integer 0-19"):
+            load_graph(g)

@@ -19,6 +19,8 @@ Graph description::
         set: {use_sim_time: true}      # -p overrides
         required: true                 # default true
         enabled: false                 # optional node, started only when asked (--enable NAME)
+        nice: 10                       # CPU niceness 0-19 (default 0): off-chain nodes (recorder, ILC
+                                       # server, Foxglove) yield the cores to the flight chain under load
 """
 from __future__ import annotations
 
@@ -75,6 +77,7 @@ class NodeSpec:
     required: bool = True
     env: dict = dataclasses.field(default_factory=dict)
     enabled: bool = True
+    nice: int = 0
 
     def command(self, root: Path, extra_set: Mapping[str, object] | None = None) -> list[str]:
         exe = resolve_executable(self.package, self.executable)
@@ -122,6 +125,9 @@ def load_graph(path: str | Path, enable: Sequence[str] = ()) -> tuple[str, list[
         names.add(entry["name"])
         if not isinstance(entry.get("enabled", True), bool):
             raise GraphError(f"graph {path}: node '{entry['name']}': 'enabled' must be true or false")
+        nice = entry.get("nice", 0)
+        if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+            raise GraphError(f"graph {path}: node '{entry['name']}': 'nice' must be an integer 0-19, got {nice!r}")
         specs.append(NodeSpec(**entry))
     unknown = sorted(set(enable) - names)
     if unknown:
@@ -163,6 +169,11 @@ class Graph:
                                     env=env, cwd=self.root, start_new_session=True, text=True,
                                     errors="replace")
             self.procs[spec.name] = proc
+            if spec.nice:
+                try:   # before the node's interpreter starts its threads: they inherit it
+                    os.setpriority(os.PRIO_PROCESS, proc.pid, spec.nice)
+                except OSError as exc:
+                    print(f"[graph] {spec.name}: niceness {spec.nice} not applied ({exc})", file=self.out, flush=True)
             t = threading.Thread(target=self._pump, args=(spec.name.ljust(width), proc), daemon=True)
             t.start()
             self._threads.append(t)

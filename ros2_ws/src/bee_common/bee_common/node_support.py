@@ -173,11 +173,17 @@ def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Grou
         return 0
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from bee_common import jit
+    # compile (or load from the cache) the kernels of every core this node imported, before any
+    # timer or real-time loop runs: compilation never happens inside a loop
+    warmed = jit.warm_up()
     rclpy.init(args=argv)
     node = None
     code = 0
     try:
         node = factory()
+        if warmed:
+            node.get_logger().info("compiled kernels ready: " + ", ".join(f"{n} {s:.2f} s" for n, s in warmed))
         executor = executor_factory()
         executor.add_node(node)
         spin(executor)

@@ -39,10 +39,11 @@ _PR_SET_TIMERSLACK = 29
 @dataclasses.dataclass(frozen=True)
 class SchedulerParams:
     """Wall-clock loop settings (ROS parameter group ``rt``)."""
-    spin_s: float = param(120e-6, 0.0, 0.01, "s",
+    spin_s: float = param(0.0, 0.0, 0.01, "s",
                           "sleep until this long before each deadline, then busy-wait to it "
-                          "(0 = sleep only); at a 100 us period any value >= the period spins "
-                          "the whole slack, i.e. one busy core")
+                          "(0 = sleep only, the default: the block lead absorbs a sleep's wake-up "
+                          "lateness of tens of us, and spinning takes CPU the rest of the graph "
+                          "needs); at a 100 us period any value >= the period spins the whole slack")
     switch_interval_s: float = param(1e-4, 1e-6, 0.1, "s",
                                      "Python GIL switch interval of the process (sys.setswitchinterval; "
                                      "the default 5 ms lets a callback thread hold the loop for 5 ms)")

@@ -45,7 +45,9 @@ class EmulatorNodeParams:
     wall_x_m: float = param(0.104, -1.0, 1.0, "m", "wall plane X, for tracking losses near the wall")
     realtime: bool = param(False, doc="true: capture every SimTick and publish at capture + latency on the "
                            "wall clock (no MocapSync); false: lockstep")
-    rt_spin_s: float = param(50e-6, 0.0, 0.01, "s", "real time: busy-wait this long before each delivery time")
+    rt_spin_s: float = param(0.0, 0.0, 0.01, "s", "real time: busy-wait this long before each delivery time "
+                             "(0 = sleep only: the controller uses the capture stamp, so tens of us of "
+                             "wake-up lateness cost nothing, and spinning takes CPU from the chain)")
     rt_fifo_priority: int = param(0, 0, 99, "", "real time: SCHED_FIFO priority of the node's threads "
                                   "(0 = normal scheduling; needs CAP_SYS_NICE)")
 
