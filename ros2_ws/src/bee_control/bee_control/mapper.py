@@ -32,6 +32,10 @@ import dataclasses
 import math
 from typing import Sequence
 
+import numpy as np
+
+from bee_common import jit
+from bee_common.jit import kernel
 from bee_common.schema import param
 from bee_common.timegrid import block_grid, sample_time
 
@@ -114,6 +118,31 @@ class DriveBlock:
     split: tuple = ()
 
 
+# ---------------------------------------------------------------------------------------- packed vectors
+# parameters (DriveMapper._pk, packed once at construction): the nominal model, trims, limits, waveform
+_NX, _NY, _NZ, _KL, _KD, _R, _H, _OM2 = range(8)
+_M1, _M2, _CB, _SB, _OFF, _GAIN, _ASYM = 8, 10, 12, 14, 16, 18, 20   # pairs (left, right)
+_SWEEPS, _TT = 22, 23                                                # _TT: 3 trim torques
+_TRIM_AMP, _TRIM_BIAS, _TRIM_SPLIT = 26, 27, 28
+_MAX_SPLIT, _MAX_BIAS, _MAX_AMP, _V_MID, _V_RAIL, _SLEW = 29, 30, 31, 32, 33, 34
+_OMEGA, _PHASE0, _RAMP = 35, 36, 37
+_N_PARAMS = 38
+# state (DriveMapper._st): warm start, last applied drive, last voltages, limited samples per bit, in all
+_SOL, _DRIVE, _V_PREV, _COUNT, _HITS = 0, 4, 8, 10, 18   # _COUNT: one per LIMIT_* bit (bit b at 10 + b)
+_N_STATE = 19
+_SINGULAR = 256          # kernel code (never in a DriveBlock): the nominal model cannot be inverted
+
+
+def _vector(values) -> np.ndarray | list:
+    """A packed vector: float64 array for the compiled kernels, a list of floats when they run
+    interpreted (the kernels index either; a list keeps the interpreted path at Python-float speed)."""
+    return np.array(values, dtype=np.float64) if jit.ENABLED else [float(v) for v in values]
+
+
+_sample_time = kernel(sample_time)   # the 10 kHz grid's own formula (bee_common.timegrid), compiled
+
+
+@kernel
 def carrier_peak(split: float) -> float:
     """max over p of |sin p + (split/2) sin 2p| (1 at split 0)."""
     s = abs(split)
@@ -131,18 +160,273 @@ def _series(n: int, terms: int = 12) -> tuple[float, ...]:
 
 
 _J1, _J2, _J3 = _series(1), _series(2), _series(3)
+_N_TERMS = len(_J1)
 
 
+@kernel
 def _bessel123(x: float) -> tuple[float, float, float]:
     """J1, J2, J3 of x: 12-term power series (error < 1e-14 for |x| <= 3; Phi1 ~ 1 rad)."""
     h = 0.5 * x
     u = h * h
     a = b = c = 0.0
-    for c1, c2, c3 in zip(_J1, _J2, _J3):
-        a = a * u + c1
-        b = b * u + c2
-        c = c * u + c3
+    for i in range(_N_TERMS):
+        a = a * u + _J1[i]
+        b = b * u + _J2[i]
+        c = c * u + _J3[i]
     return h * a, h * h * b, h * h * h * c
+
+
+@kernel
+def _wrench(pk, amp_left_v: float, amp_right_v: float, bias_v: float,
+            split: float) -> tuple[float, float, float, float]:
+    """The forward nominal model (module docstring): (F, tau_i, tau_j, tau_k) of a steady drive."""
+    nx, ny, nz = pk[_NX], pk[_NY], pk[_NZ]
+    kl, kd, r, h, om2 = pk[_KL], pk[_KD], pk[_R], pk[_H], pk[_OM2]
+    f = tx = ty = tz = 0.0
+    for w in range(2):
+        amp = amp_left_v if w == 0 else amp_right_v
+        s = 1.0 - 2.0 * w
+        p1 = amp * pk[_M1 + w]
+        p2 = amp * s * 0.5 * split * pk[_M2 + w]
+        lift = kl * om2 * (0.5 * p1 * p1 + 2.0 * p2 * p2)
+        drag = -kd * om2 * (_EIGHT_3PI * p1 * p2 * pk[_CB + w] + pk[_ASYM + w]
+                            * (0.5 * p1 * p1 + 2.0 * p2 * p2))
+        j1, j2, j3 = _bessel123(p1)
+        pm = pk[_OFF + w] + pk[_GAIN + w] * bias_v
+        sm = kl * om2 * (math.sin(pm) * p1 * j1 + p2 * math.cos(pm) * pk[_SB + w]
+                         * (0.5 * p1 * (j1 + 3.0 * j3) - 8.0 * j2))
+        fx = nx * lift + drag
+        f += nz * lift
+        tx += (s * r * nz - h * ny) * lift
+        ty += h * fx - r * nz * sm
+        tz += r * ny * sm - s * r * fx
+    return f, tx, ty, tz
+
+
+@kernel
+def _wing_terms(pk, w: int, amp: float) -> tuple[float, float, float, float]:
+    """Per wing at amplitude ``amp``: (Phi1, Phi1 J1, sin beta (Phi1 (J1 + 3 J3) / 2 - 8 J2),
+    Phi2 per unit split)."""
+    p1 = amp * pk[_M1 + w]
+    j1, j2, j3 = _bessel123(p1)
+    return (p1, p1 * j1, pk[_SB + w] * (0.5 * p1 * (j1 + 3.0 * j3) - 8.0 * j2),
+            amp * (1.0 - 2.0 * w) * 0.5 * pk[_M2 + w])
+
+
+@kernel
+def _solve(pk, st, thrust_n: float, tau_i: float, tau_j: float, tau_k: float,
+           sweeps: int) -> tuple[float, float, float, float, int]:
+    """Inverse of the nominal model warm-started from ``st[_SOL:]`` (which it updates):
+    (A_l, A_r, bias, split, flags); flags has _SINGULAR (state untouched) where a division by zero
+    would follow (a zero lift coefficient, stroke gain or r_cp)."""
+    flags = 0
+    if thrust_n <= 0.0:
+        if thrust_n < 0.0:
+            flags |= LIMIT_THRUST
+        st[_SOL] = 0.0
+        st[_SOL + 1] = 0.0
+        st[_SOL + 3] = 0.0
+        return 0.0, 0.0, 0.0, 0.0, flags
+    nx, ny, nz = pk[_NX], pk[_NY], pk[_NZ]
+    kl, kd, r, h, om2 = pk[_KL], pk[_KD], pk[_R], pk[_H], pk[_OM2]
+    g_l, g_r = pk[_GAIN], pk[_GAIN + 1]
+    if r * nz == 0.0 or kl * om2 == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, _SINGULAR
+    bias, split = st[_SOL + 2], st[_SOL + 3]
+    total = thrust_n / nz
+    lift_l = (tau_i + (r * nz + h * ny) * total) / (2.0 * r * nz)
+    lift_r = total - lift_l
+    if lift_l < 0.0 or lift_r < 0.0:
+        flags |= LIMIT_TORQUE
+        lift_l, lift_r = max(lift_l, 0.0), max(lift_r, 0.0)
+    split_max = 1.0
+    lim = 0.5 * math.pi / max(g_l, g_r, 1e-12)
+    for _ in range(sweeps):
+        # thrust + roll -> amplitudes (lift = k_L w^2 A^2 (m1^2 + split^2 m2^2) / 2)
+        den_l = 0.5 * kl * om2 * (pk[_M1] * pk[_M1] + split * split * pk[_M2] * pk[_M2])
+        den_r = 0.5 * kl * om2 * (pk[_M1 + 1] * pk[_M1 + 1] + split * split * pk[_M2 + 1] * pk[_M2 + 1])
+        if den_l == 0.0 or den_r == 0.0:
+            return 0.0, 0.0, 0.0, 0.0, _SINGULAR
+        # Bessel terms, phi1, and the per-unit-split Phi2 of each wing
+        t_l = _wing_terms(pk, 0, math.sqrt(lift_l / den_l))
+        t_r = _wing_terms(pk, 1, math.sqrt(lift_r / den_r))
+        # yaw: tau_k = c0 + c1 split (sin, cos of each wing's mean stroke phi_m at this bias)
+        pm_l, pm_r = pk[_OFF] + g_l * bias, pk[_OFF + 1] + g_r * bias
+        sc = (math.sin(pm_l), math.cos(pm_l), math.sin(pm_r), math.cos(pm_r))
+        c0 = c1 = 0.0
+        for w in range(2):
+            p1, pj, qc, u2 = t_l if w == 0 else t_r
+            lift = lift_l if w == 0 else lift_r
+            s = 1.0 - 2.0 * w
+            sp_, cp_ = sc[2 * w], sc[2 * w + 1]
+            c0 += r * ny * kl * om2 * sp_ * pj - s * r * (nx * lift - kd * pk[_ASYM + w] * lift / kl)
+            c1 += r * ny * kl * om2 * cp_ * u2 * qc + s * r * kd * om2 * _EIGHT_3PI * p1 * u2 * pk[_CB + w]
+        if abs(c1) > 1e-30:
+            split = (tau_k - c0) / c1
+            if not -split_max <= split <= split_max:
+                split = math.copysign(split_max, split)
+        # pitch: sum smean_w(bias) = (h sum fx_w - tau_j) / (r n_z), Newton in the bias
+        fx_sum = 0.0
+        for w in range(2):
+            p1, pj, qc, u2 = t_l if w == 0 else t_r
+            lift = lift_l if w == 0 else lift_r
+            fx_sum += nx * lift - kd * om2 * _EIGHT_3PI * p1 * u2 * split * pk[_CB + w] \
+                - kd * pk[_ASYM + w] * lift / kl
+        target = (h * fx_sum - tau_j) / (r * nz * kl * om2)
+        for _k in range(2):
+            if _k > 0:   # the first step is at the yaw step's bias: its sin, cos
+                pm_l, pm_r = pk[_OFF] + g_l * bias, pk[_OFF + 1] + g_r * bias
+                sc = (math.sin(pm_l), math.cos(pm_l), math.sin(pm_r), math.cos(pm_r))
+            g = dg = 0.0
+            for w in range(2):
+                p1, pj, qc, u2 = t_l if w == 0 else t_r
+                sp_, cp_ = sc[2 * w], sc[2 * w + 1]
+                g += sp_ * pj + cp_ * u2 * split * qc
+                dg += pk[_GAIN + w] * (cp_ * pj - sp_ * u2 * split * qc)
+            if dg <= 0.0:
+                break
+            bias -= (g - target) / dg
+            if abs(bias) > lim:
+                bias = math.copysign(lim, bias)
+                flags |= LIMIT_TORQUE
+    den_l = 0.5 * kl * om2 * (pk[_M1] * pk[_M1] + split * split * pk[_M2] * pk[_M2])
+    den_r = 0.5 * kl * om2 * (pk[_M1 + 1] * pk[_M1 + 1] + split * split * pk[_M2 + 1] * pk[_M2 + 1])
+    if den_l == 0.0 or den_r == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, _SINGULAR
+    a_l, a_r = math.sqrt(lift_l / den_l), math.sqrt(lift_r / den_r)
+    st[_SOL] = a_l
+    st[_SOL + 1] = a_r
+    st[_SOL + 2] = bias
+    st[_SOL + 3] = split
+    return a_l, a_r, bias, split, flags
+
+
+@kernel
+def _limit(pk, a_l: float, a_r: float, bias: float,
+           split: float) -> tuple[float, float, float, float, int]:
+    """Trims, then the amplitude, bias, split and rail limits: (A_l, A_r, bias, split, flags)."""
+    flags = 0
+    a_l += pk[_TRIM_AMP]
+    a_r -= pk[_TRIM_AMP]
+    bias += pk[_TRIM_BIAS]
+    split += pk[_TRIM_SPLIT]
+    max_split, max_bias, max_amp = pk[_MAX_SPLIT], pk[_MAX_BIAS], pk[_MAX_AMP]
+    if abs(split) > max_split:
+        split = math.copysign(max_split, split)
+        flags |= LIMIT_SPLIT
+    if abs(bias) > max_bias:
+        bias = math.copysign(max_bias, bias)
+        flags |= LIMIT_BIAS
+    a_l, a_r = max(a_l, 0.0), max(a_r, 0.0)
+    if a_l > max_amp or a_r > max_amp:
+        flags |= LIMIT_AMPLITUDE
+        a_l, a_r = min(a_l, max_amp), min(a_r, max_amp)
+    v_mid = pk[_V_MID]
+    head = min(v_mid + bias, pk[_V_RAIL] - v_mid - bias) / carrier_peak(split)
+    if a_l > head or a_r > head:
+        flags |= LIMIT_RAIL
+        a_l, a_r = min(a_l, head), min(a_r, head)
+    return a_l, a_r, bias, split, flags
+
+
+@kernel
+def _emit(pk, st, out, k: int, t_s: float, a_l: float, a_r: float, bias: float,
+          split: float, fl: int) -> int:
+    """Sample ``k`` of the waveform at time ``t_s`` into column ``k`` of ``out`` (rows v_left, v_right,
+    phase, A_l, A_r, bias, split), slew-limited and rail-clipped; the last drive and voltages and the
+    limit counts into ``st``. Returns the sample's flags."""
+    ph = (pk[_OMEGA] * t_s + pk[_PHASE0]) % _TWO_PI   # floor modulo: C fmod, + 2 pi when negative
+    s1, s2 = math.sin(ph), 0.5 * split * math.sin(2.0 * ph)
+    c = pk[_V_MID] + bias
+    vl = c + a_l * (s1 + s2)
+    vr = c + a_r * (s1 - s2)
+    vl_prev, vr_prev, slew, rail = st[_V_PREV], st[_V_PREV + 1], pk[_SLEW], pk[_V_RAIL]
+    if vl - vl_prev > slew or vl_prev - vl > slew:
+        vl = vl_prev + math.copysign(slew, vl - vl_prev)
+        fl |= LIMIT_SLEW
+    if vr - vr_prev > slew or vr_prev - vr > slew:
+        vr = vr_prev + math.copysign(slew, vr - vr_prev)
+        fl |= LIMIT_SLEW
+    if not (vl == vl and vr == vr):                  # last line of defence: never a NaN out
+        vl, vr = vl_prev, vr_prev
+        fl |= LIMIT_NONFINITE
+    vl = 0.0 if vl < 0.0 else rail if vl > rail else vl
+    vr = 0.0 if vr < 0.0 else rail if vr > rail else vr
+    out[0, k] = vl
+    out[1, k] = vr
+    out[2, k] = ph
+    out[3, k] = a_l
+    out[4, k] = a_r
+    out[5, k] = bias
+    out[6, k] = split
+    st[_V_PREV] = vl
+    st[_V_PREV + 1] = vr
+    st[_DRIVE] = a_l
+    st[_DRIVE + 1] = a_r
+    st[_DRIVE + 2] = bias
+    st[_DRIVE + 3] = split
+    if fl:
+        st[_HITS] += 1.0
+        for b in range(8):
+            if fl & (1 << b):
+                st[_COUNT + b] += 1.0
+    return fl
+
+
+@kernel
+def _map_block(pk, st, out, cmd, k0: int, r0: float, dt_s: float) -> tuple[int, int]:
+    """DriveMapper.map_block's numbers: the commands ``cmd`` (rows thrust, torque x, y, z) of every
+    sample into ``out`` (7 rows, see _emit); returns (OR of flags, samples limited)."""
+    sweeps = int(pk[_SWEEPS])
+    block_flags = hits = 0
+    for k in range(cmd.shape[1]):
+        f, tx, ty, tz = float(cmd[0, k]), float(cmd[1, k]), float(cmd[2, k]), float(cmd[3, k])
+        fl = 0
+        if not math.isfinite(f + tx + ty + tz):
+            f = tx = ty = tz = 0.0
+            fl = LIMIT_NONFINITE
+        a_l, a_r, bias, split, f1 = _solve(pk, st, f, tx + pk[_TT], ty + pk[_TT + 1], tz + pk[_TT + 2],
+                                           sweeps)
+        f2 = 0
+        bad = (f1 & _SINGULAR) != 0
+        if not bad:
+            if f > 0.0:
+                a_l, a_r, bias, split, f2 = _limit(pk, a_l, a_r, bias, split)
+            else:
+                a_l = a_r = bias = split = 0.0
+            bad = not math.isfinite(a_l + a_r + bias + split)   # e.g. 1e300 N: the inverse overflows
+        if bad:
+            a_l = a_r = bias = split = 0.0
+            f1, f2 = LIMIT_NONFINITE, 0
+            for i in range(4):                                # no NaN warm start for the next sample
+                st[_SOL + i] = 0.0
+        fl = _emit(pk, st, out, k, _sample_time(k0, r0, k, dt_s), a_l, a_r, bias, split, fl | f1 | f2)
+        if fl:
+            hits += 1
+            block_flags |= fl
+    return block_flags, hits
+
+
+@kernel
+def _ramp_block(pk, st, out, k0: int, r0: float, dt_s: float) -> tuple[int, int]:
+    """DriveMapper.ramp_down_block's numbers, one sample per column of ``out``; returns (OR of flags,
+    samples limited)."""
+    step = pk[_RAMP] * dt_s
+    a_l, a_r, bias, split = st[_DRIVE], st[_DRIVE + 1], st[_DRIVE + 2], st[_DRIVE + 3]
+    block_flags = hits = 0
+    for k in range(out.shape[1]):
+        big = max(a_l, a_r, abs(bias))
+        frac = max(0.0, big - step) / big if big > 0.0 else 0.0
+        a_l, a_r = max(0.0, a_l - step), max(0.0, a_r - step)
+        bias = math.copysign(max(0.0, abs(bias) - step), bias)
+        split *= frac
+        fl = _emit(pk, st, out, k, _sample_time(k0, r0, k, dt_s), a_l, a_r, bias, split, 0)
+        if fl:
+            hits += 1
+            block_flags |= fl
+    for i in range(4):
+        st[_SOL + i] = 0.0
+    return block_flags, hits
 
 
 class NominalModel:
@@ -163,6 +447,7 @@ class NominalModel:
         ei, ej = p.thrust_misalignment_rad
         s = 1.0 / math.sqrt(1.0 + ei * ei + ej * ej)
         self.n = (ei * s, -ej * s, s)
+        self.packed = _vector(self._pack())
 
     def _response(self, w: int, om: float) -> complex:
         p = self.p
@@ -171,29 +456,28 @@ class NominalModel:
                                                     2.0 * p.damping_ratio[w] * wn * om)
         return h / complex(1.0, om * p.lag_s[w])
 
+    def _pack(self) -> list[float]:
+        """The kernels' parameter vector (layout: the _NX ... _RAMP indices)."""
+        p = self.p
+        v = [0.0] * _N_PARAMS
+        v[_NX], v[_NY], v[_NZ] = self.n
+        v[_KL], v[_KD], v[_R], v[_H], v[_OM2] = (p.lift_coeff_ns2, p.drag_coeff_ns2, p.r_cp_m, p.h_w_m,
+                                                 self.om2)
+        for at, pair in ((_M1, self.m1), (_M2, self.m2), (_CB, self.cb), (_SB, self.sb),
+                         (_OFF, p.stroke_offset_rad), (_GAIN, p.gain_rad_per_v), (_ASYM, p.drag_asymmetry)):
+            v[at], v[at + 1] = pair
+        v[_SWEEPS] = p.solver_sweeps
+        v[_TT:_TT + 3] = p.trim_torque_nm
+        v[_TRIM_AMP], v[_TRIM_BIAS], v[_TRIM_SPLIT] = p.trim_amp_diff_v, p.trim_bias_v, p.trim_split
+        v[_MAX_SPLIT], v[_MAX_BIAS], v[_MAX_AMP] = p.max_split, p.max_bias_v, p.max_amplitude_v
+        v[_V_MID], v[_V_RAIL], v[_SLEW] = p.v_mid_v, p.v_rail_v, p.slew_limit_v_per_sample
+        v[_OMEGA], v[_PHASE0], v[_RAMP] = _TWO_PI * p.carrier_hz, p.carrier_phase0_rad, p.ramp_down_rate_vps
+        return v
+
     def wrench(self, amp_left_v: float, amp_right_v: float, bias_v: float,
                split: float) -> tuple[float, float, float, float]:
         """(thrust along k [N], tau_i, tau_j, tau_k [N m]) for a steady drive."""
-        p = self.p
-        nx, ny, nz = self.n
-        kl, kd, r, h = p.lift_coeff_ns2, p.drag_coeff_ns2, p.r_cp_m, p.h_w_m
-        f = tx = ty = tz = 0.0
-        for w, amp, s in ((0, amp_left_v, 1.0), (1, amp_right_v, -1.0)):
-            p1 = amp * self.m1[w]
-            p2 = amp * s * 0.5 * split * self.m2[w]
-            lift = kl * self.om2 * (0.5 * p1 * p1 + 2.0 * p2 * p2)
-            drag = -kd * self.om2 * (_EIGHT_3PI * p1 * p2 * self.cb[w] + p.drag_asymmetry[w]
-                                     * (0.5 * p1 * p1 + 2.0 * p2 * p2))
-            j1, j2, j3 = _bessel123(p1)
-            pm = p.stroke_offset_rad[w] + p.gain_rad_per_v[w] * bias_v
-            sm = kl * self.om2 * (math.sin(pm) * p1 * j1 + p2 * math.cos(pm) * self.sb[w]
-                                  * (0.5 * p1 * (j1 + 3.0 * j3) - 8.0 * j2))
-            fx = nx * lift + drag
-            f += nz * lift
-            tx += (s * r * nz - h * ny) * lift
-            ty += h * fx - r * nz * sm
-            tz += r * ny * sm - s * r * fx
-        return f, tx, ty, tz
+        return _wrench(self.packed, float(amp_left_v), float(amp_right_v), float(bias_v), float(split))
 
 
 class DriveMapper:
@@ -202,161 +486,54 @@ class DriveMapper:
     def __init__(self, params: MapperParams | None = None) -> None:
         self.params = params or MapperParams()
         self.model = NominalModel(self.params)
-        self.total_limit_hits = 0  # limited samples since construction
-        self.flag_counts = {name: 0 for name in LIMIT_NAMES.values()}  # samples per limit
+        self._pk = self.model.packed
+        self._st = _vector([0.0] * _N_STATE)   # limit counters start at zero here, never reset
         self.reset()
 
     def reset(self) -> None:
         """Drive at rest: zero amplitude, bias and split, voltages at mid-rail (the limit
         counters keep counting)."""
-        self._sol = [0.0, 0.0, 0.0, 0.0]  # inverse solution (A_left, A_right, bias, split)
-        self._drive = (0.0, 0.0, 0.0, 0.0)  # last applied drive parameters
-        v0 = self.params.v_mid_v
-        self._v_prev = (v0, v0)
+        for i in range(_V_PREV):
+            self._st[i] = 0.0                   # inverse solution and last applied drive
+        self._st[_V_PREV] = self._st[_V_PREV + 1] = self.params.v_mid_v
+
+    @property
+    def total_limit_hits(self) -> int:
+        """Limited samples since construction."""
+        return int(self._st[_HITS])
+
+    @property
+    def flag_counts(self) -> dict[str, int]:
+        """Limited samples per limit name since construction."""
+        return {name: int(self._st[_COUNT + bit.bit_length() - 1]) for bit, name in LIMIT_NAMES.items()}
+
+    @property
+    def _drive(self) -> tuple[float, float, float, float]:
+        """Last applied drive parameters (A_left, A_right, bias, split)."""
+        return tuple(float(x) for x in self._st[_DRIVE:_DRIVE + 4])
 
     # ------------------------------------------------------------------------------------
     def solve(self, thrust_n: float, tau_i: float, tau_j: float, tau_k: float,
               sweeps: int | None = None) -> tuple[tuple[float, float, float, float], int]:
         """Inverse of the nominal model, warm-started: ((A_l, A_r, bias, split), flags)."""
-        p, m = self.params, self.model
-        nx, ny, nz = m.n
-        kl, kd, r, h, om2 = p.lift_coeff_ns2, p.drag_coeff_ns2, p.r_cp_m, p.h_w_m, m.om2
-        m1, m2, cb, sb = m.m1, m.m2, m.cb, m.sb
-        off, gain, asym = p.stroke_offset_rad, p.gain_rad_per_v, p.drag_asymmetry
-        flags = 0
-        if thrust_n <= 0.0:
-            if thrust_n < 0.0:
-                flags |= LIMIT_THRUST
-            self._sol = [0.0, 0.0, self._sol[2], 0.0]
-            return (0.0, 0.0, 0.0, 0.0), flags
-        a_l, a_r, bias, split = self._sol
-        total = thrust_n / nz
-        lift_l = (tau_i + (r * nz + h * ny) * total) / (2.0 * r * nz)
-        lift_r = total - lift_l
-        if lift_l < 0.0 or lift_r < 0.0:
-            flags |= LIMIT_TORQUE
-            lift_l, lift_r = max(lift_l, 0.0), max(lift_r, 0.0)
-        lifts = (lift_l, lift_r)
-        split_max = 1.0
-        for _ in range(sweeps or p.solver_sweeps):
-            # thrust + roll -> amplitudes (lift = k_L w^2 A^2 (m1^2 + split^2 m2^2) / 2)
-            amps = [math.sqrt(lifts[w] / (0.5 * kl * om2 * (m1[w] * m1[w]
-                                                              + split * split * m2[w] * m2[w])))
-                    for w in (0, 1)]
-            # Bessel terms, phi1, and the per-unit-split Phi2 of each wing
-            terms = []
-            for w, s in ((0, 1.0), (1, -1.0)):
-                p1 = amps[w] * m1[w]
-                j1, j2, j3 = _bessel123(p1)
-                terms.append((p1, p1 * j1, sb[w] * (0.5 * p1 * (j1 + 3.0 * j3) - 8.0 * j2),
-                              amps[w] * s * 0.5 * m2[w]))
-            # yaw: tau_k = c0 + c1 split
-            c0 = c1 = 0.0
-            for w, s in ((0, 1.0), (1, -1.0)):
-                p1, pj, qc, u2 = terms[w]
-                pm = off[w] + gain[w] * bias
-                sp_, cp_ = math.sin(pm), math.cos(pm)
-                c0 += r * ny * kl * om2 * sp_ * pj - s * r * (nx * lifts[w]
-                                                              - kd * asym[w] * lifts[w] / kl)
-                c1 += r * ny * kl * om2 * cp_ * u2 * qc + s * r * kd * om2 * _EIGHT_3PI * p1 \
-                    * u2 * cb[w]
-            if abs(c1) > 1e-30:
-                split = (tau_k - c0) / c1
-                if not -split_max <= split <= split_max:
-                    split = math.copysign(split_max, split)
-            # pitch: sum smean_w(bias) = (h sum fx_w - tau_j) / (r n_z), Newton in the bias
-            fx_sum = 0.0
-            for w in (0, 1):
-                p1, pj, qc, u2 = terms[w]
-                fx_sum += nx * lifts[w] - kd * om2 * _EIGHT_3PI * p1 * u2 * split * cb[w] \
-                    - kd * asym[w] * lifts[w] / kl
-            target = (h * fx_sum - tau_j) / (r * nz * kl * om2)
-            for _k in range(2):
-                g = dg = 0.0
-                for w in (0, 1):
-                    p1, pj, qc, u2 = terms[w]
-                    pm = off[w] + gain[w] * bias
-                    sp_, cp_ = math.sin(pm), math.cos(pm)
-                    g += sp_ * pj + cp_ * u2 * split * qc
-                    dg += gain[w] * (cp_ * pj - sp_ * u2 * split * qc)
-                if dg <= 0.0:
-                    break
-                step = (g - target) / dg
-                bias -= step
-                lim = 0.5 * math.pi / max(gain[0], gain[1], 1e-12)
-                if abs(bias) > lim:
-                    bias = math.copysign(lim, bias)
-                    flags |= LIMIT_TORQUE
-        a_l, a_r = (math.sqrt(lifts[w] / (0.5 * kl * om2 * (m1[w] * m1[w]
-                                                             + split * split * m2[w] * m2[w])))
-                    for w in (0, 1))
-        self._sol = [a_l, a_r, bias, split]
+        a_l, a_r, bias, split, flags = _solve(self._pk, self._st, float(thrust_n), float(tau_i),
+                                              float(tau_j), float(tau_k),
+                                              int(sweeps or self.params.solver_sweeps))
+        if flags & _SINGULAR:
+            raise ZeroDivisionError("the nominal model cannot be inverted (zero lift coefficient, "
+                                    "stroke gain or r_cp_m)")
         return (a_l, a_r, bias, split), flags
 
     def _limit(self, a_l: float, a_r: float, bias: float, split: float):
         """Trims, then the amplitude, bias, split and rail limits: (drive, flags)."""
-        p = self.params
-        flags = 0
-        a_l += p.trim_amp_diff_v
-        a_r -= p.trim_amp_diff_v
-        bias += p.trim_bias_v
-        split += p.trim_split
-        if abs(split) > p.max_split:
-            split, flags = math.copysign(p.max_split, split), flags | LIMIT_SPLIT
-        if abs(bias) > p.max_bias_v:
-            bias, flags = math.copysign(p.max_bias_v, bias), flags | LIMIT_BIAS
-        a_l, a_r = max(a_l, 0.0), max(a_r, 0.0)
-        if a_l > p.max_amplitude_v or a_r > p.max_amplitude_v:
-            flags |= LIMIT_AMPLITUDE
-            a_l, a_r = min(a_l, p.max_amplitude_v), min(a_r, p.max_amplitude_v)
-        head = min(p.v_mid_v + bias, p.v_rail_v - p.v_mid_v - bias) / carrier_peak(split)
-        if a_l > head or a_r > head:
-            flags |= LIMIT_RAIL
-            a_l, a_r = min(a_l, head), min(a_r, head)
+        a_l, a_r, bias, split, flags = _limit(self._pk, float(a_l), float(a_r), float(bias), float(split))
         return (a_l, a_r, bias, split), flags
 
-    def _emit(self, t0_s: float, dt_s: float, drives: list, flags_list: list) -> DriveBlock:
-        """Voltages of the waveform for each sample, slew-limited and rail-clipped."""
-        p = self.params
-        w = _TWO_PI * p.carrier_hz
-        vmid, rail, slew = p.v_mid_v, p.v_rail_v, p.slew_limit_v_per_sample
-        vl_prev, vr_prev = self._v_prev
-        vls, vrs, phases = [], [], []
-        block_flags = hits = 0
-        k0, r0 = block_grid(t0_s, dt_s)
-        for k, ((a_l, a_r, bias, split), fl) in enumerate(zip(drives, flags_list)):
-            ph = math.fmod(w * sample_time(k0, r0, k, dt_s) + p.carrier_phase0_rad, _TWO_PI)
-            if ph < 0.0:
-                ph += _TWO_PI
-            s1, s2 = math.sin(ph), 0.5 * split * math.sin(2.0 * ph)
-            c = vmid + bias
-            vl = c + a_l * (s1 + s2)
-            vr = c + a_r * (s1 - s2)
-            if vl - vl_prev > slew or vl_prev - vl > slew:
-                vl, fl = vl_prev + math.copysign(slew, vl - vl_prev), fl | LIMIT_SLEW
-            if vr - vr_prev > slew or vr_prev - vr > slew:
-                vr, fl = vr_prev + math.copysign(slew, vr - vr_prev), fl | LIMIT_SLEW
-            if not (vl == vl and vr == vr):                  # last line of defence: never a NaN out
-                vl, vr, fl = vl_prev, vr_prev, fl | LIMIT_NONFINITE
-            vl = 0.0 if vl < 0.0 else rail if vl > rail else vl
-            vr = 0.0 if vr < 0.0 else rail if vr > rail else vr
-            vls.append(vl)
-            vrs.append(vr)
-            phases.append(ph)
-            vl_prev, vr_prev = vl, vr
-            if fl:
-                hits += 1
-                block_flags |= fl
-                for bit, name in LIMIT_NAMES.items():
-                    if fl & bit:
-                        self.flag_counts[name] += 1
-        self._v_prev = (vl_prev, vr_prev)
-        self.total_limit_hits += hits
-        if drives:
-            self._drive = drives[-1]
-        cols = list(zip(*drives)) if drives else [(), (), (), ()]
-        return DriveBlock(tuple(vls), tuple(vrs), tuple(phases), block_flags, hits,
-                          tuple(cols[0]), tuple(cols[1]), tuple(cols[2]), tuple(cols[3]))
+    @staticmethod
+    def _block(out: np.ndarray, flags: int, hits: int) -> DriveBlock:
+        v = out.tolist()
+        return DriveBlock(tuple(v[0]), tuple(v[1]), tuple(v[2]), int(flags), int(hits),
+                          tuple(v[3]), tuple(v[4]), tuple(v[5]), tuple(v[6]))
 
     # ------------------------------------------------------------------------------------
     def map_block(self, t0_s: float, dt_s: float, thrust_n: Sequence[float],
@@ -368,24 +545,11 @@ class DriveMapper:
             raise ValueError(f"thrust_n and torque_*_nm must be equally long, got {n}, "
                              f"{len(torque_x_nm)}, {len(torque_y_nm)}, {len(torque_z_nm)}")
         _check_time(t0_s, dt_s)
-        tt = self.params.trim_torque_nm
-        drives, flags = [], []
-        for f, tx, ty, tz in zip(thrust_n, torque_x_nm, torque_y_nm, torque_z_nm):
-            fl = 0
-            if not math.isfinite(f + tx + ty + tz):
-                f = tx = ty = tz = 0.0
-                fl = LIMIT_NONFINITE
-            try:
-                sol, f1 = self.solve(f, tx + tt[0], ty + tt[1], tz + tt[2])
-                d, f2 = self._limit(*sol) if f > 0.0 else ((0.0, 0.0, 0.0, 0.0), 0)
-            except (ArithmeticError, ValueError):        # overflow / 0-division of an absurd command
-                d, f1, f2 = (0.0, 0.0, 0.0, 0.0), LIMIT_NONFINITE, 0
-            if not math.isfinite(d[0] + d[1] + d[2] + d[3]):   # e.g. 1e300 N: the inverse overflows to NaN
-                d, f1, f2 = (0.0, 0.0, 0.0, 0.0), LIMIT_NONFINITE, 0
-                self._sol = [0.0, 0.0, 0.0, 0.0]           # no NaN warm start for the next sample
-            drives.append(d)
-            flags.append(fl | f1 | f2)
-        return self._emit(t0_s, dt_s, drives, flags)
+        k0, r0 = block_grid(t0_s, dt_s)
+        cmd = np.array((thrust_n, torque_x_nm, torque_y_nm, torque_z_nm), dtype=np.float64).reshape(4, n)
+        out = np.empty((7, n))
+        flags, hits = _map_block(self._pk, self._st, out, cmd, k0, float(r0), float(dt_s))
+        return self._block(out, flags, hits)
 
     def ramp_down_block(self, t0_s: float, dt_s: float, n: int) -> DriveBlock:
         """N samples ramping amplitude and bias to zero at ``ramp_down_rate_vps`` (split to 0
@@ -393,18 +557,11 @@ class DriveMapper:
         _check_time(t0_s, dt_s)
         if n < 0:
             raise ValueError(f"n must be >= 0, got {n}")
-        step = self.params.ramp_down_rate_vps * dt_s
-        a_l, a_r, bias, split = self._drive
-        drives = []
-        for _ in range(int(n)):
-            big = max(a_l, a_r, abs(bias))
-            frac = max(0.0, big - step) / big if big > 0.0 else 0.0
-            a_l, a_r = max(0.0, a_l - step), max(0.0, a_r - step)
-            bias = math.copysign(max(0.0, abs(bias) - step), bias)
-            split *= frac
-            drives.append((a_l, a_r, bias, split))
-        self._sol = [0.0, 0.0, 0.0, 0.0]
-        return self._emit(t0_s, dt_s, drives, [0] * len(drives))
+        n = int(n)
+        k0, r0 = block_grid(t0_s, dt_s)
+        out = np.empty((7, n))
+        flags, hits = _ramp_block(self._pk, self._st, out, k0, float(r0), float(dt_s))
+        return self._block(out, flags, hits)
 
 
 def _check_time(t0_s: float, dt_s: float) -> None:
@@ -412,3 +569,16 @@ def _check_time(t0_s: float, dt_s: float) -> None:
         raise ValueError(f"t0_s must be finite, got {t0_s!r}")
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ValueError(f"dt_s must be positive, got {dt_s!r}")
+
+
+@jit.on_warm_up("bee_control.mapper")
+def _warm_up() -> None:
+    """Compile every kernel with the argument types the nodes use (float64 arrays, a 20-sample block)."""
+    m = DriveMapper()
+    n = 20
+    m.map_block(0.0, 1e-4, [1e-3] * n, [1e-7] * n, [1e-7] * n, [1e-8] * n)
+    m.ramp_down_block(n * 1e-4, 1e-4, n)
+    sol, _ = m.solve(1e-3, 0.0, 0.0, 0.0, sweeps=2)
+    m._limit(*sol)
+    m.model.wrench(*sol)
+    carrier_peak(0.3)
