@@ -5,15 +5,22 @@
   controller's own model (tests/unit/nominal_model.py);
 * estimator: estimate() per 100 us step and update_mocap() per 500 Hz sample;
 * flight manager step (estimate + reference + controller);
-* drive mapper: map_block per sample (blocks of 1 and of 100 samples).
+* drive mapper: map_block per sample (blocks of 1, 10, 20 and 100 samples; goal: <= 2 us per sample
+  in 10-20 sample blocks), compiled (bee_common.jit) and interpreted (the same kernels under BEE_JIT=0,
+  in a subprocess on the same commands) in one run.
 
 Run: python bench/bench_controller.py   (uses time.perf_counter_ns; CPU noise shows in p99)
 """
 from __future__ import annotations
 
+import array
 import gc
+import json
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -29,6 +36,7 @@ from bee_control.flight_manager import FlightManager, FlightManagerParams  # noq
 from bee_control.mapper import DriveMapper, MapperParams  # noqa: E402
 from bee_control.reference import PolynomialTrajectory  # noqa: E402
 from nominal_model import ModelTruth, NominalModel  # noqa: E402
+from bee_common import jit  # noqa: E402
 
 DT = 1e-4
 TRUTH = AdaptiveEstimates(0.8, 0.08, -0.06, (0.3e-6, -0.2e-6, 0.05e-6))
@@ -106,25 +114,50 @@ def main() -> None:
     assert all(s.mode == "hover" for s in steps)
     print(f"FlightManager.step                   : {_stats(ns)}")
 
-    print("== drive mapper")
     outs = []
     c = AdaptiveTrackingController(TrackingParams(), TRUTH)
     for t, e, r in states:
         outs.append(c.update(t, e, r))
-    cmds = [(o.thrust_n, *o.torque_nm) for o in outs]
-    m = DriveMapper(MapperParams())
-    ns = _time_calls(lambda k, f, x, y, z: m.map_block(k * DT, DT, [f], [x], [y], [z]),
-                     [(k, *cmd) for k, cmd in enumerate(cmds)], setup=m.reset)
-    print(f"map_block, 1-sample blocks           : {_stats(ns)}   per sample")
-    blocks = []
-    for b in range(0, len(cmds) - 100, 100):
-        cols = list(zip(*cmds[b:b + 100]))
-        blocks.append((b * DT, *cols))
-    m = DriveMapper(MapperParams())
-    ns = _time_calls(lambda t0, f, x, y, z: m.map_block(t0, DT, f, x, y, z), blocks,
-                     setup=m.reset)
-    print(f"map_block, 100-sample blocks         : {_stats(ns, per=100)}   per sample")
+    _mapper_section([(o.thrust_n, *o.torque_nm) for o in outs])
+
+
+MAPPER_BLOCKS = (1, 10, 20, 100)
+
+
+def _mapper_figures(cmds: list[tuple]) -> dict[int, list[int]]:
+    """Per-call times [ns] of DriveMapper.map_block over the commands in blocks of each size (float64
+    arrays, as a WrenchBlock's fields arrive), in this process's jit mode."""
+    jit.warm_up(("bee_control.mapper",))
+    figures = {}
+    for n in MAPPER_BLOCKS:
+        blocks = []
+        for b in range(0, len(cmds) - n + 1, n):
+            blocks.append((b * DT, *(array.array("d", col) for col in zip(*cmds[b:b + n]))))
+        m = DriveMapper(MapperParams())
+        figures[n] = _time_calls(lambda t0, f, x, y, z: m.map_block(t0, DT, f, x, y, z), blocks, setup=m.reset)
+    return figures
+
+
+def _mapper_section(cmds: list[tuple]) -> None:
+    """Compiled figures here, interpreted ones from a BEE_JIT=0 subprocess on the same commands."""
+    print("== drive mapper (map_block per sample; commands of the figure-9 flight)")
+    here = _mapper_figures(cmds)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "cmds.json"
+        path.write_text(json.dumps(cmds))
+        out = subprocess.run([sys.executable, __file__, "--mapper-only", str(path)], capture_output=True, text=True,
+                             env=dict(os.environ, BEE_JIT="0"), check=True).stdout
+    interp = {int(k): v for k, v in json.loads(out.splitlines()[-1]).items()}
+    mode = "compiled" if jit.ENABLED else "interpreted (BEE_JIT=0 here too)"
+    for n in MAPPER_BLOCKS:
+        goal = "   goal: <= 2 us" if n in (10, 20) else ""
+        print(f"map_block, {n:3d}-sample blocks, {mode:<11s}: {_stats(here[n], per=n)}{goal}")
+        print(f"map_block, {n:3d}-sample blocks, interpreted: {_stats(interp[n], per=n)}   "
+              f"compiled / interpreted {statistics.median(here[n]) / statistics.median(interp[n]):.3f}")
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--mapper-only"]:        # the interpreted half of _mapper_section
+        print(json.dumps(_mapper_figures([tuple(c) for c in json.loads(Path(sys.argv[2]).read_text())])))
+    else:
+        main()
