@@ -135,5 +135,12 @@ def test_compiled_and_interpreted_mappers_agree(tmp_path):
     assert all(total > 0), dict(zip(LIMIT_NAMES.values(), total))
 
 
+def test_python_m_bee_common_jit_compiles_the_mapper_kernels():
+    """`python -m bee_common.jit` (run after make setup, before real-time flight) warms the mapper group."""
+    out = subprocess.run([sys.executable, "-m", "bee_common.jit"], env=dict(os.environ, BEE_JIT="1"),
+                         capture_output=True, text=True, check=True, timeout=300).stdout
+    assert "bee_control.mapper" in out, out
+
+
 if __name__ == "__main__":   # the subprocess of the test: map in this process's mode, save the record
     np.savez(sys.argv[1], **run())
