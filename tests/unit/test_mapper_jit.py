@@ -26,10 +26,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from bee_common import jit
 from bee_common.schema import override
-from bee_control.mapper import LIMIT_NAMES, DriveMapper, MapperParams
+from bee_control.mapper import LIMIT_NAMES, LIMIT_NONFINITE, DriveMapper, MapperParams
 
 DT = 1e-4
 N_SAMPLES = 10000   # 1 s at 10 kHz
@@ -133,6 +134,20 @@ def test_compiled_and_interpreted_mappers_agree(tmp_path):
     # the sequence reaches every limit in some case (else this comparison would not cover it)
     total = sum(here[f"{name}/counts"][:-1] for name, _, _ in CASES)
     assert all(total > 0), dict(zip(LIMIT_NAMES.values(), total))
+
+
+def test_a_calibration_the_inverse_cannot_use_drives_nothing_and_says_so():
+    """k_L = 0 or r_cp = 0 (inside their declared ranges) would divide by zero in the inverse: the kernel
+    returns a code instead (a compiled kernel must not raise mid-block), map_block flags every commanded
+    sample non-finite and holds mid-rail, and solve() raises as a Python division would."""
+    for over in (dict(lift_coeff_ns2=0.0), dict(r_cp_m=0.0)):
+        m = DriveMapper(override(MapperParams(), **over))
+        b = m.map_block(0.0, DT, [1e-3] * 12, [0.0] * 12, [0.0] * 12, [0.0] * 12)
+        assert b.limit_flags == LIMIT_NONFINITE and b.limit_hits == 12, over
+        assert set(b.v_left_v + b.v_right_v) == {150.0} and set(b.amp_left_v + b.bias_v) == {0.0}, over
+        assert m.flag_counts["nonfinite"] == 12, over
+        with pytest.raises(ZeroDivisionError):
+            m.solve(1e-3, 0.0, 0.0, 0.0)
 
 
 def test_python_m_bee_common_jit_compiles_the_mapper_kernels():

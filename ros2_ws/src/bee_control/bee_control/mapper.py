@@ -230,7 +230,7 @@ def _solve(pk, st, thrust_n: float, tau_i: float, tau_j: float, tau_k: float,
     nx, ny, nz = pk[_NX], pk[_NY], pk[_NZ]
     kl, kd, r, h, om2 = pk[_KL], pk[_KD], pk[_R], pk[_H], pk[_OM2]
     g_l, g_r = pk[_GAIN], pk[_GAIN + 1]
-    if r * nz == 0.0 or kl * om2 == 0.0:
+    if r * nz == 0.0 or r * nz * kl * om2 == 0.0:
         return 0.0, 0.0, 0.0, 0.0, _SINGULAR
     bias, split = st[_SOL + 2], st[_SOL + 3]
     total = thrust_n / nz
