@@ -70,7 +70,8 @@ def _claim_domain() -> tuple[int, object]:
     """A ROS domain no other test on this machine holds: an exclusive lock per domain in the system
     temp directory, so concurrent pytest runs (two clones, a CI run beside a developer's) never share
     one. Starts after the last one used, so a domain just released (stale DDS entries of killed nodes
-    live ~20 s) is not reused at once."""
+    live ~20 s) is not reused at once. A domain on which processes still run (orphans of a killed test
+    run, which hold no lock) is passed over."""
     import fcntl
     import tempfile
     lock_dir = Path(tempfile.gettempdir()) / "beeflight-ros-domains"
@@ -82,6 +83,9 @@ def _claim_domain() -> tuple[int, object]:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
+            f.close()
+            continue
+        if processes_on_domain(str(domain)):   # nodes a killed run left behind (no lock, still talking)
             f.close()
             continue
         return domain, f
