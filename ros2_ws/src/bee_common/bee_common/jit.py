@@ -30,6 +30,7 @@ ENABLED = _numba is not None and os.environ.get("BEE_JIT", "1") != "0"
 
 #: modules whose import registers warm-ups (``python -m bee_common.jit`` imports them all)
 KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
+KERNEL_MODULES += ["bee_sim.plant"]   # with bee_sim.actuation, .contact, .disturbance
 
 _warm_ups: list[tuple[str, Callable[[], None]]] = []
 
@@ -82,4 +83,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    # run as a script this file is ``__main__``, a second module: the kernel modules register their
+    # warm-ups with ``bee_common.jit``, so run that module's main
+    sys.exit(importlib.import_module("bee_common.jit").main(sys.argv[1:]))

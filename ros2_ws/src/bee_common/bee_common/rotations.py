@@ -86,9 +86,10 @@ def quat_from_rotation(r: Sequence[float]) -> tuple:
     else:
         s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
         q = ((r02 + r20) / s, (r12 + r21) / s, 0.25 * s, (r10 - r01) / s)
-    n = math.sqrt(sum(c * c for c in q))
-    sign = 1.0 if q[3] >= 0.0 else -1.0
-    return tuple(sign * c / n for c in q)
+    q0, q1, q2, q3 = q
+    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    sign = 1.0 if q3 >= 0.0 else -1.0
+    return (sign * q0 / n, sign * q1 / n, sign * q2 / n, sign * q3 / n)
 
 
 def tilt_of_rotation(rotation: Sequence[float]) -> float:

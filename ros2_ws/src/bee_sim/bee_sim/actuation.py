@@ -1,8 +1,9 @@
 """Piezo actuator + transmission + wing: drive voltages -> stroke angles -> body-frame wing wrench.
 
-Plain Python core (no rclpy).  Two parts share one calibration (:class:`ActuatorCalibration`):
+Plain Python core (no rclpy; numba kernels on the same source).  Two parts share one calibration (:class:`ActuatorCalibration`):
 
-* the **time-domain model** (:class:`Actuation`), used by the plant at 10 kHz: per wing a linear
+* the **time-domain model** (:class:`Actuation`; its per-sample equations are the bee_common.jit
+  kernels :func:`wing_wrench_kernel`, :func:`wrench_block_kernel`), used by the plant at 10 kHz: per wing a linear
   second-order system (sec. 2.1) with an optional first-order piezo lag, integrated exactly per
   drive sample (zero-order hold), and instantaneous quasi-steady wing forces;
 * the **stroke-averaged model** (:func:`stroke_averaged_wrench`, :func:`stroke_averaged_body_wrench`)
@@ -43,6 +44,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from bee_common.jit import kernel, on_warm_up
 from bee_common.schema import param
 
 WING_SIGN = (1.0, -1.0)  # s_w: left wing at +j, right wing at -j
@@ -350,42 +352,116 @@ def discrete_wing_model(calib: ActuatorCalibration, w: int, dt_s: float) -> tupl
     return tuple(float(v) for v in ad.ravel()), tuple(float(v) for v in bd)
 
 
+# wing parameter vector of the kernels (float64, packed once per calibration and sample period)
+_WP_AD_L, _WP_BD_L, _WP_AD_R, _WP_BD_R = 0, 9, 12, 21        # ZOH matrices Ad (9, row-major), Bd (3)
+_WP_P0L, _WP_P0R, _WP_VMID, _WP_VRAIL = 24, 25, 26, 27
+_WP_KL, _WP_KD, _WP_AL, _WP_AR, _WP_R, _WP_H, _WP_N = 28, 29, 30, 31, 32, 33, 34   # n: 3 values
+WING_PARAMS_SIZE = 37
+
+
+def wing_params(calib: ActuatorCalibration, dt_s: float | None = None) -> np.ndarray:
+    """The packed float64 parameters of :func:`wing_wrench_kernel` and :func:`wrench_block_kernel`
+    (the ZOH matrices only when ``dt_s`` is given)."""
+    wp = np.zeros(WING_PARAMS_SIZE)
+    if dt_s is not None:
+        for w, (ia, ib) in enumerate(((_WP_AD_L, _WP_BD_L), (_WP_AD_R, _WP_BD_R))):
+            ad, bd = discrete_wing_model(calib, w, dt_s)
+            wp[ia:ia + 9], wp[ib:ib + 3] = ad, bd
+    wp[_WP_P0L], wp[_WP_P0R] = calib.stroke_offset_rad
+    wp[_WP_VMID], wp[_WP_VRAIL] = calib.v_mid_v, calib.v_rail_v
+    wp[_WP_KL], wp[_WP_KD] = calib.lift_coeff_ns2, calib.drag_coeff_ns2
+    wp[_WP_AL], wp[_WP_AR] = calib.drag_asymmetry
+    wp[_WP_R], wp[_WP_H] = calib.r_cp_m, calib.h_w_m
+    wp[_WP_N:_WP_N + 3] = calib.thrust_direction()
+    return wp
+
+
+@kernel
+def wing_wrench_kernel(k_l, k_d, a_l, a_r, r, h, nx, ny, nz, phi_l, w_l, phi_r, w_r):
+    """Instantaneous body wrench (Fx, Fy, Fz, ti, tj, tk) of both wings (the module docstring's
+    model; parameters as packed by :func:`wing_params` from index 28 on)."""
+    lift_l = k_l * w_l * w_l
+    lift_r = k_l * w_r * w_r
+    drag_l = -k_d * w_l * ((w_l if w_l >= 0.0 else -w_l) + a_l * w_l)
+    drag_r = -k_d * w_r * ((w_r if w_r >= 0.0 else -w_r) + a_r * w_r)
+    lift = lift_l + lift_r
+    ms = math.sin(phi_l) * lift_l + math.sin(phi_r) * lift_r
+    fxl = nx * lift_l + drag_l
+    fxr = nx * lift_r + drag_r
+    fx = fxl + fxr
+    return (fx, ny * lift, nz * lift,
+            r * nz * (lift_l - lift_r) - h * ny * lift,
+            h * fx - r * nz * ms,
+            r * ny * ms - r * (fxl - fxr))
+
+
+@kernel
+def wrench_block_kernel(wp, x, v_left_v, v_right_v, out):
+    """Advance both actuators one ZOH sample per drive pair; out[k] = trapezoid-mean wrench of sample k.
+
+    ``x`` (12,): actuator state (y, e, e_dot) left, right, then the wrench at the current state
+    (updated in place); ``out`` (n, >= 6) receives (Fx, Fy, Fz, ti, tj, tk) in columns 0-5.
+    """
+    # float(): Python floats when interpreted (NumPy scalars are slow), a no-op when compiled
+    a00, a01, a02 = float(wp[0]), float(wp[1]), float(wp[2])
+    a10, a11, a12 = float(wp[3]), float(wp[4]), float(wp[5])
+    a20, a21, a22 = float(wp[6]), float(wp[7]), float(wp[8])
+    b0, b1, b2 = float(wp[9]), float(wp[10]), float(wp[11])
+    c00, c01, c02 = float(wp[12]), float(wp[13]), float(wp[14])
+    c10, c11, c12 = float(wp[15]), float(wp[16]), float(wp[17])
+    c20, c21, c22 = float(wp[18]), float(wp[19]), float(wp[20])
+    d0, d1, d2 = float(wp[21]), float(wp[22]), float(wp[23])
+    p0l, p0r, vmid, vrail = float(wp[24]), float(wp[25]), float(wp[26]), float(wp[27])
+    k_l, k_d, a_l, a_r = float(wp[28]), float(wp[29]), float(wp[30]), float(wp[31])
+    r, h = float(wp[32]), float(wp[33])
+    nx, ny, nz = float(wp[34]), float(wp[35]), float(wp[36])
+    yl, el, wl, yr, er, wr = float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5])
+    fx, fy, fz, tx, ty, tz = float(x[6]), float(x[7]), float(x[8]), float(x[9]), float(x[10]), float(x[11])
+    for k in range(v_left_v.shape[0]):
+        vl, vr = float(v_left_v[k]), float(v_right_v[k])
+        ul = (0.0 if vl < 0.0 else (vrail if vl > vrail else vl)) - vmid
+        ur = (0.0 if vr < 0.0 else (vrail if vr > vrail else vr)) - vmid
+        yl, el, wl = (a00 * yl + a01 * el + a02 * wl + b0 * ul,
+                      a10 * yl + a11 * el + a12 * wl + b1 * ul,
+                      a20 * yl + a21 * el + a22 * wl + b2 * ul)
+        yr, er, wr = (c00 * yr + c01 * er + c02 * wr + d0 * ur,
+                      c10 * yr + c11 * er + c12 * wr + d1 * ur,
+                      c20 * yr + c21 * er + c22 * wr + d2 * ur)
+        gx, gy, gz, hx, hy, hz = wing_wrench_kernel(k_l, k_d, a_l, a_r, r, h, nx, ny, nz,
+                                                    el + p0l, wl, er + p0r, wr)
+        out[k, 0] = 0.5 * (fx + gx)
+        out[k, 1] = 0.5 * (fy + gy)
+        out[k, 2] = 0.5 * (fz + gz)
+        out[k, 3] = 0.5 * (tx + hx)
+        out[k, 4] = 0.5 * (ty + hy)
+        out[k, 5] = 0.5 * (tz + hz)
+        fx, fy, fz, tx, ty, tz = gx, gy, gz, hx, hy, hz
+    x[0], x[1], x[2], x[3], x[4], x[5] = yl, el, wl, yr, er, wr
+    x[6], x[7], x[8], x[9], x[10], x[11] = fx, fy, fz, tx, ty, tz
+
+
 def make_wing_wrench(calib: ActuatorCalibration) -> Callable[[float, float, float, float], tuple[float, ...]]:
     """f(phi_l, phidot_l, phi_r, phidot_r) -> instantaneous body wrench (Fx, Fy, Fz, ti, tj, tk).
 
-    Angles in rad, rates in rad/s, forces N, torques N m (the wing model in the module docstring).
+    Angles in rad, rates in rad/s, forces N, torques N m (the wing model in the module docstring;
+    :func:`wing_wrench_kernel`).
     """
-    k_l, k_d = calib.lift_coeff_ns2, calib.drag_coeff_ns2
-    a_l, a_r = calib.drag_asymmetry
-    r, h = calib.r_cp_m, calib.h_w_m
-    nx, ny, nz = calib.thrust_direction()
-    sin = math.sin
+    c = tuple(wing_params(calib)[_WP_KL:].tolist())
 
     def wing_wrench(phi_l: float, w_l: float, phi_r: float, w_r: float) -> tuple[float, ...]:
-        lift_l = k_l * w_l * w_l
-        lift_r = k_l * w_r * w_r
-        drag_l = -k_d * w_l * ((w_l if w_l >= 0.0 else -w_l) + a_l * w_l)
-        drag_r = -k_d * w_r * ((w_r if w_r >= 0.0 else -w_r) + a_r * w_r)
-        lift = lift_l + lift_r
-        ms = sin(phi_l) * lift_l + sin(phi_r) * lift_r
-        fxl = nx * lift_l + drag_l
-        fxr = nx * lift_r + drag_r
-        fx = fxl + fxr
-        return (fx, ny * lift, nz * lift,
-                r * nz * (lift_l - lift_r) - h * ny * lift,
-                h * fx - r * nz * ms,
-                r * ny * ms - r * (fxl - fxr))
+        return wing_wrench_kernel(*c, float(phi_l), float(w_l), float(phi_r), float(w_r))
 
     return wing_wrench
 
 
 class Actuation:
-    """Time-domain actuators of both wings at a fixed sample period (plain floats per sample)."""
+    """Time-domain actuators of both wings at a fixed sample period (kernel :func:`wrench_block_kernel`)."""
 
     def __init__(self, calib: ActuatorCalibration, dt_s: float) -> None:
         self.calib = calib
         self.dt_s = float(dt_s)
-        self._ad = [discrete_wing_model(calib, w, self.dt_s) for w in (0, 1)]
+        self.params = wing_params(calib, self.dt_s)
+        self.x = np.zeros(12)   # kernel state: (y, e, e_dot) left, right; wrench at that state
         self.wing_wrench = make_wing_wrench(calib)
         self.reset()
 
@@ -396,21 +472,22 @@ class Actuation:
     @property
     def stroke(self) -> tuple[float, float, float, float]:
         """(phi_left, phidot_left, phi_right, phidot_right) now, rad and rad/s."""
-        x = self._x
+        x = self.x.tolist()
         p0 = self.calib.stroke_offset_rad
         return (x[1] + p0[0], x[2], x[4] + p0[1], x[5])
 
     def get_state(self) -> tuple[float, ...]:
         """Internal state (y_l, e_l, edot_l, y_r, e_r, edot_r)."""
-        return tuple(self._x)
+        return tuple(self.x[:6].tolist())
 
     def set_state(self, x: Sequence[float]) -> None:
         """Set the internal state (see :meth:`get_state`)."""
         if len(x) != 6:
             raise ValueError(f"actuator state must have 6 elements, got {len(x)}")
-        self._x = [float(v) for v in x]  # (y, e, e_dot) left, then right; e = phi - phi0
+        s = [float(v) for v in x]  # (y, e, e_dot) left, then right; e = phi - phi0
         p0 = self.calib.stroke_offset_rad
-        self._w_now = self.wing_wrench(self._x[1] + p0[0], self._x[2], self._x[4] + p0[1], self._x[5])
+        self.x[:6] = s
+        self.x[6:] = self.wing_wrench(s[1] + p0[0], s[2], s[4] + p0[1], s[5])
 
     def wrench_block(self, v_left_v: Sequence[float], v_right_v: Sequence[float]) -> tuple[list, ...]:
         """Advance len(samples) drive samples; returns 6 lists (Fx, Fy, Fz, ti, tj, tk), body frame.
@@ -422,33 +499,14 @@ class Actuation:
         """
         if len(v_left_v) != len(v_right_v):
             raise ValueError(f"v_left_v and v_right_v differ in length ({len(v_left_v)} vs {len(v_right_v)})")
-        (a00, a01, a02, a10, a11, a12, a20, a21, a22), (b0, b1, b2) = self._ad[0]
-        (c00, c01, c02, c10, c11, c12, c20, c21, c22), (d0, d1, d2) = self._ad[1]
-        yl, el, wl, yr, er, wr = self._x
-        p0l, p0r = self.calib.stroke_offset_rad
-        vmid, vrail = self.calib.v_mid_v, self.calib.v_rail_v
-        wrench = self.wing_wrench
-        out_fx, out_fy, out_fz, out_tx, out_ty, out_tz = [], [], [], [], [], []
-        afx, afy, afz, atx, aty, atz = (out_fx.append, out_fy.append, out_fz.append,
-                                        out_tx.append, out_ty.append, out_tz.append)
-        fx, fy, fz, tx, ty, tz = self._w_now
-        for vl, vr in zip(v_left_v, v_right_v):
-            ul = (0.0 if vl < 0.0 else (vrail if vl > vrail else vl)) - vmid
-            ur = (0.0 if vr < 0.0 else (vrail if vr > vrail else vr)) - vmid
-            yl, el, wl = (a00 * yl + a01 * el + a02 * wl + b0 * ul,
-                          a10 * yl + a11 * el + a12 * wl + b1 * ul,
-                          a20 * yl + a21 * el + a22 * wl + b2 * ul)
-            yr, er, wr = (c00 * yr + c01 * er + c02 * wr + d0 * ur,
-                          c10 * yr + c11 * er + c12 * wr + d1 * ur,
-                          c20 * yr + c21 * er + c22 * wr + d2 * ur)
-            gx, gy, gz, hx, hy, hz = wrench(el + p0l, wl, er + p0r, wr)
-            afx(0.5 * (fx + gx))
-            afy(0.5 * (fy + gy))
-            afz(0.5 * (fz + gz))
-            atx(0.5 * (tx + hx))
-            aty(0.5 * (ty + hy))
-            atz(0.5 * (tz + hz))
-            fx, fy, fz, tx, ty, tz = gx, gy, gz, hx, hy, hz
-        self._x = [yl, el, wl, yr, er, wr]
-        self._w_now = (fx, fy, fz, tx, ty, tz)
-        return out_fx, out_fy, out_fz, out_tx, out_ty, out_tz
+        vl = np.asarray(v_left_v, dtype=float).reshape(-1)
+        vr = np.asarray(v_right_v, dtype=float).reshape(-1)
+        out = np.empty((vl.shape[0], 6))
+        wrench_block_kernel(self.params, self.x, vl, vr, out)
+        return tuple(out.T.tolist())
+
+
+@on_warm_up("bee_sim.actuation")
+def _warm_up() -> None:
+    a = Actuation(ActuatorCalibration(), 1e-4)
+    a.wrench_block([150.0, 160.0], [150.0, 140.0])

@@ -16,7 +16,15 @@ Integration per sample dt: the wing wrench is the trapezoid average over the sam
 velocity by the constant-acceleration update (exact for that wrench; drag and tether are taken at
 the step start, first order in them); body rates by the explicit midpoint rule on eq. (1); the
 rotation by the exact exponential R <- R exp([w_mid dt]x) (Rodrigues), re-orthonormalised every
-256 steps.  All per-sample work is plain float arithmetic (~4 us per step, bench/bench_plant.py).
+256 steps.
+
+Compiled: the per-sample work (actuators, noise, rigid body, the touch test near a surface, the
+held robot's pivot, hold and take-off) is the bee_common.jit kernel :func:`plant_run`, one call per
+``step_block`` plus one per contact transition; the touch rules of a free robot (attach, bounce,
+slide, land, crash: :meth:`ContactModel.resolve`) and the event texts stay in Python, run at the
+samples where a contact point is inside a surface (and every sample of a slide).  BEE_JIT=0 runs
+the same source interpreted.  bench/bench_plant.py prints both speeds (~0.9 us per compiled step
+with a 20-sample block and a state read, ~110x real time on a shared 2-core machine).
 """
 from __future__ import annotations
 
@@ -27,12 +35,15 @@ from typing import Sequence
 
 import numpy as np
 
+from bee_common import jit
+from bee_common.jit import kernel
 from bee_common.rotations import quat_from_rotation, rotation_from_quat
 from bee_common.schema import field_info, from_mapping, param, to_mapping
-from bee_sim.actuation import (Actuation, ActuatorCalibration, drive_for_wrench, drive_voltages,
-                               stroke_averaged_body_wrench)
-from bee_sim.contact import ContactEvent, ContactModel, FloorParams, WallParams, rotation_about
-from bee_sim.disturbance import BandLimitedNoise, tether_wrench
+from bee_sim.actuation import (WING_PARAMS_SIZE, Actuation, ActuatorCalibration, drive_for_wrench,
+                               drive_voltages, stroke_averaged_body_wrench, wrench_block_kernel)
+from bee_sim.contact import (ContactEvent, ContactModel, FloorParams, WallParams, held_sample, rotation_about,
+                             touches)
+from bee_sim.disturbance import BandLimitedNoise, ou_block_add, tether_kernel, tether_wrench
 
 _CAL = {f.name: f for f in dataclasses.fields(ActuatorCalibration)}
 
@@ -192,11 +203,31 @@ class TrueOffsets:
 
 
 # ----------------------------------------------------------------------------- rotation helpers
+@kernel
+def orthonormalize_in_place(s, k):
+    """Nearest rotation to the row-major R = s[k:k+9] by one Newton step of the polar
+    decomposition, R <- (R / 2) (3 I - R^T R), in place."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = (s[k], s[k + 1], s[k + 2], s[k + 3], s[k + 4], s[k + 5],
+                                                   s[k + 6], s[k + 7], s[k + 8])
+    # B = 3 I - R^T R (symmetric)
+    b00 = 3.0 - (m00 * m00 + m10 * m10 + m20 * m20)
+    b11 = 3.0 - (m01 * m01 + m11 * m11 + m21 * m21)
+    b22 = 3.0 - (m02 * m02 + m12 * m12 + m22 * m22)
+    b01 = -(m00 * m01 + m10 * m11 + m20 * m21)
+    b02 = -(m00 * m02 + m10 * m12 + m20 * m22)
+    b12 = -(m01 * m02 + m11 * m12 + m21 * m22)
+    for r in range(3):
+        h0, h1, h2 = 0.5 * s[k + 3 * r], 0.5 * s[k + 3 * r + 1], 0.5 * s[k + 3 * r + 2]
+        s[k + 3 * r] = h0 * b00 + h1 * b01 + h2 * b02
+        s[k + 3 * r + 1] = h0 * b01 + h1 * b11 + h2 * b12
+        s[k + 3 * r + 2] = h0 * b02 + h1 * b12 + h2 * b22
+
+
 def orthonormalize(r: Sequence[float]) -> tuple:
     """Nearest rotation by one Newton step of the polar decomposition, R <- R (3 I - R^T R) / 2."""
-    m = np.asarray(r, dtype=float).reshape(3, 3)
-    m = 0.5 * m @ (3.0 * np.eye(3) - m.T @ m)
-    return tuple(m.ravel().tolist())
+    m = np.array(r, dtype=float).reshape(9)
+    orthonormalize_in_place(m, 0)
+    return tuple(m.tolist())
 
 
 def _period_samples(dt_s: float, carrier_hz: float) -> int:
@@ -211,6 +242,169 @@ def _period_samples(dt_s: float, carrier_hz: float) -> int:
 
 STATE_SIZE = 24  # p(3) v(3) R(9, row-major) w(3) actuators (y, e, e_dot) x 2
 
+# The kernels' plant state (float64, one vector per Plant): p v R w a, counters, noise, actuators
+_S_P, _S_V, _S_R, _S_W, _S_A = 0, 3, 6, 15, 18
+_S_STEPS, _S_SINCE_ORTHO, _S_T0 = 21, 22, 23          # samples since t0, samples since re-orthonormalising
+_S_TNOISE, _S_FNOISE, _S_ACT = 24, 27, 30             # OU torque / force noise (3 each), Actuation.x (12)
+_S_SIZE = 42
+# plant parameters (float64), packed once per robot
+_P_DT, _P_IM, _P_G, _P_IJ, _P_KJ, _P_BW, _P_HW, _P_ROTD = 0, 1, 2, 3, 6, 9, 10, 11
+_P_TETHER, _P_ANCHOR, _P_ATTACH, _P_TK, _P_TC = 14, 15, 18, 21, 22
+_P_TN_A, _P_TN_Q, _P_FN_A, _P_FN_Q, _P_WING = 23, 24, 27, 28, 31
+_P_SIZE = _P_WING + WING_PARAMS_SIZE
+_RESOLVE = -1   # plant_run code: a free robot's contact rules (ContactModel.resolve) are due
+_NO_DRAWS = np.zeros((0, 3))
+
+
+@kernel
+def plant_run(pp, s, cp, cs, points, v_left_v, v_right_v, t_draws, f_draws, cols, k0):
+    """Samples k0.. of a block, in place on the state ``s`` and the contact state ``cs``.
+
+    At k0 = 0 first the block's wing wrench (actuators, trapezoid mean per sample) plus the OU
+    torque and force noise (``t_draws``/``f_draws``: rows of 3 standard normals, or none) into
+    ``cols`` (n, 6).  Then the rigid body while the contact status stays as it is.  Returns
+    (k, code): k = samples done; code 0 at the block's end, _RESOLVE when a free robot is within
+    reach of a surface touching it (or slides): the contact rules are due after sample k - 1; or
+    a held_sample code (a held robot's status changed at sample k - 1).
+    """
+    n = v_left_v.shape[0]
+    if k0 == 0:
+        wrench_block_kernel(pp[31:], s[30:42], v_left_v, v_right_v, cols)
+        if t_draws.shape[0] > 0:
+            ou_block_add(pp[23], pp[24:27], s[24:27], t_draws, cols, 3)
+        if f_draws.shape[0] > 0:
+            ou_block_add(pp[27], pp[28:31], s[27:30], f_draws, cols, 0)
+    if cs[0] < 1.5:   # flying or sliding
+        return _free_run(pp, s, cp, cs, points, cols, k0, n)
+    dt = float(pp[0])
+    for i in range(k0, n):   # held: the contact model moves the body
+        s[21] += 1.0
+        fx, fy, fz = float(cols[i, 0]), float(cols[i, 1]), float(cols[i, 2])
+        fwx = float(s[6]) * fx + float(s[7]) * fy + float(s[8]) * fz
+        fwz = float(s[12]) * fx + float(s[13]) * fy + float(s[14]) * fz
+        vz0 = float(s[5])
+        code = held_sample(cp, cs, s, fwx, fwz, float(s[23] + s[21] * dt), dt)
+        s[18], s[19], s[20] = 0.0, 0.0, (s[5] - vz0) / dt
+        if code != 0:
+            return i + 1, code
+    return n, 0
+
+
+@kernel
+def _free_run(pp, s, cp, cs, points, cols, k0, n):
+    """Free flight from sample k0 (see :func:`plant_run`); the integration of the module docstring.
+
+    Loads are wrapped in float(): Python floats when interpreted, a no-op when compiled.
+    """
+    dt = float(pp[0])
+    hdt, hdt2 = 0.5 * dt, 0.5 * dt * dt
+    im, g = float(pp[1]), float(pp[2])
+    ijx, ijy, ijz = float(pp[3]), float(pp[4]), float(pp[5])
+    kx, ky, kz = float(pp[6]), float(pp[7]), float(pp[8])
+    bw, hw = float(pp[9]), float(pp[10])
+    ci, cj, ck = float(pp[11]), float(pp[12]), float(pp[13])
+    tether = float(pp[14]) > 0.0
+    x_near, z_near = float(cp[10]), float(cp[11])
+    sliding = cs[0] > 0.5
+    px, py, pz = float(s[0]), float(s[1]), float(s[2])
+    vx, vy, vz = float(s[3]), float(s[4]), float(s[5])
+    r00, r01, r02 = float(s[6]), float(s[7]), float(s[8])
+    r10, r11, r12 = float(s[9]), float(s[10]), float(s[11])
+    r20, r21, r22 = float(s[12]), float(s[13]), float(s[14])
+    wx, wy, wz = float(s[15]), float(s[16]), float(s[17])
+    ax, ay, az = float(s[18]), float(s[19]), float(s[20])
+    steps, since = float(s[21]), float(s[22])
+    tfx = tfy = tfz = 0.0
+    code = 0
+    i = k0
+    while i < n:
+        fx, fy, fz = float(cols[i, 0]), float(cols[i, 1]), float(cols[i, 2])
+        tx, ty, tz = float(cols[i, 3]), float(cols[i, 4]), float(cols[i, 5])
+        if tether:   # wire tether at the step start (bee_sim.disturbance.tether_wrench)
+            tfx, tfy, tfz, ttx, tty, ttz = tether_kernel(
+                px, py, pz, vx, vy, vz, r00, r01, r02, r10, r11, r12, r20, r21, r22, wx, wy, wz,
+                pp[15], pp[16], pp[17], pp[18], pp[19], pp[20], pp[21], pp[22])
+            tx += ttx
+            ty += tty
+            tz += ttz
+        # drag at r_w = (0, 0, h_w): F = -b_w (v_body + w x r_w), tau = r_w x F
+        dfx = -bw * (r00 * vx + r10 * vy + r20 * vz + wy * hw)
+        dfy = -bw * (r01 * vx + r11 * vy + r21 * vz - wx * hw)
+        dfz = -bw * (r02 * vx + r12 * vy + r22 * vz)
+        fx += dfx
+        fy += dfy
+        fz += dfz
+        tx += -hw * dfy - ci * wx
+        ty += hw * dfx - cj * wy
+        tz -= ck * wz
+        # eq. (3) (thrust direction and offsets are inside the wing wrench)
+        ax = (r00 * fx + r01 * fy + r02 * fz) * im
+        ay = (r10 * fx + r11 * fy + r12 * fz) * im
+        az = (r20 * fx + r21 * fy + r22 * fz) * im - g
+        if tether:
+            ax += tfx * im
+            ay += tfy * im
+            az += tfz * im
+        px += vx * dt + ax * hdt2
+        py += vy * dt + ay * hdt2
+        pz += vz * dt + az * hdt2
+        vx += ax * dt
+        vy += ay * dt
+        vz += az * dt
+        # eq. (1) by the explicit midpoint rule: J w_dot = tau - w x J w
+        mx = wx + hdt * (tx * ijx - kx * wy * wz)
+        my = wy + hdt * (ty * ijy - ky * wz * wx)
+        mz = wz + hdt * (tz * ijz - kz * wx * wy)
+        wx += dt * (tx * ijx - kx * my * mz)
+        wy += dt * (ty * ijy - ky * mz * mx)
+        wz += dt * (tz * ijz - kz * mx * my)
+        # eq. (2) exactly over the step: R <- R exp([a x]), a = w_mid dt (Rodrigues)
+        qx, qy, qz = mx * dt, my * dt, mz * dt
+        th2 = qx * qx + qy * qy + qz * qz
+        if th2 < 1e-4:
+            s1 = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
+            s2 = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
+        else:
+            th = math.sqrt(th2)
+            s1 = math.sin(th) / th
+            s2 = (1.0 - math.cos(th)) / th2
+        e00 = 1.0 - s2 * (qy * qy + qz * qz)
+        e11 = 1.0 - s2 * (qx * qx + qz * qz)
+        e22 = 1.0 - s2 * (qx * qx + qy * qy)
+        sxy, sxz, syz = s2 * qx * qy, s2 * qx * qz, s2 * qy * qz
+        e01, e10 = sxy - s1 * qz, sxy + s1 * qz
+        e02, e20 = sxz + s1 * qy, sxz - s1 * qy
+        e12, e21 = syz - s1 * qx, syz + s1 * qx
+        r00, r01, r02 = (r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21,
+                         r00 * e02 + r01 * e12 + r02 * e22)
+        r10, r11, r12 = (r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21,
+                         r10 * e02 + r11 * e12 + r12 * e22)
+        r20, r21, r22 = (r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21,
+                         r20 * e02 + r21 * e12 + r22 * e22)
+        steps += 1.0
+        since += 1.0
+        i += 1
+        if since >= 256.0:
+            s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14] = r00, r01, r02, r10, r11, r12, r20, r21, r22
+            orthonormalize_in_place(s, 6)
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(s[6]), float(s[7]), float(s[8]), float(s[9]),
+                                                           float(s[10]), float(s[11]), float(s[12]),
+                                                           float(s[13]), float(s[14]))
+            since = 0.0
+        if px > x_near or pz < z_near or sliding:
+            s[0], s[1], s[2] = px, py, pz
+            s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14] = r00, r01, r02, r10, r11, r12, r20, r21, r22
+            if sliding or touches(cp, s, points):
+                code = -1
+                break
+    s[0], s[1], s[2] = px, py, pz
+    s[3], s[4], s[5] = vx, vy, vz
+    s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14] = r00, r01, r02, r10, r11, r12, r20, r21, r22
+    s[15], s[16], s[17] = wx, wy, wz
+    s[18], s[19], s[20] = ax, ay, az
+    s[21], s[22] = steps, since
+    return i, code
+
 
 class Plant:
     """The true robot.  ``step_block`` advances one sample per drive voltage pair."""
@@ -222,8 +416,10 @@ class Plant:
         self.wall, self.floor = wall, floor
         self._dt = float(dt_s)
         self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._steps = 0
-        self._t0 = 0.0
+        self._s = np.zeros(_S_SIZE)   # the kernels' state vector (_S_* indices)
+        self._s[_S_R:_S_R + 9] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        self._cols: dict[int, np.ndarray] = {}   # wrench columns per block length (scratch)
+        self._cached_state: TrueState | None = None
         self._set_robot(robot)
         self.reset((0.0, 0.0, floor.z_m), on_floor=floor.enabled)  # standing at the origin until reset
 
@@ -244,6 +440,26 @@ class Plant:
                                      robot.pad_positions_m, robot.body_points_m, robot.gravity_mps2, self._dt)
         self._tnoise = BandLimitedNoise(robot.torque_noise_nm, robot.torque_noise_tau_s, self._dt)
         self._fnoise = BandLimitedNoise(robot.force_noise_n, robot.torque_noise_tau_s, self._dt)
+        # the actuator and noise states live in the plant's state vector (views)
+        st = self._s
+        for obj, k in ((self._act, _S_ACT), (self._tnoise, _S_TNOISE), (self._fnoise, _S_FNOISE)):
+            st[k:k + len(obj.x)] = obj.x
+            obj.x = st[k:k + len(obj.x)]
+        jx, jy, jz = robot.inertia_kgm2
+        pp = np.zeros(_P_SIZE)
+        pp[_P_DT], pp[_P_IM], pp[_P_G] = self._dt, 1.0 / robot.mass_kg, robot.gravity_mps2
+        pp[_P_IJ:_P_IJ + 3] = (1.0 / jx, 1.0 / jy, 1.0 / jz)
+        pp[_P_KJ:_P_KJ + 3] = ((jz - jy) / jx, (jx - jz) / jy, (jy - jx) / jz)
+        pp[_P_BW], pp[_P_HW] = robot.drag_coeff_nspm, self._true.h_w_m
+        pp[_P_ROTD:_P_ROTD + 3] = robot.rot_damping_nms
+        pp[_P_TETHER] = float(robot.tether_stiffness_npm > 0.0 or robot.tether_damping_nspm > 0.0)
+        pp[_P_ANCHOR:_P_ANCHOR + 3], pp[_P_ATTACH:_P_ATTACH + 3] = robot.tether_anchor_m, robot.tether_attach_m
+        pp[_P_TK], pp[_P_TC] = robot.tether_stiffness_npm, robot.tether_damping_nspm
+        pp[_P_TN_A], pp[_P_TN_Q:_P_TN_Q + 3] = self._tnoise.a, self._tnoise.q
+        pp[_P_FN_A], pp[_P_FN_Q:_P_FN_Q + 3] = self._fnoise.a, self._fnoise.q
+        pp[_P_WING:] = self._act.params
+        self._pp = pp
+        self._cached_state = None
 
     def true_calibration(self) -> ActuatorCalibration:
         return self._true
@@ -304,47 +520,55 @@ class Plant:
                           ("omega_body_radps", omega_body_radps)):
             if len(vec) != 3 or not all(math.isfinite(float(c)) for c in vec):
                 raise ValueError(f"{name} must be 3 finite numbers, got {tuple(vec)}")
+        st = self._s
         if t_s is not None:
-            self._t0, self._steps = float(t_s), 0
-        self._r = list(rotation_from_quat(quat_xyzw))
-        self._p = [float(c) for c in position_m]
-        self._v = [float(c) for c in velocity_mps]
-        self._w = [float(c) for c in omega_body_radps]
-        self._a = [0.0, 0.0, 0.0]
-        self._since_ortho = 0
+            st[_S_T0], st[_S_STEPS] = float(t_s), 0.0
+        rot = rotation_from_quat(quat_xyzw)
+        st[_S_R:_S_R + 9] = rot
+        st[_S_P:_S_P + 3] = [float(c) for c in position_m]
+        st[_S_V:_S_V + 3] = [float(c) for c in velocity_mps]
+        st[_S_W:_S_W + 3] = [float(c) for c in omega_body_radps]
+        st[_S_A:_S_A + 3] = 0.0
+        st[_S_SINCE_ORTHO] = 0.0
         self._act.reset()
         self._tnoise.reset()
         self._fnoise.reset()
+        self._cached_state = None
         if on_floor:
-            self._p[2] = self.floor.z_m - self._contact.lowest_offset_z(self._r)
-            self._v = [0.0, 0.0, 0.0]
-            self._w = [0.0, 0.0, 0.0]
-            self._contact.reset("on_floor", rest_z_m=self._p[2])
+            st[_S_P + 2] = self.floor.z_m - self._contact.lowest_offset_z(rot)
+            st[_S_V:_S_V + 3] = 0.0
+            st[_S_W:_S_W + 3] = 0.0
+            self._contact.reset("on_floor", rest_z_m=float(st[_S_P + 2]))
         else:
             self._contact.reset("flying")
 
     @property
     def t_s(self) -> float:
-        return self._t0 + self._steps * self._dt
+        return float(self._s[_S_T0] + self._s[_S_STEPS] * self._dt)
 
     @property
     def state(self) -> TrueState:
-        r = tuple(self._r)
-        return TrueState(t_s=self.t_s, position_m=tuple(self._p), velocity_mps=tuple(self._v),
-                         accel_mps2=tuple(self._a), quat_xyzw=quat_from_rotation(r), rotation=r,
-                         omega_body_radps=tuple(self._w), status=self._contact.status)
+        if self._cached_state is None:
+            x = self._s.tolist()
+            r = tuple(x[6:15])
+            self._cached_state = TrueState(
+                t_s=x[_S_T0] + x[_S_STEPS] * self._dt, position_m=tuple(x[0:3]), velocity_mps=tuple(x[3:6]),
+                accel_mps2=tuple(x[18:21]), quat_xyzw=quat_from_rotation(r), rotation=r,
+                omega_body_radps=tuple(x[15:18]), status=self._contact.status)
+        return self._cached_state
 
     def state_vector(self) -> np.ndarray:
         """Flat state (24,): p, v, R row-major, omega_body, actuators (y, e, e_dot) left/right."""
-        return np.array(self._p + self._v + self._r + self._w + list(self._act.get_state()))
+        return np.concatenate([self._s[0:18], self._s[_S_ACT:_S_ACT + 6]])
 
     def set_state_vector(self, x: Sequence[float]) -> None:
         """Inverse of :meth:`state_vector` (free flight; contacts unchanged)."""
         if len(x) != STATE_SIZE:
             raise ValueError(f"state must have {STATE_SIZE} elements, got {len(x)}")
         x = [float(c) for c in x]
-        self._p, self._v, self._r, self._w = x[0:3], x[3:6], x[6:15], x[15:18]
+        self._s[0:18] = x[0:18]
         self._act.set_state(x[18:24])
+        self._cached_state = None
 
     # ------------------------------------------------------------------ continuous model
     def derivative(self, t_s: float, state: Sequence[float], drive: Sequence[float]) -> np.ndarray:
@@ -392,163 +616,41 @@ class Plant:
         return dx
 
     # ------------------------------------------------------------------ stepping
-    def _noise_block(self, n: int) -> tuple | None:
-        """Torque noise columns (i, j, k) then force noise columns, None for a channel set that is off
-        (the torque draws come first, so a robot without force noise draws as before)."""
-        tq = self._tnoise.block(self._rng.standard_normal((n, 3)).tolist()) if self._tnoise.on else None
-        fo = self._fnoise.block(self._rng.standard_normal((n, 3)).tolist()) if self._fnoise.on else None
-        return tq, fo
-
     def step_block(self, v_left_v: Sequence[float], v_right_v: Sequence[float]) -> list[ContactEvent]:
-        """Advance one sample of dt per voltage pair; returns the contact events of the block."""
+        """Advance one sample of dt per voltage pair; returns the contact events of the block.
+
+        One :func:`plant_run` kernel call per block, plus one per contact transition (at the
+        samples where a touch's rules or a status change need Python).  Noise: standard normals
+        drawn per block from the plant's generator, (n, 3) for the torque, then (n, 3) for the
+        force (a channel set that is off draws nothing), as before the kernels.
+        """
         n = len(v_left_v)
         if len(v_right_v) != n:
             raise ValueError(f"v_left_v and v_right_v must have the same length ({n} vs {len(v_right_v)})")
-        cols = list(self._act.wrench_block(v_left_v, v_right_v))
-        tq, fo = self._noise_block(n)
-        for base, noise in ((3, tq), (0, fo)):
-            if noise is not None:
-                for c in range(3):
-                    cols[base + c] = [a + b for a, b in zip(cols[base + c], noise[c])]
+        vl = np.asarray(v_left_v, dtype=float).reshape(n)
+        vr = np.asarray(v_right_v, dtype=float).reshape(n)
+        cols = self._cols.get(n)
+        if cols is None:
+            cols = self._cols[n] = np.empty((n, 6))
+        td = self._rng.standard_normal((n, 3)) if self._tnoise.on else _NO_DRAWS
+        fd = self._rng.standard_normal((n, 3)) if self._fnoise.on else _NO_DRAWS
+        self._cached_state = None
+        st, cm = self._s, self._contact
+        pp, cp, cs, pts = self._pp, cm.params, cm.cs, cm.points
         events: list[ContactEvent] = []
-        k = 0
-        while k < n:
-            if self._contact.status in ContactModel.FREE:
-                k = self._run_free(k, n, cols, events)
+        k, code = plant_run(pp, st, cp, cs, pts, vl, vr, td, fd, cols, 0)
+        while code != 0:
+            if code == _RESOLVE:
+                x = st[0:18].tolist()
+                p, v, rot, w, ev = cm.resolve(self.t_s, x[0:3], x[3:6], x[6:15], x[15:18])
+                st[0:3], st[3:6], st[6:15], st[15:18] = p, v, rot, w
+                events.extend(ev)
             else:
-                k = self._run_held(k, n, cols, events)
+                events.append(cm.held_event(code, self.t_s, st))
+            if k >= n:
+                break
+            k, code = plant_run(pp, st, cp, cs, pts, vl, vr, td, fd, cols, k)
         return events
-
-    def _run_held(self, k0: int, n: int, cols, events) -> int:
-        fx, fy, fz = cols[0], cols[1], cols[2]
-        cm = self._contact
-        for i in range(k0, n):
-            self._steps += 1
-            r = self._r
-            fw = (r[0] * fx[i] + r[1] * fy[i] + r[2] * fz[i],
-                  r[3] * fx[i] + r[4] * fy[i] + r[5] * fz[i],
-                  r[6] * fx[i] + r[7] * fy[i] + r[8] * fz[i])
-            vz0 = self._v[2]
-            p, v, rot, w, ev = cm.held_step(self.t_s, self._dt, tuple(self._p), tuple(self._v), tuple(r), fw)
-            self._p, self._v, self._r, self._w = list(p), list(v), list(rot), list(w)
-            self._a = [0.0, 0.0, (v[2] - vz0) / self._dt]
-            events.extend(ev)
-            if cm.status in ContactModel.FREE:
-                return i + 1
-        return n
-
-    def _run_free(self, k0: int, n: int, cols, events) -> int:
-        rb = self._robot
-        dt = self._dt
-        hdt, hdt2 = 0.5 * dt, 0.5 * dt * dt
-        im, g = 1.0 / rb.mass_kg, rb.gravity_mps2
-        jx, jy, jz = rb.inertia_kgm2
-        ijx, ijy, ijz = 1.0 / jx, 1.0 / jy, 1.0 / jz
-        kx, ky, kz = (jz - jy) / jx, (jx - jz) / jy, (jy - jx) / jz
-        bw, hw = rb.drag_coeff_nspm, self._true.h_w_m
-        ci, cj, ck = rb.rot_damping_nms
-        tether = rb.tether_stiffness_npm > 0.0 or rb.tether_damping_nspm > 0.0
-        t_anchor, t_attach = rb.tether_anchor_m, rb.tether_attach_m
-        t_k, t_c = rb.tether_stiffness_npm, rb.tether_damping_nspm
-        reach = self._contact.reach_m + 1e-3
-        x_near = self.wall.x_m - reach if self.wall.enabled else math.inf
-        z_near = self.floor.z_m + reach if self.floor.enabled else -math.inf
-        sqrt, sin, cos = math.sqrt, math.sin, math.cos
-        cm = self._contact
-        sliding = cm.status == "sliding"
-        px, py, pz = self._p
-        vx, vy, vz = self._v
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._r
-        wx, wy, wz = self._w
-        ax, ay, az = self._a
-        steps, since = self._steps, self._since_ortho
-        it = zip(*cols) if k0 == 0 else zip(*(c[k0:] for c in cols))
-        i = k0
-        tfx = tfy = tfz = 0.0
-        for fx, fy, fz, tx, ty, tz in it:
-            if tether:   # wire tether at the step start (bee_sim.disturbance.tether_wrench)
-                (tfx, tfy, tfz), (ttx, tty, ttz) = tether_wrench(
-                    (px, py, pz), (vx, vy, vz), (r00, r01, r02, r10, r11, r12, r20, r21, r22), (wx, wy, wz),
-                    t_anchor, t_attach, t_k, t_c)
-                tx += ttx
-                ty += tty
-                tz += ttz
-            # drag at r_w = (0, 0, h_w): F = -b_w (v_body + w x r_w), tau = r_w x F
-            dfx = -bw * (r00 * vx + r10 * vy + r20 * vz + wy * hw)
-            dfy = -bw * (r01 * vx + r11 * vy + r21 * vz - wx * hw)
-            dfz = -bw * (r02 * vx + r12 * vy + r22 * vz)
-            fx += dfx
-            fy += dfy
-            fz += dfz
-            tx += -hw * dfy - ci * wx
-            ty += hw * dfx - cj * wy
-            tz -= ck * wz
-            # eq. (3) (thrust direction and offsets are inside the wing wrench)
-            ax = (r00 * fx + r01 * fy + r02 * fz) * im
-            ay = (r10 * fx + r11 * fy + r12 * fz) * im
-            az = (r20 * fx + r21 * fy + r22 * fz) * im - g
-            if tether:
-                ax += tfx * im
-                ay += tfy * im
-                az += tfz * im
-            px += vx * dt + ax * hdt2
-            py += vy * dt + ay * hdt2
-            pz += vz * dt + az * hdt2
-            vx += ax * dt
-            vy += ay * dt
-            vz += az * dt
-            # eq. (1) by the explicit midpoint rule: J w_dot = tau - w x J w
-            mx = wx + hdt * (tx * ijx - kx * wy * wz)
-            my = wy + hdt * (ty * ijy - ky * wz * wx)
-            mz = wz + hdt * (tz * ijz - kz * wx * wy)
-            wx += dt * (tx * ijx - kx * my * mz)
-            wy += dt * (ty * ijy - ky * mz * mx)
-            wz += dt * (tz * ijz - kz * mx * my)
-            # eq. (2) exactly over the step: R <- R exp([a x]), a = w_mid dt (Rodrigues)
-            qx, qy, qz = mx * dt, my * dt, mz * dt
-            th2 = qx * qx + qy * qy + qz * qz
-            if th2 < 1e-4:
-                s1 = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
-                s2 = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
-            else:
-                th = sqrt(th2)
-                s1 = sin(th) / th
-                s2 = (1.0 - cos(th)) / th2
-            e00 = 1.0 - s2 * (qy * qy + qz * qz)
-            e11 = 1.0 - s2 * (qx * qx + qz * qz)
-            e22 = 1.0 - s2 * (qx * qx + qy * qy)
-            sxy, sxz, syz = s2 * qx * qy, s2 * qx * qz, s2 * qy * qz
-            e01, e10 = sxy - s1 * qz, sxy + s1 * qz
-            e02, e20 = sxz + s1 * qy, sxz - s1 * qy
-            e12, e21 = syz - s1 * qx, syz + s1 * qx
-            r00, r01, r02 = (r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21,
-                             r00 * e02 + r01 * e12 + r02 * e22)
-            r10, r11, r12 = (r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21,
-                             r10 * e02 + r11 * e12 + r12 * e22)
-            r20, r21, r22 = (r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21,
-                             r20 * e02 + r21 * e12 + r22 * e22)
-            steps += 1
-            since += 1
-            i += 1
-            if since >= 256:
-                r00, r01, r02, r10, r11, r12, r20, r21, r22 = orthonormalize(
-                    (r00, r01, r02, r10, r11, r12, r20, r21, r22))
-                since = 0
-            if px > x_near or pz < z_near or sliding:
-                self._steps = steps
-                p, v, rot, w, ev = cm.resolve(self.t_s, (px, py, pz), (vx, vy, vz),
-                                              (r00, r01, r02, r10, r11, r12, r20, r21, r22), (wx, wy, wz))
-                if ev:
-                    events.extend(ev)
-                (px, py, pz), (vx, vy, vz), (wx, wy, wz) = p, v, w
-                r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-                if cm.status not in ContactModel.FREE:
-                    break
-                sliding = cm.status == "sliding"
-        self._p, self._v, self._w, self._a = [px, py, pz], [vx, vy, vz], [wx, wy, wz], [ax, ay, az]
-        self._r = [r00, r01, r02, r10, r11, r12, r20, r21, r22]
-        self._steps, self._since_ortho = steps, since
-        return i
 
     # ------------------------------------------------------------------ start-up and trim
     def spin_up(self, v_left_v: Sequence[float], v_right_v: Sequence[float], window: int) -> None:
@@ -567,6 +669,7 @@ class Plant:
             raise ValueError(f"window must lie in [1, {n}], got {window}")
         if self._contact.status not in ContactModel.FREE:
             raise ValueError(f"spin_up needs a free robot, status is {self._contact.status!r}")
+        self._cached_state = None
         rb, dt = self._robot, self._dt
         wr = np.array(self._act.wrench_block(v_left_v, v_right_v)).T[-window:]
         u = wr - wr.mean(axis=0)
@@ -603,15 +706,16 @@ class Plant:
         inc = dt * ys + 0.5 * dt * dt * rates
         pos = np.vstack([np.zeros(6), np.cumsum(inc, axis=0)[:-1]])
         start = -pos.mean(axis=0)
-        rm = np.asarray(self._r).reshape(3, 3)
-        self._p = (np.asarray(self._p) + rm @ start[0:3]).tolist()
-        self._v = (rm @ y0[0:3]).tolist()
-        self._w = y0[3:6].tolist()
+        st = self._s
+        rm = st[_S_R:_S_R + 9].reshape(3, 3).copy()
+        st[_S_P:_S_P + 3] = st[_S_P:_S_P + 3] + rm @ start[0:3]
+        st[_S_V:_S_V + 3] = rm @ y0[0:3]
+        st[_S_W:_S_W + 3] = y0[3:6]
         ang = float(np.linalg.norm(start[3:6]))
         if ang > 0.0:
             rm = rm @ rotation_about(start[3:6] / ang, ang)
-        self._r = rm.ravel().tolist()
-        self._a = [0.0, 0.0, 0.0]
+        st[_S_R:_S_R + 9] = rm.ravel()
+        st[_S_A:_S_A + 3] = 0.0
 
     def period_samples(self) -> int:
         """Samples in the shortest whole number of carrier cycles (250 = 3 cycles at 120 Hz, 10 kHz)."""
@@ -700,3 +804,16 @@ def _rotation_onto_k(f_hat: np.ndarray) -> np.ndarray:
     if s < 1e-15:
         return np.eye(3)
     return rotation_about(axis / s, math.atan2(s, c))
+
+
+@jit.on_warm_up("bee_sim.plant")
+def _warm_up() -> None:
+    """Compile the plant's kernels: a free block, a perch on the wall (touch, pivot, perched), a fall."""
+    rb = dataclasses.replace(RobotParams(), force_noise_n=(1e-6, 1e-6, 1e-6))
+    pl = Plant(rb, WallParams(), FloorParams(), dt_s=1e-4, rng=np.random.default_rng(0))
+    pl.reset((WallParams().x_m - 0.0075, 0.0, 0.5), (0.0, -math.sqrt(0.5), 0.0, math.sqrt(0.5)), (0.05, 0.0, 0.0))
+    mid = pl.true_calibration().v_mid_v
+    for _ in range(3):
+        pl.step_block([mid] * 20, [mid] * 20)
+    orthonormalize((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
+    pl.state
