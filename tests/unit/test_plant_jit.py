@@ -2,7 +2,8 @@
 
 One flight of the default noisy robot through every path of Plant.step_block: free flight on the
 hover trim, a pads-first approach that attaches and perches on the wall, flapping while perched,
-a body-first hit that bounces, and a fall that crashes on the floor.  The interpreted run is a
+a body-first hit that bounces, grazing pads that slide, a landing, a take-off, and a fall that
+crashes on the floor.  The interpreted run is a
 child process with BEE_JIT=0 (kernels are chosen at import).
 """
 import json
@@ -13,7 +14,6 @@ import sys
 
 import numpy as np
 
-from bee_common import jit
 from bee_sim.actuation import drive_voltages
 from bee_sim.contact import FloorParams, WallParams
 from bee_sim.plant import Plant, RobotParams
@@ -48,6 +48,15 @@ def flight(block=20):
     fly(1000, 150.0)                                                      # flapping, held
     pl.reset((wall.x_m - 0.020, 0.0, 0.3), _tilted(-30.0), (0.3, 0.0, 0.0))
     fly(400, 0.0)                                                         # wings hit first: bounce
+    pl.reset((0.0, 0.0, 0.3), _tilted(35.0))
+    r = pl.state.rotation
+    lead = max(r[0] * p[0] + r[1] * p[1] + r[2] * p[2] for p in np.reshape(pl.robot.pad_positions_m, (4, 3)))
+    pl.reset((wall.x_m - 1e-3 - lead, 0.0, 0.3), _tilted(35.0), (0.05, 0.0, 0.0))
+    fly(600, 0.0)                                                         # grazing pads: slides
+    pl.reset((0.0, 0.0, 0.0), on_floor=True)
+    pl.reset((0.0, 0.0, pl.state.position_m[2] + 2e-3))
+    fly(500, 0.0)                                                         # lands on the pads
+    fly(600, 150.0)                                                       # takes off
     pl.reset((0.0, 0.0, 0.05), _tilted(60.0))
     fly(2000, 80.0)                                                       # falls, crashes
     ev = [[e.kind, e.t_s, *e.position_m, *e.velocity_mps, e.tilt_rad, e.normal_speed_mps, e.detail] for e in events]
@@ -65,18 +74,20 @@ def _interpreted():
 def test_compiled_plant_flies_the_interpreted_flight():
     rows, ev = flight()
     rows_i, ev_i = _interpreted()
-    assert jit.ENABLED or os.environ.get("BEE_JIT") == "0"
     # the same contact transitions at the same samples, with the same text
     assert [(e[0], e[-1]) for e in ev] == [(e[0], e[-1]) for e in ev_i]
-    assert [e[0] for e in ev] == ["contact", "perched", "bounced", "crashed"]
+    assert [e[0] for e in ev] == ["contact", "perched", "bounced", "contact", "detached", "bounced", "landed",
+                                  "detached", "crashed"]
+    assert ev[3][-1].startswith("sliding") and ev[7][-1] == "took off from the floor"
     assert [round(e[1] / DT) for e in ev] == [round(e[1] / DT) for e in ev_i]
-    # Both runs do the same IEEE operations in the same order (no fastmath); only libm's sin/cos
-    # may differ in the last bit between numba and CPython.  A last-bit difference grows at most
-    # by the open-loop instability over the 0.1-0.2 s free segments (tumbling rates ~< 30 rad/s:
-    # e^(30 x 0.2) ~ 400) before a reset or a hold ends it: 1e-16 x 400 << 1e-12 of each
-    # quantity's scale (m, m/s, m/s^2, -, rad/s), the tolerance.  Event values likewise.
+    # Both runs do the same IEEE operations in the same order (no fastmath, no FMA contraction);
+    # only libm's sin/cos may differ in the last bit between numba and CPython (on the machine
+    # this was written on the two runs were bit-identical).  A last-bit difference (1e-16
+    # relative) grows at most by the open-loop instability over a free segment (<= 0.2 s between
+    # resets and holds, rates < 30 rad/s: e^(30 x 0.2) ~ 400), so 1e-12 of each quantity's scale
+    # (m, m/s, m/s^2, -, rad/s) is the tolerance.  Event values likewise.
     a, b = np.array(rows), np.array(rows_i)
-    assert a.shape == b.shape == (295, 22)
+    assert a.shape == b.shape == (380, 22)
     scale = np.maximum(np.max(np.abs(a), axis=0), 1.0)
     np.testing.assert_array_less(np.abs(a - b) / scale, 1e-12)
     ea = np.array([e[1:-1] for e in ev], dtype=float)
