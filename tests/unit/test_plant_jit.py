@@ -89,7 +89,9 @@ def test_compiled_plant_flies_the_interpreted_flight():
     a, b = np.array(rows), np.array(rows_i)
     assert a.shape == b.shape == (380, 22)
     scale = np.maximum(np.max(np.abs(a), axis=0), 1.0)
-    np.testing.assert_array_less(np.abs(a - b) / scale, 1e-12)
+    np.testing.assert_array_less(np.abs(a - b) / scale, 1e-12, err_msg=(
+        "compiled and interpreted plants differ: a stale numba cache? (numba does not recompile a kernel "
+        "when a kernel it calls changed in another file: delete ros2_ws/src/bee_sim/bee_sim/__pycache__/*.nb?)"))
     ea = np.array([e[1:-1] for e in ev], dtype=float)
     eb = np.array([e[1:-1] for e in ev_i], dtype=float)
     np.testing.assert_array_less(np.abs(ea - eb) / np.maximum(np.abs(ea), 1.0), 1e-12)

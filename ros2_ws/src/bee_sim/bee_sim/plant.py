@@ -650,6 +650,7 @@ class Plant:
             if k >= n:
                 break
             k, code = plant_run(pp, st, cp, cs, pts, vl, vr, td, fd, cols, k)
+        self._cached_state = None   # (the kernels release the GIL: drop a state read meanwhile)
         return events
 
     # ------------------------------------------------------------------ start-up and trim
