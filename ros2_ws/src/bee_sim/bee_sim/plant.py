@@ -604,10 +604,11 @@ class Plant:
         jd = np.asarray(rb.inertia_kgm2)
         # eq. (3) with the true wrench, + tether
         acc = rm @ force / rb.mass_kg - np.array([0.0, 0.0, rb.gravity_mps2])
-        f_t, tau_t = tether_wrench(p, v, x[6:15], w, rb.tether_anchor_m, rb.tether_attach_m,
-                                   rb.tether_stiffness_npm, rb.tether_damping_nspm)
-        acc += np.asarray(f_t) / rb.mass_kg
-        torque = torque + np.asarray(tau_t)
+        if self._pp[_P_TETHER] > 0.0:   # as in the kernel: no tether term without a tether
+            f_t, tau_t = tether_wrench(p, v, x[6:15], w, rb.tether_anchor_m, rb.tether_attach_m,
+                                       rb.tether_stiffness_npm, rb.tether_damping_nspm)
+            acc += np.asarray(f_t) / rb.mass_kg
+            torque = torque + np.asarray(tau_t)
         wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
         dx[0:3] = v
         dx[3:6] = acc
