@@ -23,8 +23,8 @@ held robot's pivot, hold and take-off) is the bee_common.jit kernel :func:`plant
 ``step_block`` plus one per contact transition; the touch rules of a free robot (attach, bounce,
 slide, land, crash: :meth:`ContactModel.resolve`) and the event texts stay in Python, run at the
 samples where a contact point is inside a surface (and every sample of a slide).  BEE_JIT=0 runs
-the same source interpreted.  bench/bench_plant.py prints both speeds (~0.9 us per compiled step
-with a 20-sample block and a state read, ~110x real time on a shared 2-core machine).
+the same source interpreted.  bench/bench_plant.py prints both speeds (20-sample blocks and a
+state read per block: ~150x real time per CPU second compiled, ~10x interpreted, 2-core machine).
 """
 from __future__ import annotations
 
