@@ -89,3 +89,23 @@ def test_start_s_tau_is_the_hover_before_the_reference_switch():
     rec = dataclasses.replace(rec, state_s_tau=s_tau)
     start = start_conditions(rec, setpoint_x_m=0.0)
     assert start.s_tau_norm == pytest.approx(np.hypot(1.0, 0.5), rel=1e-12)
+
+
+def test_start_s_tau_is_weighted_as_the_controllers_hover_gate():
+    """One source for the S_tau_hat weights: the discard rule uses the controller's modes.s_tau_weights
+    (config/controller.yaml, plus a session's --set controller.modes.s_tau_weights override)."""
+    import yaml
+    from bee_common import config
+    from bee_ilc.flight_data import controller_s_tau_weights, start_conditions
+    doc = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())
+    w_yaml = tuple(doc["controller"]["ros__parameters"]["modes"]["s_tau_weights"])
+    assert controller_s_tau_weights() == w_yaml
+    assert controller_s_tau_weights({"modes.s_tau_weights": [1.0, 1.0, 0.5]}) == (1.0, 1.0, 0.5)
+    with pytest.raises(ValueError, match="controller.modes.s_tau_weights"):
+        controller_s_tau_weights({"modes.s_tau_weights": [1.0, -1.0, 0.5]})
+    rec = _record(noise_m=0.0)
+    s_tau = np.zeros((rec.state_t_s.size, 3))
+    s_tau[:] = (0.0, 0.0, 2.0)                                 # yaw only: the weight decides the norm
+    rec = dataclasses.replace(rec, state_s_tau=s_tau)
+    assert start_conditions(rec, 0.0).s_tau_norm == pytest.approx(2.0 * np.sqrt(w_yaml[2]), rel=1e-12)
+    assert start_conditions(rec, 0.0, (1.0, 1.0, 0.5)).s_tau_norm == pytest.approx(2.0 * np.sqrt(0.5), rel=1e-12)

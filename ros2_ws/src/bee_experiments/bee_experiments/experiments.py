@@ -211,6 +211,7 @@ class PerchCampaign(Experiment):
         self.reference_sha = sha256_file(config.resolve(self.reference_path))
         self.resumed_from = ""
         self.stop_reason = ""
+        self.s_tau_weights = flight_data.controller_s_tau_weights(node_sets.get("controller"))
         if args.resume:
             self._load_progress()
         if args.max_iterations is not None:
@@ -471,7 +472,7 @@ class PerchCampaign(Experiment):
         try:
             rec = flight_data.read_flight(o.record_path)
             traj = report.attempt_trajectory_from_record(rec, "truth", t_ref_max_s=float(self.reference.t_s[-1]) + 0.3)
-            start = flight_data.start_conditions(rec, p.hover_setpoint_m[0])
+            start = flight_data.start_conditions(rec, p.hover_setpoint_m[0], self.s_tau_weights)
             start_x = start.x_m
             tm = flight_data.perch_time_map(rec)
             if tm is not None:

@@ -226,8 +226,32 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
     return Measured2D(t_ref, state, deriv, origin)
 
 
-def start_conditions(rec: FlightRecord, setpoint_x_m: float, inertia_weight=(1.0, 1.0, 0.3)):
+def controller_s_tau_weights(controller_sets: dict | None = None) -> tuple[float, float, float]:
+    """The hover gate's weights of |S_tau_hat|: the controller's ``modes.s_tau_weights``.
+
+    One source: ``config/controller.yaml`` (group ``modes``, checked by the controller's own schema,
+    ``bee_control.flight_manager.FlightManagerParams``), with ``controller_sets`` the ``--set
+    controller.<param>`` overrides of a session (keys ``modes.s_tau_weights`` etc.) applied on top.
+    The section 4.4 discard rule judges the same hover sample the gate judged, so it must weigh it
+    the same way (it only allows a larger norm, ``ilc.start_s_tau_max``, see :func:`start_conditions`).
+    """
+    import yaml
+    from bee_common import config
+    from bee_common.schema import from_mapping
+    from bee_control.flight_manager import FlightManagerParams
+    doc = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())
+    modes = dict(doc["controller"]["ros__parameters"].get("modes", {}))
+    modes.update({k.split(".", 1)[1]: v for k, v in (controller_sets or {}).items() if k.startswith("modes.")})
+    w = from_mapping(FlightManagerParams, modes, prefix="controller.modes.").s_tau_weights
+    return tuple(float(v) for v in w)
+
+
+def start_conditions(rec: FlightRecord, setpoint_x_m: float,
+                     s_tau_weights: tuple[float, float, float] | None = None):
     """Section 4.4 start state: X relative to the hover setpoint, weighted |S_tau_hat|, speed, tilt.
+
+    The weights of |S_tau_hat| are the hover gate's (:func:`controller_s_tau_weights`, read from the
+    controller's configuration when ``s_tau_weights`` is None).
 
     |S_tau_hat| is taken from the last controller state *before* the reference switched to t0'
     (the hover the gate judged). At the first sample after the switch S_tau_hat also carries the
@@ -243,7 +267,7 @@ def start_conditions(rec: FlightRecord, setpoint_x_m: float, inertia_weight=(1.0
     i = int(np.searchsorted(rec.state_t_s, t_start)) - 1      # last state strictly before the switch
     i = min(max(i, 0), rec.state_t_s.size - 1)
     s = rec.state_s_tau[i]
-    w = np.asarray(inertia_weight)
+    w = np.asarray(controller_s_tau_weights() if s_tau_weights is None else s_tau_weights, dtype=float)
     s_norm = float(np.sqrt(np.sum(w * s * s)))
     j = int(np.searchsorted(rec.mocap_t_s, t_start))
     j0, j1 = max(0, j - 5), min(rec.mocap_t_s.size, j + 1)

@@ -62,7 +62,8 @@ class IlcParams:
     smoothing_s: float = param(0.004, 0.0, 0.1, "s", "sigma of the zero-phase Gaussian smoothing S (0 = off)")
     start_x_min_m: float = param(-0.01, -1.0, 1.0, "m", "discard if X at start (from hover setpoint) below (sec. 5.6)")
     start_x_max_m: float = param(0.01, -1.0, 1.0, "m", "discard if X at start above (sec. 5.6)")
-    start_s_tau_max: float = param(3.0, 0.0, None, "rad/s", "discard if weighted |S_tau_hat| (eq. 27) at start above")
+    start_s_tau_max: float = param(3.0, 0.0, None, "rad/s", "discard if |S_tau_hat| (eq. 27) at start above, "
+                                   "weighted by the controller's modes.s_tau_weights")
     start_speed_max_mps: float = param(0.1, 0.0, None, "m/s", "discard if the start speed is above")
     start_tilt_max_rad: float = param(0.2, 0.0, 3.2, "rad", "discard if |tilt| at start is above")
     min_duration_s: float = param(0.1, 0.0, None, "s", "discard flights with less usable data than this")

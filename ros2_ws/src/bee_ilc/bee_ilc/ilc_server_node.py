@@ -77,6 +77,11 @@ class IlcServerNode(Node):
         self.reference = load_reference(ref_path)
         self.ref_sha = sha256_file(ref_path)
         self.problem = IlcProblem.from_reference(self.reference, self.ilc_params)
+        try:   # the discard rule weighs S_tau_hat as the controller's hover gate does (one source)
+            self.s_tau_weights = flight_data.controller_s_tau_weights()
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ParameterError(f"{self.get_name()}: the controller's modes.s_tau_weights "
+                                 f"(config/controller.yaml) unusable: {exc}") from None
         try:
             self.store = IlcStore(self.p.state_dir, self.ref_sha, ref_path)
         except IlcStateError as exc:
@@ -128,7 +133,7 @@ class IlcServerNode(Node):
         meas = flight_data.measured_2d(rec, self._ref_xz, self.problem.dt_s, self.p.smoothing_window_s)
         if meas is None:
             return self._refuse(resp, "record has no perching segment (no PERCH mode in the controller states)")
-        start = flight_data.start_conditions(rec, self.p.hover_setpoint_x_m)
+        start = flight_data.start_conditions(rec, self.p.hover_setpoint_x_m, self.s_tau_weights)
         try:
             upd = self.problem.update(self.u_d, meas.t_ref_s, meas.x, meas.xdot, start)
         except ValueError as exc:
