@@ -1,4 +1,5 @@
 """Tests of the report machinery (summary.json, report.md, paper-style figures) with synthetic flights."""
+import dataclasses
 import json
 import math
 import os
@@ -180,7 +181,7 @@ def test_summary_json_round_trips(campaign):
     assert len(back) == len(attempts)
     for a, b in zip(attempts, back):
         assert b.traj is None
-        for f in report.dataclasses.fields(AttemptResult):
+        for f in dataclasses.fields(AttemptResult):
             if f.name == "traj":
                 continue
             va, vb = getattr(a, f.name), getattr(b, f.name)
@@ -310,7 +311,7 @@ def test_campaign_report_without_attempts_writes_summary_only(tmp_path):
 
 
 def dataclasses_replace(obj, **kw):
-    return report.dataclasses.replace(obj, **kw)
+    return dataclasses.replace(obj, **kw)
 
 
 def test_inputs_are_validated():
