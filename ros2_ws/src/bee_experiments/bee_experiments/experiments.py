@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import datetime
 import functools
-import json
 import math
 import os
 import signal
@@ -38,9 +37,9 @@ from bee_common.graph_runner import GraphError, parse_sets
 from bee_common.schema import from_mapping, param, to_mapping
 from bee_ilc import flight_data
 from bee_experiments import report
+from bee_experiments.progress import CampaignProgress, ProgressError
 from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque_from_record
 from bee_common import config
-from bee_common.atomic_io import atomic_write_bytes
 from bee_ilc.ilc_state import sha256_file
 from bee_experiments.live import FlightSkipped, OperatorQuit
 from bee_experiments.session import FlightGraphError, Session, SessionParams
@@ -99,10 +98,6 @@ def _config_root() -> Path:
 
 def _now_utc() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-
-
-def _write_json(path: Path, d: dict) -> None:
-    atomic_write_bytes(str(path), json.dumps(d, indent=1, sort_keys=True, default=str).encode())
 
 
 CONTROLLER_ALIASES = {"single": "single_loop", "single_loop": "single_loop", "cascaded": "cascaded"}
@@ -192,23 +187,14 @@ class PerchCampaign(Experiment):
     def __init__(self, args, params, node_sets):
         super().__init__("perch", args, params, node_sets)
         self.progress_path = self.out / "progress.json"
-        self.attempts: list[report.AttemptResult] = []
-        self.trim: list[report.TrimFlightResult] = []
-        self.iteration = 0
-        self.attempt_in_iteration = 0
-        self.perches_this_iteration = 0
-        self.trim_done = False
-        self.repaired = False
-        self.trim_flown = 0          # trimming flights flown (all phases)
-        self.open_loop_flown = 0     # open-loop trimming flights flown (all phases)
-        self.open_loop_left = self.p.open_loop_trim_flights   # ... still to fly in this trimming phase
-        self.trim_tau_next: list = []  # tau_o_hat from the last open-loop flight, for the next flight
-        self.open_loop_results: list[dict] = []   # per open-loop flight, for summary.json
-        self.trim_phase_start = 0    # first flight number of the current trimming phase
-        self.trim_wall_s = math.nan
         self.reference_path = params.reference_path
         self.reference = load_reference(config.resolve(self.reference_path))
         self.reference_sha = sha256_file(config.resolve(self.reference_path))
+        # everything --resume needs (progress.json, bee_experiments.progress)
+        self.state = CampaignProgress(seed=self.seed, robot=self.robot, reference_sha256=self.reference_sha,
+                                      open_loop_left=self.p.open_loop_trim_flights)
+        self.trim: list[report.TrimFlightResult] = []   # the trimming flights of state.trim_records, for the report
+        self.trim_wall_s = math.nan
         self.resumed_from = ""
         self.stop_reason = ""
         self.s_tau_weights = flight_data.controller_s_tau_weights(node_sets.get("controller"))
@@ -217,42 +203,21 @@ class PerchCampaign(Experiment):
         if args.max_iterations is not None:
             self.p = dataclasses.replace(self.p, max_iterations=int(args.max_iterations))
 
-    # -- persistence (after every attempt, atomically)
+    # -- persistence (after every flight, atomically)
     def _save_progress(self) -> None:
-        d = {"format": "beeflight.perch_progress/1", "iteration": self.iteration,
-             "attempt_in_iteration": self.attempt_in_iteration,
-             "perches_this_iteration": self.perches_this_iteration, "trim_done": self.trim_done,
-             "repaired": self.repaired, "trim_flown": self.trim_flown, "trim_phase_start": self.trim_phase_start,
-             "open_loop_flown": self.open_loop_flown, "open_loop_left": self.open_loop_left,
-             "trim_tau_next_nm": self.trim_tau_next, "open_loop_results": self.open_loop_results,
-             "seed": self.seed, "robot": self.robot, "reference_sha256": self.reference_sha,
-             "attempts": [a.to_json_dict(self.p.wall_x_m) for a in self.attempts],
-             "trim_records": [t.record_path for t in self.trim]}
-        _write_json(self.progress_path, d)
+        self.state.save(self.progress_path, self.p.wall_x_m)
 
     def _load_progress(self) -> None:
-        if not self.progress_path.is_file():
-            raise SystemExit(f"--resume {self.out}: no progress.json there (not a campaign directory)")
-        d = json.loads(self.progress_path.read_text())
-        if d.get("format") != "beeflight.perch_progress/1":
-            raise SystemExit(f"--resume: {self.progress_path} has an unknown format")
-        if d["reference_sha256"] != self.reference_sha:
-            raise SystemExit(f"--resume: the campaign used another reference (sha256 {d['reference_sha256']})")
-        self.iteration = int(d["iteration"])
-        self.attempt_in_iteration = int(d["attempt_in_iteration"])
-        self.perches_this_iteration = int(d["perches_this_iteration"])
-        self.trim_done = bool(d["trim_done"])
-        self.repaired = bool(d.get("repaired", False))
-        self.trim_flown = int(d.get("trim_flown", len(d.get("trim_records", []))))
-        self.trim_phase_start = int(d.get("trim_phase_start", 0))
-        self.open_loop_flown = int(d.get("open_loop_flown", 0))
-        self.open_loop_left = int(d.get("open_loop_left", 0))
-        self.trim_tau_next = list(d.get("trim_tau_next_nm", []))
-        self.open_loop_results = list(d.get("open_loop_results", []))
-        self.seed = int(d["seed"])
-        self.robot = d["robot"]
-        self.attempts = [report.AttemptResult.from_json_dict(a) for a in d["attempts"]]
-        for i, path in enumerate(d.get("trim_records", [])):
+        try:
+            st = CampaignProgress.load(self.progress_path)
+        except ProgressError as exc:
+            raise SystemExit(f"--resume {self.out}: {exc}") from None
+        if st.reference_sha256 != self.reference_sha:
+            raise SystemExit(f"--resume: the campaign used another reference (sha256 {st.reference_sha256})")
+        self.seed, self.robot = st.seed, st.robot
+        paths, st.trim_records = st.trim_records, []
+        self.state = st
+        for i, path in enumerate(paths):
             self._add_trim(path, i)
         self.resumed_from = str(self.out)
 
@@ -262,6 +227,8 @@ class PerchCampaign(Experiment):
             self.trim.append(report.trim_flight_from_record(rec, index, self.p.rms_from_s * 0.0))
         except (ValueError, OSError) as exc:
             self.say(f"  (trim record {path} not usable for the report: {exc})")
+            return
+        self.state.trim_records.append(self.trim[-1].record_path)
 
     # -- the campaign
     def run(self) -> int:
@@ -269,21 +236,21 @@ class PerchCampaign(Experiment):
         self.say(f"perching campaign '{self.name}' -> {self.out}")
         with self.session() as s:
             self.loop = s.flight_loops
-            if self.repaired:
+            if self.state.repaired:
                 s.repair_seed = self.repair_seed   # a resumed campaign flies the same repaired robot
-            if not self.trim_done:
+            if not self.state.trim_done:
                 self._trim_phase(s)
             self.say(report.table_header())
-            for a in self.attempts:
+            for a in self.state.attempts:
                 self.say(report.attempt_line(a, p.wall_x_m))
             while True:
-                if self.perches_this_iteration >= p.perches_required:
-                    return self._finish(True, f"perched {self.perches_this_iteration}x at iteration {self.iteration}")
-                if self.iteration > p.max_iterations:
+                if self.state.perches_this_iteration >= p.perches_required:
+                    return self._finish(True, f"perched {self.state.perches_this_iteration}x at iteration {self.state.iteration}")
+                if self.state.iteration > p.max_iterations:
                     return self._finish(False, f"no success within {p.max_iterations} iterations")
                 if self.stop_reason:
                     return self._finish(False, self.stop_reason)
-                if 0 <= p.repair_before_iteration <= self.iteration and not self.repaired:
+                if 0 <= p.repair_before_iteration <= self.state.iteration and not self.state.repaired:
                     self._repair(s)
                     self.say(report.table_header())
                     continue
@@ -296,19 +263,19 @@ class PerchCampaign(Experiment):
     def _repair(self, s: Session) -> None:
         """Sec. 5.6: the robot is repaired between iterations (its actuators change); the adaptive
         estimates are re-trimmed, the learned feedforward is kept."""
-        self.say(f"repair before iteration {self.iteration}: new wings and hinges (true actuator errors "
+        self.say(f"repair before iteration {self.state.iteration}: new wings and hinges (true actuator errors "
                  f"redrawn, seed {self.repair_seed}); re-trimming")
         s.repair_seed = self.repair_seed
-        self.repaired = True
+        self.state.repaired = True
         self._new_trim_phase()
         self._save_progress()
         self._trim_phase(s)
 
     def _new_trim_phase(self) -> None:
         """The next trimming phase flies open loop again, then its own closed-loop flights."""
-        self.trim_done = False
-        self.trim_phase_start = self.trim_flown
-        self.open_loop_left = self.p.open_loop_trim_flights
+        self.state.trim_done = False
+        self.state.trim_phase_start = self.state.trim_flown
+        self.state.open_loop_left = self.p.open_loop_trim_flights
 
     def _authority(self, tau_o_hat_nm, when: str) -> tuple[bool, str]:
         """The stack's torque authority at hover with ``tau_o_hat_nm`` cancelled (bee_control.authority)."""
@@ -334,12 +301,12 @@ class PerchCampaign(Experiment):
     def _trim_phase(self, s: Session) -> None:
         p = self.p
         t0 = time.monotonic()
-        if p.open_loop_trim_flights > 0 and self.open_loop_left == p.open_loop_trim_flights:
-            self.say(self._authority(self.trim_tau_next or self._initial_tau_o_nm(),
+        if p.open_loop_trim_flights > 0 and self.state.open_loop_left == p.open_loop_trim_flights:
+            self.say(self._authority(self.state.trim_tau_next_nm or self._initial_tau_o_nm(),
                                      "before trimming (nominal calibration, initial estimates)")[1])
         self._open_loop_trim(s)
         if p.open_loop_trim_flights > 0:
-            ok, msg = self._authority(self.trim_tau_next or self._initial_tau_o_nm(),
+            ok, msg = self._authority(self.state.trim_tau_next_nm or self._initial_tau_o_nm(),
                                       "after open-loop trimming (measured offsets)")
             self.say(msg)
             if not ok:
@@ -350,17 +317,17 @@ class PerchCampaign(Experiment):
         self.say(f"trimming: up to {p.trim_flights_max} closed-loop hover flights of {p.trim_flight_s:.1f} s")
         # flight numbers go on across trimming phases (a repair re-trims): record names stay unique
         outcomes = []
-        for i in range(self.trim_flown, self.trim_phase_start + p.trim_flights_max):
-            self.trim_flown = i + 1
+        for i in range(self.state.trim_flown, self.state.trim_phase_start + p.trim_flights_max):
+            self.state.trim_flown = i + 1
             try:
                 o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
                              start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + i,
-                             scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.trim_tau_next)
+                             scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.state.trim_tau_next_nm)
             except FlightSkipped:
                 self.say(f"  trim flight {i}: skipped by the operator")
                 self._save_progress()
                 continue
-            self.trim_tau_next = []
+            self.state.trim_tau_next_nm = []
             self._add_trim(o.record_path, i)
             outcomes.append(o.outcome)
             t = self.trim[-1] if self.trim else None
@@ -371,7 +338,7 @@ class PerchCampaign(Experiment):
                      f"tau_o_hat (roll, pitch) = ({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm, "
                      f"moved {moved * 1e6:.3f} uNm")
             self._save_progress()
-            if (i + 1 - self.trim_phase_start >= p.trim_flights_min and moved < p.trim_settled_nm
+            if (i + 1 - self.state.trim_phase_start >= p.trim_flights_min and moved < p.trim_settled_nm
                     and o.outcome == "timeout"):
                 break
         if outcomes and "timeout" not in outcomes:   # no flight held the hover to its end
@@ -382,7 +349,7 @@ class PerchCampaign(Experiment):
             self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
             self._save_progress()
             return
-        self.trim_done = True
+        self.state.trim_done = True
         self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
         self._save_progress()
 
@@ -390,19 +357,19 @@ class PerchCampaign(Experiment):
         """Sec. 5.2: short open-loop flights (no feedback, tau_c = tau_o_hat), each measuring the
         residual torque offset and correcting tau_o_hat for the next (bee_ilc.open_loop_trim)."""
         p = self.p
-        if self.open_loop_left <= 0:
+        if self.state.open_loop_left <= 0:
             return
-        self.say(f"open-loop trimming: {self.open_loop_left} flights of {self.ol_params.max_fit_s:.2f} s "
+        self.say(f"open-loop trimming: {self.state.open_loop_left} flights of {self.ol_params.max_fit_s:.2f} s "
                  f"fitted (sec. 5.2)")
-        while self.open_loop_left > 0:
-            k = self.open_loop_flown
-            self.open_loop_flown += 1
-            self.open_loop_left -= 1
+        while self.state.open_loop_left > 0:
+            k = self.state.open_loop_flown
+            self.state.open_loop_flown += 1
+            self.state.open_loop_left -= 1
             try:
                 o = s.flight(f"trim/open_loop{k:02d}", "open_loop", setpoint=p.hover_setpoint_m,
                              start_m=p.hover_setpoint_m, duration_s=p.open_loop_flight_s,
                              seed=self.seed * 1000 + 500 + k, scatter_m=0.0, linger_s=0.0,
-                             trim_tau_o_nm=self.trim_tau_next)
+                             trim_tau_o_nm=self.state.trim_tau_next_nm)
             except FlightSkipped:
                 self.say(f"  open-loop flight {k}: skipped by the operator")
                 self._save_progress()
@@ -412,16 +379,16 @@ class PerchCampaign(Experiment):
                                                 *self.open_loop_thrust)
             except (OpenLoopTrimError, ValueError, OSError) as exc:
                 self.say(f"  open-loop flight {k}: not usable ({exc}); estimate kept")
-                self.open_loop_results.append({"index": k, "record_path": o.record_path, "usable": False,
+                self.state.open_loop_results.append({"index": k, "record_path": o.record_path, "usable": False,
                                                "reason": str(exc)})
                 self._save_progress()
                 continue
-            self.open_loop_results.append({
+            self.state.open_loop_results.append({
                 "index": k, "record_path": o.record_path, "usable": True, "reason": "",
                 "samples": r.samples, "residual_nm": list(r.residual_nm),
                 "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm),
                 "thrust_offset_mps2": r.thrust_offset_mps2})
-            self.trim_tau_next = list(r.tau_o_hat_new_nm)
+            self.state.trim_tau_next_nm = list(r.tau_o_hat_new_nm)
             self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_nm[0] * 1e6:+.3f}, "
                      f"{r.residual_nm[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
                      f"({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}) uNm")
@@ -436,7 +403,7 @@ class PerchCampaign(Experiment):
 
     def _measured_t_o(self) -> float:
         """T_o from the last usable open-loop flight (nan: none)."""
-        for r in reversed(self.open_loop_results):
+        for r in reversed(self.state.open_loop_results):
             if r.get("usable") and math.isfinite(r.get("thrust_offset_mps2", math.nan)):
                 return float(r["thrust_offset_mps2"])
         return math.nan
@@ -450,24 +417,24 @@ class PerchCampaign(Experiment):
 
     def _attempt(self, s: Session) -> None:
         p = self.p
-        self.attempt_in_iteration += 1
-        a_no = self.attempt_in_iteration
-        it = self.iteration
+        self.state.attempt_in_iteration += 1
+        a_no = self.state.attempt_in_iteration
+        it = self.state.iteration
         flight_id = f"iter{it:02d}/attempt{a_no:02d}"
-        seed = self.seed * 1000 + 100 + len(self.attempts)
+        seed = self.seed * 1000 + 100 + len(self.state.attempts)
         if it > 0:
             s.wait_feedforward(it)
         try:
             o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                          duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
                          linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
-                         trim_tau_o_nm=self.trim_tau_next)
+                         trim_tau_o_nm=self.state.trim_tau_next_nm)
         except FlightSkipped:   # not flown: the same attempt is asked for again (or quit)
-            self.attempt_in_iteration -= 1
+            self.state.attempt_in_iteration -= 1
             self.say(f"  {flight_id}: skipped by the operator")
             return
         self.say_loop(o)
-        self.trim_tau_next = []
+        self.state.trim_tau_next_nm = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
             rec = flight_data.read_flight(o.record_path)
@@ -483,20 +450,20 @@ class PerchCampaign(Experiment):
         # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
         accepted, reason, delta, delta_rms = False, "", math.nan, ()
         if o.perched:
-            self.perches_this_iteration += 1
+            self.state.perches_this_iteration += 1
             reason = "perched: estimate kept"
         else:
             r = s.compute_feedforward(o.record_path)
             accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
             delta_rms = tuple(r.delta_rms)
             if accepted:
-                self.iteration = int(r.iteration)
-                self.attempt_in_iteration = 0
-                self.perches_this_iteration = 0
-        if (not accepted and self.attempt_in_iteration >= p.attempts_per_iteration
-                and self.perches_this_iteration < p.perches_required):
-            self.stop_reason = (f"{self.attempt_in_iteration} attempts with iteration {it} gave "
-                                f"{self.perches_this_iteration} perch(es) and no accepted update")
+                self.state.iteration = int(r.iteration)
+                self.state.attempt_in_iteration = 0
+                self.state.perches_this_iteration = 0
+        if (not accepted and self.state.attempt_in_iteration >= p.attempts_per_iteration
+                and self.state.perches_this_iteration < p.perches_required):
+            self.stop_reason = (f"{self.state.attempt_in_iteration} attempts with iteration {it} gave "
+                                f"{self.state.perches_this_iteration} perch(es) and no accepted update")
         res = report.AttemptResult(
             campaign=self.name, iteration=it, attempt=a_no, record_path=o.record_path, outcome=o.outcome,
             closest_x_m=o.closest_x_m, contact_tilt_deg=math.degrees(o.contact_tilt_rad),
@@ -504,7 +471,7 @@ class PerchCampaign(Experiment):
             ilc_reason=reason or o.aborted_reason, start_x_m=start_x, duration_s=duration,
             end_wall_clock_s=self.elapsed(), delta_rms=delta_rms, traj=traj,
             outcome_source=o.outcome_source, mocap_outcome=o.mocap_outcome, mocap_evidence=o.mocap_evidence)
-        self.attempts.append(res)
+        self.state.attempts.append(res)
         self.say(report.attempt_line(res, p.wall_x_m))
         self._save_progress()
 
@@ -524,9 +491,9 @@ class PerchCampaign(Experiment):
             reference_path=self.reference_path, reference_sha256=self.reference_sha,
             resumed_from=self.resumed_from, config=to_mapping(self.p),
             clock="realtime" if self.realtime else "lockstep", realtime_loop=list(self.loop))
-        report.write_campaign_report(self.out, summary, self.attempts, self.reference, self.trim,
+        report.write_campaign_report(self.out, summary, self.state.attempts, self.reference, self.trim,
                                      self.p.wall_x_m, self.p.hover_setpoint_m, figures=figures,
-                                     open_loop=self.open_loop_results)
+                                     open_loop=self.state.open_loop_results)
 
     def interrupted(self, why: str = "interrupted (Ctrl-C)") -> int:
         self._save_progress()
@@ -715,8 +682,10 @@ def check_options(kind: str, args, p: CampaignParams, sets: dict, graph_nodes: s
     if args.resume is not None:
         if args.out is not None:
             raise ValueError("--resume continues in its own directory: give --resume or --out, not both")
-        if not (Path(args.resume) / "progress.json").is_file():
-            raise ValueError(f"--resume {args.resume}: no progress.json there (not a campaign directory)")
+        try:      # refused here, before any node starts: missing, unreadable, another format
+            CampaignProgress.load(Path(args.resume) / "progress.json")
+        except ProgressError as exc:
+            raise ValueError(f"--resume {args.resume}: {exc}") from None
     if args.max_iterations is not None:
         lo, hi = _range(CampaignParams, "max_iterations")
         if not lo <= args.max_iterations <= hi:
