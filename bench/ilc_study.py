@@ -38,6 +38,7 @@ import perch_study as ps  # noqa: E402
 
 from bee_ilc import flight_data  # noqa: E402
 from bee_ilc.ilc import DivergenceGuard, GuardState, IlcProblem, iteration_radius  # noqa: E402
+from bee_experiments.seeds import flight_seed  # noqa: E402
 from bee_sim.plant import Plant  # noqa: E402
 from bee_sim.robot_file import load_preset  # noqa: E402
 
@@ -46,7 +47,7 @@ def repaired(s: ps.Setup, seed: int) -> ps.Setup:
     """A copy of the setup whose robot is repaired (sec. 5.6) with the campaign's repair seed."""
     plant = Plant(s.robot, s.wall, s.floor, ps.DT_S)
     r = copy.copy(s)
-    r.robot = plant.apply_repair(np.random.default_rng(seed * 1000 + 900))
+    r.robot = plant.apply_repair(np.random.default_rng(flight_seed(seed, "repair")))
     return r
 
 

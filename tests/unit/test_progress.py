@@ -80,7 +80,7 @@ def test_a_progress_file_that_cannot_be_resumed_is_refused_naming_the_field(tmp_
 def test_missing_or_broken_file_is_refused(tmp_path):
     with pytest.raises(ProgressError, match="no such file"):
         CampaignProgress.load(tmp_path / "progress.json")
-    (tmp_path / "progress.json").write_text('{"format": "beeflight.perch_progress/1", ')
+    (tmp_path / "progress.json").write_text('{"format": "beeflight.perch_progress/2", ')
     with pytest.raises(ProgressError, match="not readable as JSON"):
         CampaignProgress.load(tmp_path / "progress.json")
     (tmp_path / "progress.json").write_text("[1, 2]")
@@ -88,11 +88,12 @@ def test_missing_or_broken_file_is_refused(tmp_path):
         CampaignProgress.load(tmp_path / "progress.json")
 
 
-def test_an_early_file_without_the_later_keys_is_read_with_their_meaning(tmp_path):
-    """progress.json of the first campaigns: no repair, open-loop or trim-phase keys yet."""
-    d = {"format": "beeflight.perch_progress/1", "iteration": 2, "attempt_in_iteration": 1,
-         "perches_this_iteration": 0, "trim_done": True, "seed": 1, "robot": "config/robot.yaml",
-         "reference_sha256": "cd" * 32, "attempts": [], "trim_records": ["trim/flight00", "trim/flight01"]}
+def test_a_file_of_the_earlier_seed_arithmetic_is_refused_saying_why(tmp_path):
+    """progress.json format /1: its flights were seeded seed * 1000 + k; resuming it would mix two derivations."""
+    d = _progress().to_json_dict(WALL_X_M)
+    d["format"] = "beeflight.perch_progress/1"
     (tmp_path / "progress.json").write_text(json.dumps(d))
-    st = CampaignProgress.load(tmp_path / "progress.json")
-    assert (st.iteration, st.trim_done, st.repaired, st.trim_flown, st.open_loop_left) == (2, True, False, 2, 0)
+    with pytest.raises(ProgressError) as exc:
+        CampaignProgress.load(tmp_path / "progress.json")
+    msg = str(exc.value)
+    assert "'beeflight.perch_progress/1'" in msg and "SeedSequence" in msg and "start a new campaign" in msg, msg

@@ -38,6 +38,7 @@ from bee_common.schema import from_mapping, param, to_mapping
 from bee_ilc import flight_data
 from bee_experiments import report
 from bee_experiments.progress import CampaignProgress, ProgressError
+from bee_experiments.seeds import flight_seed
 from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque_from_record
 from bee_common import config
 from bee_ilc.ilc_state import sha256_file
@@ -245,7 +246,8 @@ class PerchCampaign(Experiment):
                 self.say(report.attempt_line(a, p.wall_x_m))
             while True:
                 if self.state.perches_this_iteration >= p.perches_required:
-                    return self._finish(True, f"perched {self.state.perches_this_iteration}x at iteration {self.state.iteration}")
+                    return self._finish(True, f"perched {self.state.perches_this_iteration}x at iteration "
+                                              f"{self.state.iteration}")
                 if self.state.iteration > p.max_iterations:
                     return self._finish(False, f"no success within {p.max_iterations} iterations")
                 if self.stop_reason:
@@ -258,7 +260,7 @@ class PerchCampaign(Experiment):
 
     @property
     def repair_seed(self) -> int:
-        return self.seed * 1000 + 900
+        return flight_seed(self.seed, "repair")
 
     def _repair(self, s: Session) -> None:
         """Sec. 5.6: the robot is repaired between iterations (its actuators change); the adaptive
@@ -321,7 +323,8 @@ class PerchCampaign(Experiment):
             self.state.trim_flown = i + 1
             try:
                 o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
-                             start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + i,
+                             start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s,
+                             seed=flight_seed(self.seed, "trim", i),
                              scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.state.trim_tau_next_nm)
             except FlightSkipped:
                 self.say(f"  trim flight {i}: skipped by the operator")
@@ -368,7 +371,7 @@ class PerchCampaign(Experiment):
             try:
                 o = s.flight(f"trim/open_loop{k:02d}", "open_loop", setpoint=p.hover_setpoint_m,
                              start_m=p.hover_setpoint_m, duration_s=p.open_loop_flight_s,
-                             seed=self.seed * 1000 + 500 + k, scatter_m=0.0, linger_s=0.0,
+                             seed=flight_seed(self.seed, "open_loop", k), scatter_m=0.0, linger_s=0.0,
                              trim_tau_o_nm=self.state.trim_tau_next_nm)
             except FlightSkipped:
                 self.say(f"  open-loop flight {k}: skipped by the operator")
@@ -421,7 +424,7 @@ class PerchCampaign(Experiment):
         a_no = self.state.attempt_in_iteration
         it = self.state.iteration
         flight_id = f"iter{it:02d}/attempt{a_no:02d}"
-        seed = self.seed * 1000 + 100 + len(self.state.attempts)
+        seed = flight_seed(self.seed, "attempt", len(self.state.attempts))
         if it > 0:
             s.wait_feedforward(it)
         try:
@@ -526,7 +529,8 @@ class FlightsExperiment(Experiment):
                 # sec. 5.3: the robot is trimmed before the comparison (closed-loop trimming flights)
                 for i in range(p.trim_flights_min):
                     o = s.flight(f"track/trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
-                                 start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s, seed=self.seed * 1000 + 900 + i,
+                                 start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s,
+                                 seed=flight_seed(self.seed, "trim", i),
                                  scatter_m=p.start_scatter_m, linger_s=0.0)
                     self.say(f"track/trim/flight{i:02d}: {o.outcome} (trimming before the comparison)")
             for ctype in controllers:
@@ -534,7 +538,7 @@ class FlightsExperiment(Experiment):
                                                                    else p.trim_flights_max)
                 for i in range(n):
                     fid = f"{self.kind}/{ctype}/flight{i:02d}"
-                    seed = self.seed * 1000 + i
+                    seed = flight_seed(self.seed, "trim" if self.kind == "trim" else "flight", i)
                     if self.kind == "track":
                         o = s.flight(fid, "trajectory", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                                      duration_s=p.track_hover_s + 1.5 + 0.5, seed=seed,
@@ -633,7 +637,7 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     return ap
 
 
-SEED_MAX = 2 ** 31 - 1      # flight seeds are seed * 1000 + k in int64 ROS parameters
+SEED_MAX = 2 ** 31 - 1      # --seed; each flight's seed is derived from it (bee_experiments.seeds)
 OPTION_KINDS = {"resume": ("perch",), "max_iterations": ("perch",), "duration": ("hover", "trim"),
                 "controller": ("hover", "track")}
 

@@ -16,7 +16,11 @@ from typing import Any, Mapping
 from bee_common.atomic_io import atomic_write_bytes
 from bee_experiments.report import AttemptResult
 
-PROGRESS_FORMAT = "beeflight.perch_progress/1"
+# /2: the flights' seeds come from bee_experiments.seeds (SeedSequence); /1 files were written when they were
+# seed * 1000 + k, and a campaign resumed from one would fly its later flights with noise of another derivation
+PROGRESS_FORMAT = "beeflight.perch_progress/2"
+_OLD_FORMATS = {"beeflight.perch_progress/1": "written before the flights' seeds came from SeedSequence "
+                "(bee_experiments.seeds): resuming would fly the rest of the campaign with other noise"}
 
 
 class ProgressError(ValueError):
@@ -59,12 +63,8 @@ class CampaignProgress:
             raise ProgressError(f"{source}: not a JSON object")
         fmt = d.get("format")
         if fmt != PROGRESS_FORMAT:
-            raise ProgressError(f"{source}: format {fmt!r}, this ./bee reads {PROGRESS_FORMAT!r} only "
-                                f"(start a new campaign)")
-        # keys that early /1 files lack, with the value that keeps their meaning
-        d = {"repaired": False, "trim_flown": len(d.get("trim_records", [])), "trim_phase_start": 0,
-             "open_loop_flown": 0, "open_loop_left": 0, "trim_tau_next_nm": [], "open_loop_results": [],
-             "trim_records": [], **d}
+            why = _OLD_FORMATS.get(fmt, f"this ./bee reads {PROGRESS_FORMAT!r} only")
+            raise ProgressError(f"{source}: format {fmt!r}, {why}; start a new campaign (--out)")
         kw: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
             if f.name not in d:
