@@ -211,3 +211,14 @@ def assert_record_on_one_clock(record_path, flight_wall_s: float) -> None:
     assert abs(dur_ns * 1e-9 - flight_wall_s) <= 1.0, (
         f"{record_path}: metadata duration {dur_ns * 1e-9:.3f} s, flight {flight_wall_s:.3f} s; per topic "
         f"(first, last) log times: {times}")
+
+
+def true_offsets(robot_file: str | Path = "config/robot.yaml"):
+    """The simulated robot's true unknowns (``Plant.true_offsets``: tau_o in N m, T_o normalised by the
+    controller's nominal mass): what trimming must find, derived from the robot file, never copied from it."""
+    import yaml
+    from bee_sim.plant import Plant
+    from bee_sim.robot_file import load_preset
+    preset = load_preset(ROOT / robot_file)
+    ctrl = yaml.safe_load((ROOT / "config" / "controller.yaml").read_text())["controller"]["ros__parameters"]
+    return Plant(preset.robot, preset.wall, preset.floor).true_offsets(float(ctrl["tracking"]["mass_kg"]))

@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, true_offsets
 
 from bee_record.bag_read import open_bag
 
@@ -59,10 +59,11 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
         windows = {counts[t] for t in LOCKSTEP_TOPICS}
         assert len(windows) == 1, (a["record_path"], {t: counts[t] for t in LOCKSTEP_TOPICS})
         assert counts["/bee/control/state"] == 2 * windows.pop()     # 500 Hz in 4 ms windows
-    # 4. open-loop trimming (sec. 5.2) found the default robot's roll/pitch offsets, (-0.30, -0.37) uNm
+    # 4. open-loop trimming (sec. 5.2) found the default robot's roll/pitch offsets (Plant.true_offsets)
     ol = summary["open_loop_trim"]
     assert [o["usable"] for o in ol] == [True, True, True], ol
-    assert abs(ol[-1]["tau_o_hat_new_nm"][0] + 0.30e-6) < 0.1e-6 and abs(ol[-1]["tau_o_hat_new_nm"][1] + 0.37e-6) < 0.1e-6
+    tau_o = true_offsets().torque_offset_nm
+    assert all(abs(ol[-1]["tau_o_hat_new_nm"][k] - tau_o[k]) < 0.1e-6 for k in (0, 1)), (ol[-1], tau_o)
     assert all(a["delta_rms"] for a in attempts if a["ilc_accepted"])
     for name in ("report.md", "perch_xz_paths.png", "perch_time_series.png", "trim_estimates.png"):
         assert (out / name).stat().st_size > 1000, name

@@ -8,7 +8,7 @@ import subprocess
 
 import numpy as np
 
-from conftest import ROOT, wait_for
+from conftest import ROOT, true_offsets, wait_for
 
 pytestmark = pytest.mark.graph   # every test here starts node processes over DDS
 
@@ -51,10 +51,10 @@ def test_trimming_flights_converge_and_error_falls(ros_env, tmp_path):
     print("trim RMS per flight [mm]:", [round(r * 1e3, 2) for r in rms])
     assert rms[-1] < rms[0]
     # the estimates move from the 0.2 uNm-off open-loop trim towards the robot's true offsets
-    # (robot.yaml: tau_o ~ (-0.30, -0.37) uNm) and settle: the last flight moves them least
+    # (Plant.true_offsets of config/robot.yaml) and settle: the last flight moves them least
     moves = [abs(f["tau_o_y_end_nm"] - f["tau_o_y_start_nm"]) for f in flights]
     assert moves[-1] < moves[0]
-    assert abs(flights[-1]["tau_o_y_end_nm"] - (-0.37e-6)) < 0.05e-6
+    assert abs(flights[-1]["tau_o_y_end_nm"] - true_offsets().torque_offset_nm[1]) < 0.05e-6
 
 
 def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, tmp_path):
