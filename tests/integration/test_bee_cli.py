@@ -32,6 +32,7 @@ BAD_ARGUMENTS = [
     (["perch", "--max-iterations", "-1"], "--max-iterations -1"),
     (["perch", "--resume", str(ROOT / "config")], "--resume"),
     (["perch", "--set", "campaign.perches_required=5"], "campaign.perches_required = 5"),
+    (["perch", "--set", "controller.modes.s_tau_weights=[1.0,1.0,0.3]"], "controller.modes.s_tau_weights"),
     (["perch", "--set", "campaign.wall_x_m=0.2"], "campaign.wall_x_m = 0.2 m"),
     (["perch", "--set", "campaign.reference_path=config/robot.yaml"], "campaign.reference_path config/robot.yaml"),
     (["perch", "--set", "campaign.linger_s=5", "--set", "campaign.attempt_timeout_s=2"], "campaign.linger_s"),

@@ -711,6 +711,10 @@ def check_options(kind: str, args, p: CampaignParams, sets: dict, graph_nodes: s
         raise ValueError(f"campaign.trim_flights_min = {p.trim_flights_min}: must not exceed "
                          f"campaign.trim_flights_max = {p.trim_flights_max}")
     if kind == "perch":
+        if "modes.s_tau_weights" in sets.get("controller", {}):
+            raise ValueError("--set controller.modes.s_tau_weights: the ILC server's discard rule (sec. 4.4) "
+                             "weighs S_tau_hat as the hover gate does, read from config/controller.yaml; "
+                             "change it there so that both agree")
         if p.perches_required > p.attempts_per_iteration:
             raise ValueError(f"campaign.perches_required = {p.perches_required}: must not exceed "
                              f"campaign.attempts_per_iteration = {p.attempts_per_iteration} (success impossible)")
