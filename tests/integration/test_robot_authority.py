@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 
 import pytest
 import yaml
 
-from conftest import ROOT
+from conftest import ROOT, true_offsets
 
 
 @pytest.mark.graph
@@ -27,7 +28,11 @@ def test_robot_without_pitch_authority_is_refused_before_closed_loop(ros_env, tm
                          timeout=600, env=env, cwd=ROOT)
     text = out.stdout + out.stderr
     assert out.returncode == 1, text[-3000:]
-    assert "refused after open-loop trimming (measured offsets): pitch offset +0.6" in text, text[-3000:]
+    # the refusal names the measured pitch offset: the robot's true one (Plant.true_offsets, about +0.6 uNm)
+    # within 0.1 uNm, half the 0.2 uNm margin the verdict needs, so the measurement error cannot flip it
+    m = re.search(r"refused after open-loop trimming \(measured offsets\): pitch offset ([+-][0-9.]+) uNm", text)
+    assert m, text[-3000:]
+    assert abs(float(m.group(1)) * 1e-6 - true_offsets(robot).torque_offset_nm[1]) < 0.1e-6, m.group(0)
     assert "authority" in text and "at the hover amplitude" in text
     progress = json.loads((out_dir / "progress.json").read_text())
     assert progress["open_loop_flown"] == 2
