@@ -230,3 +230,14 @@ def processes_on_domain(domain: str) -> list[str]:
         if f"ROS_DOMAIN_ID={domain}".encode() in env:
             out.append(f"{pid}: {cmd[:160]}")
     return out
+
+
+def true_offsets(robot_file: str | Path = "config/robot.yaml"):
+    """The simulated robot's true unknowns (``Plant.true_offsets``: tau_o in N m, T_o normalised by the
+    controller's nominal mass): what trimming must find, derived from the robot file, never copied from it."""
+    import yaml
+    from bee_sim.plant import Plant
+    from bee_sim.robot_file import load_preset
+    preset = load_preset(ROOT / robot_file)
+    ctrl = yaml.safe_load((ROOT / "config" / "controller.yaml").read_text())["controller"]["ros__parameters"]
+    return Plant(preset.robot, preset.wall, preset.floor).true_offsets(float(ctrl["tracking"]["mass_kg"]))

@@ -4,7 +4,8 @@ A kernel is a plain Python function written in the subset numba compiles (floats
 tuples and 1-D/2-D float64 NumPy arrays; no objects, no dicts, no exceptions with formatted text).
 :func:`kernel` compiles it with ``numba.njit`` (no fastmath: IEEE arithmetic as in CPython, so results
 agree with the interpreted source to the last few ulps; ``nogil``: another thread of the node, e.g.
-its executor, runs while a kernel computes; ``cache``: compiled once per machine and source version).
+its executor, runs while a kernel computes; ``cache``: compiled once per machine and source version,
+in :func:`cache_dir`).
 The interpreted source stays reachable as ``fn.py_func`` (tests compare both), and the environment
 variable ``BEE_JIT=0`` (or numba missing) runs every kernel interpreted.
 
@@ -15,22 +16,60 @@ tens of ms). Real-time code must not pay it inside its loop: register a warm-up 
 """
 from __future__ import annotations
 
+import hashlib
 import importlib
+import importlib.util
 import os
 import sys
 import time
-from typing import Callable
+from pathlib import Path
+from typing import Callable, Iterable
 
+#: modules whose import registers warm-ups (``python -m bee_common.jit`` imports them all)
+KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
+KERNEL_MODULES += ["bee_control.mapper"]
+KERNEL_MODULES += ["bee_sim.plant"]   # with bee_sim.actuation, .contact, .disturbance
+
+
+def sources_key(dirs: Iterable[Path]) -> str:
+    """Hash of every ``*.py`` under ``dirs`` except ``*_node.py`` (nodes hold no kernels).
+
+    numba's own cache checks only the file of the kernel it loads, not the kernels it calls in
+    other files: an edited callee would leave a stale compiled caller. Keying the whole cache
+    directory by this hash recompiles everything after any change to a file that can hold a kernel."""
+    h = hashlib.sha256()
+    for d in sorted({Path(d) for d in dirs}):
+        for f in sorted(d.glob("*.py")):
+            if not f.name.endswith("_node.py"):
+                h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def _package_dirs() -> list[Path]:
+    out = [Path(__file__).resolve().parent]
+    for pkg in {m.split(".")[0] for m in KERNEL_MODULES}:
+        spec = importlib.util.find_spec(pkg)
+        if spec is not None and spec.submodule_search_locations:
+            out += [Path(p).resolve() for p in spec.submodule_search_locations]
+    return out
+
+
+def cache_dir() -> Path:
+    """``$BEE_JIT_CACHE_DIR`` (default ``$XDG_CACHE_HOME/beeflight/numba``, i.e. ``~/.cache/...``)
+    / :func:`sources_key` of the kernel packages: the directory numba caches into."""
+    base = os.environ.get("BEE_JIT_CACHE_DIR") or Path(os.environ.get("XDG_CACHE_HOME")
+                                                        or Path.home() / ".cache") / "beeflight" / "numba"
+    return Path(base) / sources_key(_package_dirs())
+
+
+if os.environ.get("BEE_JIT", "1") != "0":
+    os.environ["NUMBA_CACHE_DIR"] = str(cache_dir())   # read by numba at import
 try:  # numba is a pinned dependency (requirements.txt); without it kernels run interpreted
     import numba as _numba
 except ImportError:  # pragma: no cover - exercised only on installs without numba
     _numba = None
 
 ENABLED = _numba is not None and os.environ.get("BEE_JIT", "1") != "0"
-
-#: modules whose import registers warm-ups (``python -m bee_common.jit`` imports them all)
-KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
-KERNEL_MODULES += ["bee_control.mapper"]
 
 _warm_ups: list[tuple[str, Callable[[], None]]] = []
 
