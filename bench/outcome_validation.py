@@ -10,7 +10,10 @@ compared with the truth from the plant's contact events and final status.
 
     python bench/outcome_validation.py [--seeds 0 1 2 3] [--iterations 8] [--robot-set KEY=VALUE ...]
 
-Prints one row per attempt and the confusion matrix (truth rows, classifier columns).
+Prints one row per attempt and the confusion matrix (truth rows, classifier columns). Also the ILC's
+truncation: per attempt the mocap's first sample at the wall or the floor (``t_surface_s``, what the live
+campaign marks in a real robot's record) against the plant's first terminal contact event (what the
+simulated campaign truncates at), with the bound of ``surface_time_tolerance_s``; summary at the end.
 """
 from __future__ import annotations
 
@@ -32,7 +35,7 @@ from bee_control.window_loop import ModeRequest  # noqa: E402
 from bee_control.mapper import DriveMapper  # noqa: E402
 from bee_ilc import flight_data  # noqa: E402
 from bee_common.rotations import rotations_from_quats as rotations  # noqa: E402
-from bee_experiments.mocap_outcome import Geometry, NoiseModel, classify  # noqa: E402
+from bee_experiments.mocap_outcome import Geometry, NoiseModel, classify, surface_time_tolerance_s  # noqa: E402
 from bee_sim.closed_loop import run_flight  # noqa: E402
 
 TRUTH_ROWS = ("perched", "pads touched", "body touched", "near miss <= 3 mm", "no touch")
@@ -79,6 +82,12 @@ def truth_label(tr, geom: Geometry) -> str:
     return "near miss <= 3 mm" if truth_gap_m(tr, geom) <= 3e-3 else "no touch"
 
 
+def truth_contact_s(tr) -> float:
+    """The plant's first terminal contact (wall or floor): where the simulated campaign's ILC truncates."""
+    ts = [e.t_s for e in tr.contacts if e.kind in flight_data.TERMINAL_KINDS]
+    return min(ts) if ts else float("nan")
+
+
 def classify_trace(tr, geom: Geometry, noise: NoiseModel):
     mt = np.array([m.capture_time_s for m in tr.mocap])
     pos = np.array([m.position_m for m in tr.mocap]).reshape(-1, 3)
@@ -112,6 +121,7 @@ def main() -> int:
     print("seed it  variant      truth              mocap       gap_true_mm gap_mocap_mm tol_mm  evidence")
     matrix = collections.Counter()
     rows = []
+    trunc = []     # (variant, truth contact s, mocap surface s, early bound, late bound, speed, surface)
     t0 = time.perf_counter()
     wall0 = s.wall
 
@@ -122,9 +132,15 @@ def main() -> int:
         matrix[(truth, out.outcome)] += 1
         rows.append((truth, out))
         ok = (truth == "perched") == out.perched
+        t_true = truth_contact_s(tr)
+        early, late = surface_time_tolerance_s(out)
+        trunc.append((variant, t_true, out.t_surface_s, early, late, out.surface_speed_mps, out.surface,
+                      truth_gap_m(tr, g)))
+        dt = (out.t_surface_s - t_true) * 1e3
         print(f"{seed:4d} {it:2d}  {variant:11s}  {truth:17s}  {out.outcome:10s} {truth_gap_m(tr, g) * 1e3:+8.2f} "
               f"{out.min_gap_m * 1e3:+10.2f} {out.touch_tol_m * 1e3:7.2f}  {'' if ok else 'DISAGREE '}"
-              f"{out.reason}", flush=True)
+              f"{out.reason}; truncation {out.surface or '-'} {dt:+.1f} ms (-{early * 1e3:.1f}/+{late * 1e3:.1f})",
+              flush=True)
 
     for seed in args.seeds:
         s.wall = wall0
@@ -163,6 +179,20 @@ def main() -> int:
     print("|---" * (len(COLS) + 1) + "|")
     for tr_row in TRUTH_ROWS:
         print(f"| {tr_row} | " + " | ".join(str(matrix[(tr_row, c)]) for c in COLS) + " |")
+    # ILC truncation: mocap first sample at a surface vs the plant's first terminal contact
+    both = [x for x in trunc if np.isfinite(x[1]) and np.isfinite(x[2])]
+    inside = [x for x in both if -x[3] - 1e-9 <= x[2] - x[1] <= x[4] + 1e-9]
+    only_true = [x for x in trunc if np.isfinite(x[1]) and not np.isfinite(x[2])]
+    only_mocap = [x for x in trunc if not np.isfinite(x[1]) and np.isfinite(x[2])]
+    d = np.array([(x[2] - x[1]) * 1e3 for x in both])
+    print(f"\ntruncation: {len(both)} attempts with a contact seen by both; mocap - plant = "
+          + (f"{d.min():+.1f} .. {d.max():+.1f} ms (median {np.median(d):+.1f}); " if d.size else "")
+          + f"{len(inside)} within their bound; contact the mocap missed: {len(only_true)}; mocap surface without a "
+          f"plant contact: {len(only_mocap)} (true gaps {', '.join(f'{x[7] * 1e3:.2f}' for x in only_mocap)} mm)")
+    for x in both:
+        if x not in inside:
+            print(f"  outside: {x[0]} {x[6]} {(x[2] - x[1]) * 1e3:+.2f} ms, bound -{x[3] * 1e3:.2f}/+{x[4] * 1e3:.2f}, "
+                  f"{x[5]:.3f} m/s")
     return 0 if agree == n else 1
 
 

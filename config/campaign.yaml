@@ -29,3 +29,19 @@ campaign:
       track_flights: 5                     # sec. 5.3: five flights per controller
       track_hover_s: 1.0
       controllers: single_loop,cascaded
+    # ./bee perch --live (bee_experiments.live.LiveParams): the waits and windows of a campaign against a
+    # running graph. Override with --set live.<key>=<value>. Wall time: waits for the graph and the bench;
+    # capture time: on the motion capture's stamps (the robot's clock).
+    live:
+      connect_timeout_s: 90.0        # wall: the graph's services and a /bee/mocap/pose publisher appear
+      first_pose_timeout_s: 30.0     # wall: first pose of a flight after the controller took its mode
+      stale_pose_s: 2.0              # wall: no new pose this long = the pose stream stopped, flight over
+      settle_s: 1.0                  # capture: after the flight ended, wait this long at most for rest
+      rest_s: 0.1                    # capture: still this long = at rest (ends the wait; 'perched' needs it)
+      tracking_lost_s: 0.1           # capture: stream ended this long before the flight, not at rest: aborted
+      max_flight_wall_s: 600.0       # wall: one flight at most, whatever happens
+      service_timeout_s: 30.0        # wall: controller accepts a mode, recorder opens / closes a record
+      idle_timeout_s: 10.0           # wall: controller accepts 'idle' (the mapper watchdog ramps down anyway)
+      hook_timeout_s: 120.0          # wall: the --operator-hook command
+      ilc_timeout_s: 120.0           # wall: the ILC server answers compute_feedforward
+      feedforward_timeout_s: 30.0    # wall: the new estimate arrives on /bee/ilc/feedforward

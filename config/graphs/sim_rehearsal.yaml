@@ -4,7 +4,8 @@ description: >
   simulator in hardware-like mode (sim.hold_until_drive: each flight starts with the robot held on its
   stand until the controller switches the drive on). The live campaign uses no simulator service or
   event; the operator hook (python3 -m bee_sim.rehearsal_operator) puts the robot back on its stand
-  between attempts. On the real-time graph the same switch: ./bee up config/graphs/sim_realtime.yaml
+  between attempts, and the ILC server ignores the simulator's events in the records (its learning window
+  ends at the campaign's mocap-derived contact, as on the real robot). On the real-time graph the same switch: ./bee up config/graphs/sim_realtime.yaml
   --set plant_simulator.sim.hold_until_drive=true.
 nodes:
   - name: plant_simulator
@@ -35,4 +36,5 @@ nodes:
     package: bee_ilc
     executable: ilc_server_node
     params: [config/ilc.yaml]
-    set: {use_sim_time: true}
+    # as on the real robot: the learning window ends at the campaign's mocap contact, not the simulator's
+    set: {use_sim_time: true, server.ignored_event_sources: plant_simulator}

@@ -17,9 +17,10 @@ HOOK = "python3 -m bee_sim.rehearsal_operator"
 
 @pytest.mark.graph
 def test_live_campaign_flies_learns_and_judges_like_the_simulator_on_the_rehearsal_graph(ros_env, tmp_path):
-    """Kept short (iterations 0 and 1: ~4 min on the shared 2-core machine): perching takes 3-8
+    """Kept short (iterations 0 and 1: ~65 s on the shared 2-core machine): perching takes 3 or more
     iterations (a run to the perch: README, 'Rehearsal'); what is checked is the live machinery
-    end to end and that every mocap outcome agrees with the simulator's events."""
+    end to end, that every mocap outcome agrees with the simulator's events, and that the mocap-derived
+    truncation the ILC uses lands where the simulator's contact does."""
     env = dict(os.environ)
     env.update(ros_env)
     lab = tmp_path / "lab"          # the running graph's own directories, not the campaign's
@@ -56,3 +57,35 @@ def test_live_campaign_flies_learns_and_judges_like_the_simulator_on_the_rehears
                                              [(e.kind, e.reason) for e in sim])
         # ... and the campaign closed every flight itself (ARMED / ENDED of its own)
         assert {e.kind for e in rec.events if e.source == "campaign"} >= {"armed"}
+        _check_mocap_truncation(rec, a["record_path"])
+
+
+def _check_mocap_truncation(rec, path: str) -> None:
+    """The ILC's truncation on a real robot: the campaign's CONTACT event (first pose at the wall or the
+    floor, from mocap alone) against the simulator's first wall/floor event in the same record.
+
+    Tolerance: the classifier's own bound (surface_time_tolerance_s: early by 8 sigma of reach / speed +
+    one sample spacing, late by one spacing) widened on the early side by one lockstep window
+    (sim.window_steps x sim.dt_s = 4 ms), because the simulator stamps its events at the end of the
+    window in which the contact step fell, not at the step."""
+    import yaml
+
+    from bee_experiments.experiments import live_judgement
+    from bee_experiments.mocap_outcome import classify, surface_time_tolerance_s
+    sim_doc = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())["plant_simulator"]["ros__parameters"]["sim"]
+    window_s = sim_doc["window_steps"] * sim_doc["dt_s"]
+    sim = [e for e in rec.events if e.source == "plant_simulator" and e.kind in flight_data.TERMINAL_KINDS]
+    mocap = [e for e in rec.events if e.source == "campaign" and e.kind == "contact"]
+    if not sim:
+        return
+    assert len(mocap) == 1 and mocap[0].reason.startswith("mocap: "), (path, [(e.kind, e.source) for e in rec.events])
+    geom, noise = live_judgement("config/robot.yaml", 0.104)
+    m = classify(rec.mocap_t_s, rec.mocap_pos, rec.mocap_quat, geom, noise)
+    # the campaign judged the poses it received; the record holds the same stream
+    assert abs(mocap[0].t_s - m.t_surface_s) <= noise.period_s + 1e-6, (path, mocap[0].t_s, m.t_surface_s)
+    early, late = surface_time_tolerance_s(m)
+    dt = mocap[0].t_s - sim[0].t_s
+    assert -early - window_s - 1e-6 <= dt <= late + 1e-6, (path, sim[0].kind, dt, early, late, m.evidence())
+    # the ILC server (server.ignored_event_sources: plant_simulator) truncates there
+    live = flight_data.without_event_sources(rec, ["plant_simulator"])
+    assert flight_data.usable_end_s(live) <= mocap[0].t_s + 1e-9

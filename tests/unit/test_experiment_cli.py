@@ -33,3 +33,37 @@ def test_bee_hover_refuses_an_unknown_controller_before_the_graph_starts(tmp_pat
     assert "'pid'" in out.stderr
     assert "graph up" not in out.stdout
     assert not (tmp_path / "h").exists()
+
+
+@pytest.mark.parametrize("sets, named", [
+    (["live.stale_pose_s=-1"], "'live.stale_pose_s'"),                  # out of range
+    (["live.settle_s=fast"], "'live.settle_s'"),                         # wrong type
+    (["live.settle_s=0.05"], "'live.settle_s'"),                         # shorter than live.rest_s
+    (["live.wait_s=3"], "live.wait_s"),                                  # unknown
+])
+def test_live_timing_is_checked_at_start_up_naming_the_parameter(tmp_path, capsys, sets, named):
+    from bee_experiments.experiments import main
+    argv = ["perch", "--live", "--yes", "--out", str(tmp_path / "p")] + [a for s in sets for a in ("--set", s)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert named in err and err.count("\n") == 1, err
+    assert not (tmp_path / "p").exists()
+
+
+def test_live_timing_applies_to_the_live_campaign_only(tmp_path, capsys):
+    from bee_experiments.experiments import main
+    assert main(["perch", "--set", "live.settle_s=2", "--out", str(tmp_path / "p")]) == 2
+    assert "--live only" in capsys.readouterr().err
+
+
+def test_every_live_timing_parameter_is_in_the_config_file_within_its_range():
+    """config/campaign.yaml documents each LiveParams field (group 'live') and its values load."""
+    import dataclasses
+
+    import yaml
+
+    from bee_experiments.live import LiveParams, load_live_params
+    doc = yaml.safe_load((ROOT / "config" / "campaign.yaml").read_text())
+    assert set(doc["campaign"]["ros__parameters"]["live"]) == {f.name for f in dataclasses.fields(LiveParams)}
+    p = load_live_params(sets={"stale_pose_s": 3})
+    assert p.stale_pose_s == 3.0 and p.settle_s == doc["campaign"]["ros__parameters"]["live"]["settle_s"]

@@ -89,3 +89,22 @@ def test_start_s_tau_is_the_hover_before_the_reference_switch():
     rec = dataclasses.replace(rec, state_s_tau=s_tau)
     start = start_conditions(rec, setpoint_x_m=0.0)
     assert start.s_tau_norm == pytest.approx(np.hypot(1.0, 0.5), rel=1e-12)
+
+
+def test_a_real_robots_record_truncates_at_the_campaigns_mocap_contact_not_at_the_trajectory_end():
+    """The live campaign's CONTACT event (source 'campaign', from mocap) ends the learning window when the
+    simulator's events are dropped (a rehearsal's ILC server: server.ignored_event_sources)."""
+    from bee_ilc.flight_data import usable_end_s, without_event_sources
+    rec = _record(noise_m=0.0)
+    done = Event("trajectory_done", 2.7, "", (0.0,) * 3, 0.0, 0.0, 0.0, "controller")
+    mocap = Event("contact", T_CONTACT_S + 0.002, "mocap: wall reached", (0.1, 0.0, 0.1), 0.0, 0.3, 0.0, "campaign")
+    rec = dataclasses.replace(rec, events=rec.events + (done, mocap))
+    assert usable_end_s(rec) == T_CONTACT_S                                   # the simulator's contact first
+    live = without_event_sources(rec, ["plant_simulator", ""])
+    assert {e.source for e in live.events} == {"controller", "campaign"}
+    assert usable_end_s(live) == T_CONTACT_S + 0.002                          # the mocap's contact
+    robot = dataclasses.replace(live, events=(done,))                         # nothing marks the contact
+    assert usable_end_s(robot) == 2.7                                         # the old fallback: trajectory end
+    m_live, m_sim = _measure(live), _measure(rec)
+    assert m_live.t_ref_s[-1] == pytest.approx(m_sim.t_ref_s[-1] + 0.002, abs=1e-9)
+    assert without_event_sources(rec, []) is rec

@@ -148,6 +148,66 @@ def test_operator_keys():
     assert op.ready("flight") == "fly" and op.confirm("perched", "evidence") == ""
 
 
+def _true_contact_s(path, g: Geometry, surface: str = "wall") -> float:
+    """First time in 0.3-1 s a contact point of the noise-free path is within 25 um of the wall plane or the
+    floor (20 us steps: at >= 0.1 m/s into it, at most 0.25 ms early)."""
+    from bee_common.rotations import rotations_from_quats
+    pts = np.vstack([g.pads_m, g.body_points_m])
+    t = np.arange(0.3, 1.0, 2e-5)
+    pos, th = zip(*(path(x) for x in t))
+    pos = np.asarray(pos)
+    r = rotations_from_quats(np.array([_quat_pitch(x) for x in th]))
+    if surface == "wall":
+        gap = WALL_X - (pos[:, 0] + np.max(np.einsum("nj,kj->nk", r[:, 0, :], pts), axis=1))
+    else:
+        gap = pos[:, 2] + np.min(np.einsum("nj,kj->nk", r[:, 2, :], pts), axis=1) - g.floor_z_m
+    return float(t[np.flatnonzero(gap <= 2.5e-5)[0]])
+
+
+@pytest.mark.parametrize("v", [0.1, 0.3, 1.0])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_first_sample_at_the_wall_is_within_its_bound_of_the_true_contact(v, seed):
+    """The ILC's truncation on a real robot (surface reached, from mocap alone) against the true contact of
+    the path the emulator captured: early by at most 8 sigma of reach / speed + one sample spacing, late by
+    at most one spacing (surface_time_tolerance_s); with the emulator's dropouts and near-wall losses."""
+    from bee_experiments.mocap_outcome import surface_time_tolerance_s
+    g = _geom()
+    path = _approach(g, 0.0, perch=seed % 2 == 0, t_hit=0.5 + 0.00037 * seed, v=v)  # contact between frames
+    t_true = _true_contact_s(path, g)
+    out = classify(*_stream(path, seed), g, _noise())
+    assert out.surface == "wall", out.evidence()
+    early, late = surface_time_tolerance_s(out)
+    assert -early <= out.t_surface_s - t_true <= late, (out.t_surface_s - t_true, early, late, out.evidence())
+    assert abs(out.surface_speed_mps - v) <= 0.3 * v + 0.05, out.surface_speed_mps   # the bound's speed is v's
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_first_sample_at_the_floor_is_within_its_bound_of_the_true_landing(seed):
+    """An upright robot dropped from 3 cm (0.8 m/s at the floor), after a near miss of the wall: the
+    floor, not the wall, ends its free flight."""
+    from bee_experiments.mocap_outcome import surface_time_tolerance_s
+    g = _geom()
+    low = float(-np.min(np.vstack([g.pads_m, g.body_points_m])[:, 2]))     # CoM above the lowest point, upright
+    t_drop = 0.31 + 0.00041 * seed
+
+    def path(t):
+        fall = max(0.0, t - t_drop)
+        return (0.05, 0.0, max(low, low + 0.03 - 0.5 * 9.81 * fall * fall)), 0.0
+    t_true = _true_contact_s(path, g, "floor")
+    out = classify(*_stream(path, seed, near_wall=lambda p: False), g, _noise(), perch_started=False)
+    assert out.surface == "floor" and out.outcome == "landed", out.evidence()
+    early, late = surface_time_tolerance_s(out)
+    assert -early <= out.t_surface_s - t_true <= late, (out.t_surface_s - t_true, early, late)
+    assert abs(out.surface_speed_mps - 0.77) <= 0.3, out.surface_speed_mps
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_near_miss_marks_no_wall_contact(seed):
+    g = _geom()
+    out = classify(*_stream(_approach(g, 2e-3, perch=False), seed), g, _noise())
+    assert out.surface != "wall" and out.outcome == "fell_short", out.evidence()
+
+
 class _FakeClient:
     """The calls LiveFlights makes on the flight client, logged; the watch is interrupted."""
 
@@ -158,7 +218,7 @@ class _FakeClient:
     def refuse_shared_domain(self):
         pass
 
-    def start_recording(self, name):
+    def start_recording(self, name, timeout_s=30.0):
         self.calls.append(("record", name))
 
     def live_reset(self):
@@ -173,7 +233,7 @@ class _FakeClient:
     def spin_until(self, *a, **k):
         raise KeyboardInterrupt()          # Ctrl-C while waiting for the flight
 
-    def stop_recording(self):
+    def stop_recording(self, timeout_s=30.0):
         self.calls.append(("stop", ""))
         return ""
 

@@ -88,6 +88,18 @@ def _load_campaign_params(sets: dict) -> CampaignParams:
     return from_mapping(CampaignParams, values, prefix="campaign.")
 
 
+def _load_live_params(kind: str, args, sets: dict):
+    """./bee perch: the live campaign's timing (config/campaign.yaml group 'live', --set live.*), checked at
+    start-up even without --live (a bad file is found before the lab needs it); None for other experiments."""
+    live_sets = sets.pop("live", {})
+    if live_sets and not (kind == "perch" and getattr(args, "live", False)):
+        raise ValueError(f"--set live.{sorted(live_sets)[0]}: live.* applies to ./bee perch --live only")
+    if kind != "perch":
+        return None
+    from bee_experiments.live import load_live_params
+    return load_live_params(sets=live_sets)
+
+
 LOCKSTEP_GRAPH = "config/graphs/sim_lockstep.yaml"
 REALTIME_GRAPH = "config/graphs/sim_realtime.yaml"
 
@@ -123,27 +135,31 @@ def parse_controllers(text: str) -> list[str]:
         raise ValueError("--controller: no controller given")
     return out
 
-def live_judgement(robot_file: str, wall_x_m: float):
+def live_judgement(robot_file: str, wall_x_m: float, live=None):
     """What the live campaign judges outcomes with: the robot's contact points (its robot file), the
-    wall (campaign.wall_x_m), the floor, and the motion capture's noise and period (config/mocap.yaml;
-    for a VICON: the lab's measured values)."""
+    wall (campaign.wall_x_m), the floor, the motion capture's noise and period (config/mocap.yaml;
+    for a VICON: the lab's measured values) and the outcome windows of ``live`` (LiveParams)."""
+    from bee_experiments.live import LiveParams
+    live = live or LiveParams()
     from bee_experiments.mocap_outcome import NoiseModel, geometry_from_robot_file
     doc = yaml.safe_load(config.resolve("config/mocap.yaml").read_text())["mocap_emulator"]["ros__parameters"]
     m = doc["mocap"]
     rdoc = yaml.safe_load(config.resolve(robot_file).read_text())["plant_simulator"]["ros__parameters"]
     facing = float(rdoc.get("wall", {}).get("max_pad_facing_rad", math.radians(50.0)))
     noise = NoiseModel(position_noise_m=float(m["position_noise_m"]), orientation_noise_rad=float(m["orientation_noise_rad"]),
-                       period_s=float(m["period_s"]), max_pad_facing_rad=facing)
+                       period_s=float(m["period_s"]), max_pad_facing_rad=facing, rest_s=live.rest_s,
+                       tracking_lost_s=live.tracking_lost_s)
     return geometry_from_robot_file(str(config.resolve(robot_file)), wall_x_m), noise
 
 
 class Experiment:
     """Shared machinery: output directory, session, Ctrl-C handling, timing."""
 
-    def __init__(self, kind: str, args, params: CampaignParams, node_sets: dict) -> None:
+    def __init__(self, kind: str, args, params: CampaignParams, node_sets: dict, live_params=None) -> None:
         self.kind = kind
         self.args = args
         self.p = params
+        self.live_p = live_params     # LiveParams of --live (config/campaign.yaml group 'live')
         self.node_sets = node_sets
         self.t_start = time.monotonic()
         self.started_utc = _now_utc()
@@ -164,10 +180,11 @@ class Experiment:
         sp = SessionParams(robot_file=self.robot, graph=REALTIME_GRAPH if self.realtime else LOCKSTEP_GRAPH)
         flights = None
         if getattr(self.args, "live", False):
-            from bee_experiments.live import LiveFlights, LiveParams, Operator
-            geom, noise = live_judgement(self.robot, self.p.wall_x_m)
-            flights = LiveFlights(geom, noise, Operator(yes=self.args.yes, say=self.say),
-                                  LiveParams(hook=self.args.operator_hook or ""), log=self.say)
+            from bee_experiments.live import LiveFlights, Operator, load_live_params
+            live_p = self.live_p or load_live_params()
+            geom, noise = live_judgement(self.robot, self.p.wall_x_m, live_p)
+            flights = LiveFlights(geom, noise, Operator(yes=self.args.yes, say=self.say), live_p,
+                                  hook=self.args.operator_hook or "", log=self.say)
         return Session(_config_root(), self.out, sp, self.node_sets, log=self.say, flights=flights)
 
     def say(self, text: str) -> None:
@@ -189,8 +206,8 @@ class Experiment:
 
 # ---------------------------------------------------------------------------------- perch
 class PerchCampaign(Experiment):
-    def __init__(self, args, params, node_sets):
-        super().__init__("perch", args, params, node_sets)
+    def __init__(self, args, params, node_sets, live_params=None):
+        super().__init__("perch", args, params, node_sets, live_params)
         self.progress_path = self.out / "progress.json"
         self.attempts: list[report.AttemptResult] = []
         self.trim: list[report.TrimFlightResult] = []
@@ -777,6 +794,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sets = parse_sets(args.set)
         params = _load_campaign_params(sets)
+        live_p = _load_live_params(kind, args, sets)
         if args.robot_seed is not None and not args.resume:      # a robot of the family: its preset in the run
             from bee_sim.robot_family import write_family_preset
             if not config.resolve(args.robot).is_file():
@@ -791,7 +809,7 @@ def main(argv: list[str] | None = None) -> int:
     except (GraphError, ValueError, OSError, KeyError) as exc:
         print(f"./bee {kind}: {exc}", file=sys.stderr)
         return 2
-    exp = PerchCampaign(args, params, sets) if kind == "perch" else FlightsExperiment(kind, args, params, sets)
+    exp = PerchCampaign(args, params, sets, live_p) if kind == "perch" else FlightsExperiment(kind, args, params, sets)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         return exp.run()

@@ -5,6 +5,7 @@ deadline passes (then :class:`FlightGraphError` says which service or event was 
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 from typing import Callable, Sequence
@@ -134,14 +135,24 @@ class FlightClient:
             self.executor.spin_once(timeout_sec=0.0)
         self.live.reset()
 
-    def publish_event(self, kind: str, flight_id: str, reason: str) -> None:
-        """Stamped with the newest pose's capture time (the graph's clock: sim time in lockstep)."""
+    def publish_event(self, kind: str, flight_id: str, reason: str, t_s: float | None = None,
+                      position_m=None, tilt_rad: float = 0.0, normal_speed_mps: float = 0.0) -> None:
+        """Stamped ``t_s`` (capture time) or with the newest pose's capture time (the graph's clock: sim
+        time in lockstep)."""
         ev = FlightEvent()
-        if self.live is not None and self.live.poses:
-            t = self.live.poses[-1][0]
-            ev.header.stamp.sec, ev.header.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9)) % 1000000000
+        if t_s is None and self.live is not None and self.live.poses:
+            t_s = self.live.poses[-1][0]
+        if t_s is not None:
+            sec = int(math.floor(t_s))
+            nsec = int(round((t_s - sec) * 1e9))
+            sec, nsec = sec + nsec // 1000000000, nsec % 1000000000
+            ev.header.stamp.sec, ev.header.stamp.nanosec = sec, nsec
         else:
             ev.header.stamp = self.node.get_clock().now().to_msg()
+        if position_m is not None:
+            ev.position_m.x, ev.position_m.y, ev.position_m.z = (float(v) for v in position_m)
+        ev.tilt_rad = float(tilt_rad)
+        ev.normal_speed_mps = float(normal_speed_mps)
         ev.kind = LiveWatch.KIND_CODES[kind]
         ev.source = self.node.get_name()
         ev.flight_id = flight_id
@@ -298,9 +309,10 @@ class FlightClient:
                                lambda r: r.reason.startswith("lockstep graph not connected"),
                                f"simulator refused flight '{req.flight_id}'", timeout_s, alive=alive)
 
-    def compute_feedforward(self, record_path: str, alive=None) -> ComputeFeedforward.Response:
+    def compute_feedforward(self, record_path: str, alive=None,
+                            timeout_s: float = 120.0) -> ComputeFeedforward.Response:
         return self.call(self.cli_ilc, ComputeFeedforward.Request(record_path=record_path),
-                         timeout_s=120.0, alive=alive)
+                         timeout_s=timeout_s, alive=alive)
 
     def wait_feedforward(self, iteration: int, timeout_s: float = 30.0, alive=None) -> None:
         self.spin_until(lambda: self.feedforward is not None and self.feedforward.iteration == iteration,

@@ -11,14 +11,17 @@
    flight id from it), the controller gets the flight's mode;
 3. the flight is watched on ``/bee/mocap/pose`` and ``/bee/control/state`` only: a hover ends at
    its duration (capture time), a perching or open-loop flight when the controller went idle
-   after flying; then the campaign waits until the robot is at rest, or the pose stream stopped
-   (``stale_s`` of wall time), or ``settle_s`` of capture time passed;
+   after flying; then the campaign waits until the robot is at rest (``rest_s`` still), or the pose
+   stream stopped (``stale_pose_s`` of wall time), or ``settle_s`` of capture time passed;
 4. the controller is set idle (drive to zero), an ENDED event closes the flight, the recorder stops;
 5. the outcome is classified from the record's mocap alone (:mod:`bee_experiments.mocap_outcome`),
    shown with its evidence, and the operator confirms it or corrects it (kept as an override).
 
 Ctrl-C at any point: the controller is set idle, the recorder stopped, the KeyboardInterrupt goes
 on to the campaign, which saves its progress (``--resume`` continues).
+
+Every wait and window is a declared parameter (:class:`LiveParams`: config/campaign.yaml, group
+``live``, ``--set live.<key>=<value>``), checked before anything starts.
 """
 from __future__ import annotations
 
@@ -32,9 +35,12 @@ import time
 
 import numpy as np
 
+from bee_common.rotations import tilt_from_quat
+from bee_common.schema import from_mapping, param
 from bee_ilc import flight_data
 from bee_experiments.flight_client import FlightGraphError
-from bee_experiments.mocap_outcome import Geometry, NoiseModel, classify
+from bee_experiments.mocap_outcome import (Geometry, NoiseModel, classify, still_tolerance_m,
+                                           surface_time_tolerance_s)
 from bee_experiments.session import FlightOutcome
 
 OUTCOME_KEYS = {"p": "perched", "b": "bounced", "c": "crashed", "f": "fell_short", "a": "aborted",
@@ -109,11 +115,52 @@ class Operator:
 
 @dataclasses.dataclass(frozen=True)
 class LiveParams:
-    hook: str = ""                  # operator hook command (shell words), run after 'fly'
-    stale_s: float = 2.0            # wall time without a pose (after the first of the flight): the stream stopped
-    settle_s: float = 1.0           # capture time to wait for the robot to come to rest after the flight
-    start_timeout_s: float = 30.0   # wall time for the first pose after the controller got its mode
-    max_wall_s: float = 600.0       # one flight at most this long (wall), whatever happens
+    """The live campaign's timing (config/campaign.yaml, group ``live``; ``--set live.<key>=<value>``).
+
+    Wall-clock waits are for the graph and the operator's bench; capture-time windows are on the
+    motion capture's stamps (the robot's clock: sim time in a lockstep rehearsal)."""
+    connect_timeout_s: float = param(90.0, 1.0, 3600.0, "s", "wall time for the running graph's services (controller, "
+                                     "recorder, ILC server) and a publisher of /bee/mocap/pose to appear")
+    first_pose_timeout_s: float = param(30.0, 0.5, 3600.0, "s", "wall time for the first pose of a flight after the "
+                                        "controller accepted its mode (mocap off or the robot out of view)")
+    stale_pose_s: float = param(2.0, 0.05, 600.0, "s", "wall time without a new pose after the first of the flight: "
+                                "the pose stream stopped, the flight is over")
+    settle_s: float = param(1.0, 0.0, 60.0, "s", "capture time after the flight ended (duration reached, controller "
+                            "idle or aborted) to wait for the robot to come to rest before the record closes")
+    rest_s: float = param(0.1, 0.01, 10.0, "s", "capture time the robot must stay still to be at rest (ends the "
+                          "settle wait; the outcome's 'motion stopped for some time', e.g. perched)")
+    tracking_lost_s: float = param(0.1, 0.01, 60.0, "s", "outcome: the pose stream ended this much capture time "
+                                   "before the flight did and the robot was not at rest: tracking lost (aborted)")
+    max_flight_wall_s: float = param(600.0, 1.0, 7200.0, "s", "one flight at most this much wall time, whatever "
+                                     "happens (then it is closed as any other)")
+    service_timeout_s: float = param(30.0, 1.0, 600.0, "s", "wall time for the controller to accept a mode and "
+                                     "the recorder to open or close a record")
+    idle_timeout_s: float = param(10.0, 0.5, 120.0, "s", "wall time for the controller to accept 'idle' after a "
+                                  "flight or Ctrl-C (the mapper's watchdog ramps the drive down without it)")
+    hook_timeout_s: float = param(120.0, 1.0, 3600.0, "s", "wall time the operator hook may take before the "
+                                  "flight is refused")
+    ilc_timeout_s: float = param(120.0, 1.0, 3600.0, "s", "wall time for the ILC server's answer to "
+                                 "compute_feedforward")
+    feedforward_timeout_s: float = param(30.0, 1.0, 600.0, "s", "wall time for the ILC server's new estimate to "
+                                         "arrive on /bee/ilc/feedforward after it accepted a record")
+
+    def validate(self) -> None:
+        if self.settle_s < self.rest_s:
+            raise ValueError(f"parameter 'live.settle_s' = {self.settle_s:g} s must be at least 'live.rest_s' = "
+                             f"{self.rest_s:g} s (the robot could never be seen at rest before the record closes)")
+
+
+def load_live_params(values=None, sets=None) -> LiveParams:
+    """LiveParams from config/campaign.yaml (``campaign.ros__parameters.live``) with ``sets`` (the
+    ``--set live.*`` values) applied; ValueError naming the parameter."""
+    if values is None:
+        import yaml
+        from bee_common import config
+        doc = yaml.safe_load((config.config_dir() / "campaign.yaml").read_text())
+        values = doc["campaign"]["ros__parameters"].get("live", {})
+    merged = dict(values or {})
+    merged.update(sets or {})
+    return from_mapping(LiveParams, merged, prefix="live.")
 
 
 class LiveFlights:
@@ -122,14 +169,17 @@ class LiveFlights:
     starts_graph = False
 
     def __init__(self, geometry: Geometry, noise: NoiseModel, operator: Operator, params: LiveParams = LiveParams(),
-                 log=print) -> None:
+                 hook: str = "", log=print) -> None:
         self.geom, self.noise, self.op, self.p, self.log = geometry, noise, operator, params, log
+        self.hook = hook          # operator hook command (shell words), run after 'fly'
+        self.ilc_timeout_s = params.ilc_timeout_s
+        self.feedforward_timeout_s = params.feedforward_timeout_s
         self.held_to_end = False   # the last hover flight reached its duration (the campaign's 'timeout')
 
     # -- graph
     def wait_graph(self, s) -> None:
         c = s.client
-        t = s.params.connect_timeout_s
+        t = self.p.connect_timeout_s
         for cli in (c.cli_mode, c.cli_rec_start, c.cli_rec_stop, c.cli_ilc):
             c.spin_until(cli.service_is_ready, t, f"service {cli.srv_name} (is the graph running on "
                          f"ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}?)")
@@ -152,37 +202,66 @@ class LiveFlights:
         path, armed = "", False
         try:
             if record:
-                c.start_recording(flight_id)
+                c.start_recording(flight_id, timeout_s=self.p.service_timeout_s)
             c.live_reset()
             c.publish_event("armed", flight_id, f"live flight ({mode})")
             c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
-                       trim_tau_o_nm=trim_tau_o_nm)
+                       trim_tau_o_nm=trim_tau_o_nm, timeout_s=self.p.service_timeout_s)
             armed = True
             end_reason = self._watch(c, mode, duration_s)
+            if mode == "perch":
+                self._mark_surface(c, flight_id)
         finally:   # Ctrl-C or an error included: drive to zero, flight closed, record closed
             if armed:
                 self._idle(c)
             c.publish_event("ended", flight_id, "live flight over")
             if record:
-                path = c.stop_recording()
+                path = c.stop_recording(timeout_s=self.p.service_timeout_s)
         wall = time.monotonic() - t0
         return self._outcome(c, flight_id, path, mode, end_reason, wall)
 
+    def _mark_surface(self, c, flight_id: str) -> None:
+        """Into the record, before it closes: a CONTACT event (source: this campaign) stamped at the first
+        pose at the wall plane or the floor (:func:`bee_experiments.mocap_outcome.classify`), where the
+        ILC truncates the flight (bee_ilc.flight_data.usable_end_s). On a real robot nothing else reports
+        contact: without it the learning window would run to the trajectory's end, through the impact."""
+        w = c.live
+        if len(w.poses) < 5:
+            return
+        t = np.array([x[0] for x in w.poses])
+        p = np.array([x[1] for x in w.poses]).reshape(-1, 3)
+        q = np.array([x[2] for x in w.poses]).reshape(-1, 4)
+        m = classify(t, p, q, self.geom, self.noise)
+        if not math.isfinite(m.t_surface_s):
+            return
+        k = int(np.searchsorted(t, m.t_surface_s))
+        k = min(k, len(t) - 1)
+        early, late = surface_time_tolerance_s(m)
+        c.publish_event("contact", flight_id,
+                        f"mocap: {m.surface} reached ({m.surface_speed_mps:.2f} m/s into it; within "
+                        f"-{early * 1e3:.1f}/+{late * 1e3:.1f} ms of the true contact)",
+                        t_s=m.t_surface_s, position_m=tuple(p[k]), normal_speed_mps=m.surface_speed_mps,
+                        tilt_rad=tilt_from_quat(q[k]))
+
     def _hook(self, flight_id, mode, start_m, seed, scatter_m, duration_s, repair_seed) -> None:
-        if not self.p.hook:
+        if not self.hook:
             return
         env = dict(os.environ, BEE_FLIGHT_ID=flight_id, BEE_FLIGHT_MODE=mode, BEE_SEED=str(int(seed)),
                    BEE_START_M=" ".join(f"{v:.6f}" for v in start_m), BEE_SCATTER_M=f"{scatter_m:.6f}",
                    BEE_DURATION_S=f"{duration_s:.3f}", BEE_REPAIR_SEED=str(int(repair_seed)))
-        r = subprocess.run(shlex.split(self.p.hook), env=env, capture_output=True, text=True)
+        try:
+            r = subprocess.run(shlex.split(self.hook), env=env, capture_output=True, text=True,
+                               timeout=self.p.hook_timeout_s)
+        except subprocess.TimeoutExpired:
+            raise FlightGraphError(f"operator hook '{self.hook}' took longer than live.hook_timeout_s = "
+                                   f"{self.p.hook_timeout_s:g} s") from None
         if r.returncode != 0:
-            raise FlightGraphError(f"operator hook '{self.p.hook}' failed (exit {r.returncode}): "
+            raise FlightGraphError(f"operator hook '{self.hook}' failed (exit {r.returncode}): "
                                    f"{(r.stderr or r.stdout).strip()[-400:]}")
 
-    @staticmethod
-    def _idle(c) -> None:
+    def _idle(self, c) -> None:
         try:
-            c.set_mode("idle", timeout_s=10.0)
+            c.set_mode("idle", timeout_s=self.p.idle_timeout_s)
         except FlightGraphError as exc:   # the mapper's watchdog still ramps the drive down
             print(f"  WARNING: the controller did not accept 'idle': {exc}", file=sys.stderr)
 
@@ -190,17 +269,18 @@ class LiveFlights:
         """Spin until the flight is over (see the module doc); returns why it ended."""
         w = c.live
         start = time.monotonic()
-        c.spin_until(lambda: w.poses, self.p.start_timeout_s, "the first pose of the flight")
+        c.spin_until(lambda: w.poses, self.p.first_pose_timeout_s,
+                     "the first pose of the flight (live.first_pose_timeout_s)")
         t_first = w.poses[0][0]
         flying_seen, done_at = False, None
         while True:
             c.executor.spin_once(timeout_sec=0.02)
             now = time.monotonic()
             t_last = w.poses[-1][0]
-            if now - w.last_pose_wall > self.p.stale_s:
+            if now - w.last_pose_wall > self.p.stale_pose_s:
                 return "pose stream stopped"
-            if now - start > self.p.max_wall_s:
-                return "flight took too long (wall clock)"
+            if now - start > self.p.max_flight_wall_s:
+                return "flight took too long (wall clock, live.max_flight_wall_s)"
             if w.mode not in (None, 0):
                 flying_seen = True
             if done_at is None:
@@ -227,7 +307,7 @@ class LiveFlights:
         if len(recent) < 5:
             return False
         d = np.linalg.norm(recent - np.median(recent, axis=0), axis=1)
-        return float(np.quantile(d, 0.9)) <= 5.0 * self.noise.position_noise_m + 1e-6
+        return float(np.quantile(d, 0.9)) <= still_tolerance_m(self.noise)
 
     def _outcome(self, c, flight_id: str, path: str, mode: str, end_reason: str, wall: float) -> FlightOutcome:
         w = c.live

@@ -20,6 +20,11 @@ Evidence (all from a 5-sample running median of the stream, which no isolated ou
   and the lowest contact point is clear of the floor (a robot fallen onto the floor beside the
   wall is not perched).
 * **on the floor**: the lowest contact point is within ``touch_tol`` of the floor.
+* **surface reached** (the ILC's truncation on a real robot, where nothing reports contact): the
+  capture time of the first sample at which a contact point is within reach of the wall plane or the
+  floor: its gap is within 4 sigma of one sample's reach plus the distance it can travel before the
+  next sample (its speed into the surface x the sample spacing). The free flight ends between that
+  sample and the next one; see :func:`surface_time_tolerance_s` for how far from the true contact.
 
 Decision: aborted (the controller aborted before the perch started, or the stream ended long
 before the flight did: tracking lost) > perched (touched, at rest on the wall) > crashed (a
@@ -93,6 +98,12 @@ class MocapOutcome:
     outliers_rejected: int
     last_sample_s: float
     reason: str
+    # first sample at a surface (nan / '' when none): the free flight ends there (ILC truncation)
+    t_surface_s: float = math.nan
+    surface: str = ""              # 'wall' | 'floor' | ''
+    surface_speed_mps: float = math.nan    # speed into that surface around the sample
+    surface_spacing_s: float = math.nan    # sample spacing there (dropouts included)
+    sigma_reach_m: float = math.nan        # 1 sigma of one sample's contact-point reach
 
     @property
     def perched(self) -> bool:
@@ -122,6 +133,54 @@ def _running_median(a: np.ndarray, half: int = 2) -> np.ndarray:
     return np.median(win, axis=0)
 
 
+def still_tolerance_m(noise: NoiseModel) -> float:
+    """Samples within this of their median over ``rest_s``: the robot is at rest (5 sigma)."""
+    return 5.0 * noise.position_noise_m + 1e-6
+
+
+def surface_time_tolerance_s(m: MocapOutcome) -> tuple[float, float]:
+    """How far the mocap's first sample at a surface (``m.t_surface_s``) can lie from the true first
+    contact: (early, late) bounds in seconds.
+
+    Early: a sample counts as 'at the surface' when its measured gap is within 4 sigma of reach plus one
+    sample spacing of travel (speed x spacing); the measured gap lies within 4 sigma of the true one, so
+    the true gap is at most 8 sigma + speed x spacing: at the speed into the surface ``v`` that is
+    ``8 sigma_reach / v + spacing`` before the contact (a slow touch is ambiguous for longer).
+    Late: the previous sample was not within reach, so the contact came after it had travelled about one
+    spacing: at most one sample spacing before this sample. (The 5-sample running median does not lag a
+    monotonic approach.)
+    """
+    if not math.isfinite(m.t_surface_s):
+        return math.nan, math.nan
+    v = max(m.surface_speed_mps, 1e-3)
+    return 8.0 * m.sigma_reach_m / v + m.surface_spacing_s, m.surface_spacing_s
+
+
+def _first_at_surface(t, gap, towards, sig_reach: float, period_s: float):
+    """Index of the first sample within reach of a surface (gap <= 4 sigma + speed x spacing) after one
+    clear of it, its speed into the surface (3-sample slope up to it of ``towards``, the coordinate that
+    grows towards the surface) and the sample spacing there; (None, nan, nan) when none."""
+    n = len(t)
+    idx = np.arange(n)
+    dt_prev = np.diff(t, prepend=t[0] - period_s)
+    dt_next = np.diff(t, append=t[-1] + period_s)
+    spacing = np.maximum(dt_prev, dt_next)
+    lo = np.maximum(idx - 3, 0)
+    hi = np.minimum(idx + 3, n - 1)
+    before = np.where(idx > lo, (towards - towards[lo]) / np.maximum(t - t[lo], 1e-9), 0.0)
+    after = np.where(hi > idx, (towards[hi] - towards) / np.maximum(t[hi] - t, 1e-9), 0.0)
+    speed = np.maximum(np.maximum(before, after), 0.0)
+    near = gap <= 4.0 * sig_reach + speed * spacing
+    clear = np.flatnonzero(~near)            # a robot that starts on a surface reaches it when it comes back
+    if clear.size == 0:
+        return None, math.nan, math.nan
+    hit = np.flatnonzero(near[clear[0]:])
+    if hit.size == 0:
+        return None, math.nan, math.nan
+    i = int(clear[0] + hit[0])
+    return i, float(speed[i]), float(spacing[i])
+
+
 def classify(t_s, position_m, quat_xyzw, geom: Geometry, noise: NoiseModel = NoiseModel(), *,
              perch_started: bool = True, aborted_before_perch: bool = False,
              flight_end_s: float | None = None) -> MocapOutcome:
@@ -136,7 +195,7 @@ def classify(t_s, position_m, quat_xyzw, geom: Geometry, noise: NoiseModel = Noi
     n = len(t)
     sig_p = noise.position_noise_m
     sig_reach = math.hypot(sig_p, noise.orientation_noise_rad * geom.reach_m)
-    still_tol = 5.0 * sig_p + 1e-6
+    still_tol = still_tolerance_m(noise)
     nan = math.nan
     if n < 5:
         return MocapOutcome("aborted", False, nan, nan, 4 * sig_reach, "", nan, nan, nan, False, nan, still_tol,
@@ -197,9 +256,21 @@ def classify(t_s, position_m, quat_xyzw, geom: Geometry, noise: NoiseModel = Noi
         outcome, why = "bounced", "the pads touched the wall, the robot did not stay"
     else:
         outcome, why = "fell_short", "never reached the wall"
+    # first sample at the wall plane (only when the wall was touched) or the floor
+    surf = []
+    if touched:
+        i, v, sp = _first_at_surface(t, gap, reach_x, sig_reach, noise.period_s)
+        if i is not None:
+            surf.append((float(t[i]), "wall", v, sp))
+    low_z = _running_median(world[:, :, 2].min(axis=1))
+    i, v, sp = _first_at_surface(t, low_z - geom.floor_z_m, -low_z, sig_reach, noise.period_s)
+    if i is not None:
+        surf.append((float(t[i]), "floor", v, sp))
+    t_surf, surface, v_surf, sp_surf = min(surf) if surf else (nan, "", nan, nan)
     return MocapOutcome(outcome, touched, float(gap[k]), float(t[k]), float(touch_tol), nearest, float(pm[k, 0]),
                         float(max(v_before, v_after, 0.0)), float(tilt_k), at_rest, spread, still_tol, end_gap,
-                        facing, clearance, height, n, outliers, float(t[-1]), why)
+                        facing, clearance, height, n, outliers, float(t[-1]), why, t_surf, surface, v_surf,
+                        sp_surf, float(sig_reach))
 
 
 def geometry_from_robot_file(path: str, wall_x_m: float | None = None) -> Geometry:

@@ -98,6 +98,8 @@ class SimulatedFlights:
     of the same three methods is :class:`bee_experiments.live.LiveFlights` (a running graph, no simulator)."""
 
     starts_graph = True
+    ilc_timeout_s = 120.0          # wall time for compute_feedforward's answer
+    feedforward_timeout_s = 30.0   # wall time for the new estimate on /bee/ilc/feedforward
 
     def wait_graph(self, s: "Session") -> None:
         if s.realtime:
@@ -229,10 +231,10 @@ class Session:
                                 start_delay_s=start_delay_s, record=record, trim_tau_o_nm=trim_tau_o_nm)
 
     def compute_feedforward(self, record_path: str):
-        return self.client.compute_feedforward(record_path, alive=self.alive)
+        return self.client.compute_feedforward(record_path, alive=self.alive, timeout_s=self.flights.ilc_timeout_s)
 
     def wait_feedforward(self, iteration: int) -> None:
-        self.client.wait_feedforward(iteration, alive=self.alive)
+        self.client.wait_feedforward(iteration, alive=self.alive, timeout_s=self.flights.feedforward_timeout_s)
 
 
 def summarise_events(flight_id: str, record_path: str, events, wall_s: float) -> FlightOutcome:

@@ -144,8 +144,21 @@ def perch_time_map(rec: FlightRecord) -> tuple[float, float] | None:
     return t_start, t_start - offset
 
 
+def without_event_sources(rec: FlightRecord, sources) -> FlightRecord:
+    """The record without the flight events of the nodes named in ``sources`` (e.g. a rehearsal's
+    simulator: the ILC then learns from what a real robot's record has, the controller's events and the
+    campaign's mocap-derived contact)."""
+    drop = {s for s in sources if s}
+    if not drop:
+        return rec
+    return dataclasses.replace(rec, events=tuple(e for e in rec.events if e.source not in drop))
+
+
 def usable_end_s(rec: FlightRecord) -> float:
-    """Sim time where the flight stops being free flight along the reference (sec. 4.3 truncation)."""
+    """Sim time where the flight stops being free flight along the reference (sec. 4.3 truncation): the first
+    contact, abort, trajectory end or flight end. Contact comes from the simulator's events, or on a real robot
+    from the live campaign's CONTACT event at the first pose at the wall or the floor (bee_experiments.live,
+    source 'campaign', reason 'mocap: ...'); with neither it falls back to the trajectory's end."""
     ends = [e.t_s for e in rec.events if e.kind in TERMINAL_KINDS + ("aborted", "trajectory_done", "ended")]
     sel = rec.state_mode == PERCH_MODE
     if sel.any():

@@ -41,6 +41,9 @@ class ServerParams:
     campaign: str = param("default", doc="campaign name, carried in the Feedforward message")
     hover_setpoint_x_m: float = param(0.0, -1.0, 1.0, "m", "hover setpoint X, for the start-condition rule (sec. 5.6)")
     smoothing_window_s: float = param(0.03, 0.004, 0.5, "s", "Savitzky-Golay window for derivatives of the record")
+    ignored_event_sources: str = param("", doc="comma-separated node names whose flight events in a record are "
+                                       "not used (config/graphs/sim_rehearsal.yaml: plant_simulator, so that the "
+                                       "ILC truncates at the live campaign's mocap contact as on the real robot)")
 
 
 def resolve_record(root: Path, record_path: str) -> Path:
@@ -125,6 +128,7 @@ class IlcServerNode(Node):
             rec = flight_data.read_flight(path)
         except (ValueError, OSError) as exc:  # BagError is a ValueError
             return self._refuse(resp, f"record refused: {exc}")
+        rec = flight_data.without_event_sources(rec, [v.strip() for v in self.p.ignored_event_sources.split(",")])
         meas = flight_data.measured_2d(rec, self._ref_xz, self.problem.dt_s, self.p.smoothing_window_s)
         if meas is None:
             return self._refuse(resp, "record has no perching segment (no PERCH mode in the controller states)")
