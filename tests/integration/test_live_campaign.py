@@ -15,12 +15,16 @@ from bee_ilc import flight_data
 HOOK = "python3 -m bee_sim.rehearsal_operator"
 
 
+MAX_ITERATIONS = 5    # rehearsal runs with the mocap truncation perched at iterations 3, 2, 3 and 2 (README)
+
+
 @pytest.mark.graph
-def test_live_campaign_flies_learns_and_judges_like_the_simulator_on_the_rehearsal_graph(ros_env, tmp_path):
-    """Kept short (iterations 0 and 1: ~65 s on the shared 2-core machine): perching takes 3 or more
-    iterations (a run to the perch: README, 'Rehearsal'); what is checked is the live machinery
-    end to end, that every mocap outcome agrees with the simulator's events, and that the mocap-derived
-    truncation the ILC uses lands where the simulator's contact does."""
+def test_live_campaign_learns_and_perches_judged_like_the_simulator_on_the_rehearsal_graph(ros_env, tmp_path):
+    """A run to the perch (issue 13, 'done when'): one open-loop and one closed-loop trimming flight, then
+    attempts with the ILC between them until the robot perches (iteration 2-3: 65 s of test at load ~10
+    on the shared 2-core machine; at most MAX_ITERATIONS). Checked: the live machinery end to end, every mocap outcome against
+    the simulator's events in the same record, and the mocap-derived truncation the ILC learned from
+    against the simulator's contact."""
     env = dict(os.environ)
     env.update(ros_env)
     lab = tmp_path / "lab"          # the running graph's own directories, not the campaign's
@@ -34,19 +38,20 @@ def test_live_campaign_flies_learns_and_judges_like_the_simulator_on_the_rehears
     out = tmp_path / "campaign"
     try:
         r = subprocess.run([str(ROOT / "bee"), "perch", "--live", "--yes", "--operator-hook", HOOK,
-                            "--out", str(out), "--max-iterations", "1",
+                            "--out", str(out), "--max-iterations", str(MAX_ITERATIONS),
                             "--set", "campaign.open_loop_trim_flights=1", "--set", "campaign.trim_flights_max=1",
                             "--set", "campaign.trim_flights_min=1"],
                            capture_output=True, text=True, timeout=1500, env=env, cwd=ROOT)
     finally:
         _kill(graph, grace_s=15.0)
     print(r.stdout[-4000:])
-    assert r.returncode in (0, 1), r.stdout[-3000:] + r.stderr[-3000:] + (tmp_path / "graph.log").read_text()[-3000:]
-    assert "SUCCESS" in r.stdout or "no success within 1 iterations" in r.stdout, r.stdout[-3000:]
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + (tmp_path / "graph.log").read_text()[-3000:]
+    assert "SUCCESS" in r.stdout, r.stdout[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     attempts = summary["attempts"]
     assert summary["trim"] and summary["open_loop_trim"]       # trimming flew (open loop, then closed loop)
-    assert attempts and attempts[-1]["iteration"] == 1          # the ILC server learned between attempts
+    assert attempts[-1]["perched"] and not any(a["perched"] for a in attempts[:-1])
+    assert attempts[-1]["iteration"] >= 1                       # perched on what the ILC server learned
     for a in attempts:
         assert a["outcome_source"] == "mocap" and a["mocap_outcome"] == a["outcome"] and a["mocap_evidence"]
         rec = flight_data.read_flight(a["record_path"])
@@ -85,7 +90,28 @@ def _check_mocap_truncation(rec, path: str) -> None:
     assert abs(mocap[0].t_s - m.t_surface_s) <= noise.period_s + 1e-6, (path, mocap[0].t_s, m.t_surface_s)
     early, late = surface_time_tolerance_s(m)
     dt = mocap[0].t_s - sim[0].t_s
+    sim_wall = sim[0].kind in ("contact", "bounced", "perched")
+    if m.surface == "wall" and not sim_wall:
+        # a near miss read as a touch: allowed only within the classifier's resolution (the true gap
+        # within the band a touch is read in: 8 sigma of reach + speed x spacing) and before the
+        # simulator's floor event (the window then ends at the closest approach: early, the safe side)
+        assert _true_min_gap_m(rec, geom) <= 8 * m.sigma_reach_m + m.surface_speed_mps * m.surface_spacing_s, (
+            path, m.evidence())
+        assert dt < 0, (path, dt)
+        return
+    assert (m.surface == "wall") == sim_wall, (path, m.surface, sim[0].kind, m.evidence())
     assert -early - window_s - 1e-6 <= dt <= late + 1e-6, (path, sim[0].kind, dt, early, late, m.evidence())
     # the ILC server (server.ignored_event_sources: plant_simulator) truncates there
     live = flight_data.without_event_sources(rec, ["plant_simulator"])
     assert flight_data.usable_end_s(live) <= mocap[0].t_s + 1e-9
+
+
+def _true_min_gap_m(rec, geom) -> float:
+    """Smallest true gap of any contact point to the wall (the simulator's /bee/truth/odom in the record)."""
+    import numpy as np
+
+    from bee_common.rotations import rotations_from_quats
+    r = rotations_from_quats(rec.truth_quat)
+    pts = np.vstack([geom.pads_m, geom.body_points_m])
+    reach = rec.truth_pos[:, 0] + np.max(np.einsum("nj,kj->nk", r[:, 0, :], pts), axis=1)
+    return float(geom.wall_x_m - reach.max())
