@@ -20,11 +20,11 @@ MAX_ITERATIONS = 5    # rehearsal runs with the mocap truncation perched at iter
 
 @pytest.mark.graph
 def test_live_campaign_learns_and_perches_judged_like_the_simulator_on_the_rehearsal_graph(ros_env, tmp_path):
-    """A run to the perch (issue 13, 'done when'): one open-loop and one closed-loop trimming flight, then
-    attempts with the ILC between them until the robot perches (iteration 2-3: 65 s of test at load ~10
-    on the shared 2-core machine; at most MAX_ITERATIONS). Checked: the live machinery end to end, every mocap outcome against
-    the simulator's events in the same record, and the mocap-derived truncation the ILC learned from
-    against the simulator's contact."""
+    """A run to the perch (issue 13, 'done when'): one open-loop and one closed-loop trimming flight,
+    then attempts with the ILC between them until the robot perches (iteration 2-3: 65 s of test at
+    load ~10 on the shared 2-core machine; at most MAX_ITERATIONS). Checked: the live machinery end to
+    end, every mocap outcome against the simulator's events in the same record, and the mocap-derived
+    truncation the ILC learned from against the simulator's contact."""
     env = dict(os.environ)
     env.update(ros_env)
     lab = tmp_path / "lab"          # the running graph's own directories, not the campaign's
