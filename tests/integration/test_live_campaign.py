@@ -15,14 +15,14 @@ from bee_ilc import flight_data
 HOOK = "python3 -m bee_sim.rehearsal_operator"
 
 
-MAX_ITERATIONS = 5    # rehearsal runs with the mocap truncation perched at iterations 3, 2, 3 and 2 (README)
+MAX_ITERATIONS = 8    # the campaign default (sec. 5.6: perched at iteration 8); rehearsal runs perched at 2-5 (README)
 
 
 @pytest.mark.graph
 def test_live_campaign_learns_and_perches_judged_like_the_simulator_on_the_rehearsal_graph(ros_env, tmp_path):
     """A run to the perch (issue 13, 'done when'): one open-loop and one closed-loop trimming flight,
-    then attempts with the ILC between them until the robot perches (iteration 2-3: 65 s of test at
-    load ~10 on the shared 2-core machine; at most MAX_ITERATIONS). Checked: the live machinery end to
+    then attempts with the ILC between them until the robot perches (iteration 2-5: 65-79 s of test at
+    load 5-10 on the shared 2-core machine; at most MAX_ITERATIONS). Checked: the live machinery end to
     end, every mocap outcome against the simulator's events in the same record, and the mocap-derived
     truncation the ILC learned from against the simulator's contact."""
     env = dict(os.environ)
