@@ -38,14 +38,24 @@ Choices where the paper is terse (see also the parameter docs):
   need the true values (:func:`lyapunov_v`, for simulation and tests).
 * Guards: an invalid estimate, non-finite input or output returns zero thrust and torque with
   ``abort_reason``; the state is then not advanced (the flight manager latches the abort).
+
+The law is one kernel (:func:`track_kernel`, bee_common.jit: numba-compiled, interpreted with
+``BEE_JIT=0``) on a float64 state array and a parameter array packed once; it reads the estimate,
+reference and feedforward from a sample row (layout R_*) and writes its output into the same row.
+:class:`AdaptiveTrackingController` holds the arrays; the flight manager's block loop calls the same
+kernel on the same arrays.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 
-from bee_control.estimator import Estimate
-from bee_control.reference import Feedforward2D, ReferenceSample
+import numpy as np
+
+from bee_control.estimator import E_N, Estimate, estimate_to_row
+from bee_control.reference import (RS_N, Feedforward2D, ReferenceSample, reference_from_row,
+                                   reference_to_row)
+from bee_common import jit
 from bee_common.schema import param
 
 Vec3 = tuple[float, float, float]
@@ -58,6 +68,45 @@ SAT_TORQUE = 4
 SAT_GAMMA_FLOOR = 8
 SAT_R33_FLOOR = 16
 SAT_ESTIMATE_BOUND = 32
+
+# ---- the sample row: estimate (bee_control.estimator E_*), reference (bee_control.reference RS_*:
+# position, velocity, acceleration, jerk, snap, its time), feedforward, controller output
+R_EST = 0
+R_REF = R_EST + E_N
+R_FF = R_REF + RS_N          # [has feedforward, d_thrust, d_tau_bar]
+R_OUT = R_FF + 3
+O_THRUST_N = R_OUT           # thrust [N]
+O_TORQUE = R_OUT + 1         # 3 torques [N m]
+O_T_C = R_OUT + 4
+O_S_GAMMA = R_OUT + 5
+O_S_TAU = R_OUT + 6          # 3
+O_V = R_OUT + 9
+O_FLAGS = R_OUT + 10
+O_EST = R_OUT + 11           # estimates after the step: T_o, eps_i, eps_j, tau_o (3)
+R_N = R_OUT + 17
+# ---- controller state array
+C_A = 0          # T_o, eps_i, eps_j
+C_TAU = 3        # tau_o
+C_T_PREV = 6
+C_HAS_PREV = 7
+C_T_START = 8
+C_F_THRUST = 9
+C_Y_ON = 10      # filters started
+C_Y = 11         # 24 states of the four f_alpha^2 filters
+C_DTC = 35       # dt cache: dt, 1 - exp(-alpha dt), 1 - exp(-gamma dt)
+C_N = 38
+# ---- parameter array (packed once from TrackingParams)
+K_G, K_GAMMA, K_J, K_KG, K_BL1, K_BL2, K_L1, K_L2, K_L3 = 0, 1, 2, 5, 6, 7, 8, 9, 10
+K_KT, K_UPS, K_DL, K_PS, K_TMAX, K_TM, K_GMIN = 11, 14, 17, 20, 23, 24, 27
+K_PROJ, K_R33MIN, K_EXACT, K_GDOT, K_YAWEST, K_MAXDT, K_MASS = 28, 29, 30, 31, 32, 33, 34
+K_HEAD, K_LH, K_HRAD, K_ALPHA, K_WARM, K_FREEZE, K_BND = 35, 36, 37, 38, 39, 40, 41
+K_N = 47
+# ---- codes of track_kernel
+TRACK_OK = 0
+TRACK_INVALID = 1
+TRACK_T_NONFINITE = 2
+TRACK_BACKWARDS = 3
+TRACK_NONFINITE = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,6 +225,7 @@ def lyapunov_v(s_gamma: float, s_tau: Vec3, inertia_kgm2: Vec3, estimates: Adapt
 # ----------------------------------------------------------------------------------------
 # equation groups (plain floats)
 # ----------------------------------------------------------------------------------------
+@jit.kernel
 def altitude_composite(z: float, zd: float, zdd: float, ref_z: tuple[float, float, float, float],
                        lam1: float, lam2: float) -> tuple[float, float]:
     """Eq. (8) and d/dt Z_r_ddot of eq. (11): returns (S_Gamma, dZr_ddot/dt).
@@ -187,6 +237,7 @@ def altitude_composite(z: float, zd: float, zdd: float, ref_z: tuple[float, floa
     return s, ref_z[3] - lam1 * e2 - lam2 * e1
 
 
+@jit.kernel
 def thrust_command(gam: float, r: tuple, w: Vec3, eps_i: float, eps_j: float, t_o: float,
                    s_gamma: float, dzr: float, gamma: float, k_gamma: float, r33_min: float,
                    exact: bool) -> tuple[float, float, float, int]:
@@ -212,6 +263,7 @@ def thrust_command(gam: float, r: tuple, w: Vec3, eps_i: float, eps_j: float, t_
     return t_o + gam - inv * (mu + k_gamma * s_gamma) / gamma, mu, inv, flags
 
 
+@jit.kernel
 def altitude_regressor(gam: float, r: tuple, w: Vec3, eps_i: float, eps_j: float, mu: float,
                        inv: float, s_gamma: float, gamma: float, k_gamma: float) -> Vec3:
     """Eq. (25): Y_Gamma with S_Gamma_dot = -K_Gamma S_Gamma + Y_Gamma^T a~ + ..."""
@@ -223,6 +275,7 @@ def altitude_regressor(gam: float, r: tuple, w: Vec3, eps_i: float, eps_j: float
             gam * r33 * wi - gam * r31 * wk - r32 * m)
 
 
+@jit.kernel
 def reference_jerk(e0: Vec3, e1: Vec3, e2: Vec3, jd: Vec3, l1: float, l2: float,
                    l3: float) -> Vec3:
     """Eq. (13): r_r^(3) = r_d^(3) - lambda_1 e_ddot - lambda_2 e_dot - lambda_3 e."""
@@ -231,6 +284,7 @@ def reference_jerk(e0: Vec3, e1: Vec3, e2: Vec3, jd: Vec3, l1: float, l2: float,
             jd[2] - l1 * e2[2] - l2 * e1[2] - l3 * e0[2])
 
 
+@jit.kernel
 def estimated_jerk(gam: float, gam_dot: float, r: tuple, w: Vec3, eps_i: float,
                    eps_j: float) -> Vec3:
     """Eq. (26): r_hat^(3) = Gamma d/dt(k + e_i i - e_j j) + Gamma_dot (k + e_i i - e_j j)."""
@@ -245,6 +299,7 @@ def estimated_jerk(gam: float, gam_dot: float, r: tuple, w: Vec3, eps_i: float,
             ci * r31 + cj * r32 + ck * r33)
 
 
+@jit.kernel
 def reference_jerk_rate(snap_d: Vec3, r3_hat: Vec3, jd: Vec3, e2: Vec3, e1: Vec3, l1: float,
                         l2: float, l3: float) -> Vec3:
     """Eq. (28): d/dt r_r^(3) with r^(3) replaced by r_hat^(3) (no unknowns)."""
@@ -253,6 +308,7 @@ def reference_jerk_rate(snap_d: Vec3, r3_hat: Vec3, jd: Vec3, e2: Vec3, e1: Vec3
             snap_d[2] - l1 * (r3_hat[2] - jd[2]) - l2 * e2[2] - l3 * e1[2])
 
 
+@jit.kernel
 def heading_error(r: tuple, w: Vec3, heading_rad: float) -> tuple[float, float]:
     """Eq. (42): theta_h (heading of i in the I-J plane minus that of I_h, about +K) and its
     rate from R_dot = R [w x]."""
@@ -268,7 +324,8 @@ def heading_error(r: tuple, w: Vec3, heading_rad: float) -> tuple[float, float]:
     return th, (r11 * dr21 - r21 * dr11) / n2
 
 
-def _filter2_step(y: list, x: tuple, c: float, base: int) -> tuple:
+@jit.kernel
+def _filter2_step(y, x, c, base):
     """Eq. (34)'s f_alpha^2 on a 3-vector: two cascaded first-order lags, zero-order-hold
     step with factor ``c`` = 1 - exp(-alpha dt); states y[base:base+6]; returns the output."""
     a = y[base] + c * (x[0] - y[base])
@@ -277,12 +334,13 @@ def _filter2_step(y: list, x: tuple, c: float, base: int) -> tuple:
     e = y[base + 3] + c * (a - y[base + 3])
     f = y[base + 4] + c * (b - y[base + 4])
     h = y[base + 5] + c * (d - y[base + 5])
-    y[base:base + 6] = (a, b, d, e, f, h)
+    y[base], y[base + 1], y[base + 2], y[base + 3], y[base + 4], y[base + 5] = a, b, d, e, f, h
     return (e, f, h)
 
 
-def _solve3(c1: tuple, c2: tuple, c3: tuple, b: tuple) -> Vec3 | None:
-    """Solve [c1 c2 c3] x = b (columns) by Cramer's rule; None when singular."""
+@jit.kernel
+def _solve3(c1, c2, c3, b):
+    """Solve [c1 c2 c3] x = b (columns) by Cramer's rule; (False, ...) when singular."""
     a11, a21, a31 = c1
     a12, a22, a32 = c2
     a13, a23, a33 = c3
@@ -291,12 +349,12 @@ def _solve3(c1: tuple, c2: tuple, c3: tuple, b: tuple) -> Vec3 | None:
     m3 = a21 * a32 - a22 * a31
     det = a11 * m1 - a12 * m2 + a13 * m3
     if abs(det) < 1e-9:
-        return None
+        return False, 0.0, 0.0, 0.0
     b1, b2, b3 = b
     x1 = (b1 * m1 - a12 * (b2 * a33 - a23 * b3) + a13 * (b2 * a32 - a22 * b3)) / det
     x2 = (a11 * (b2 * a33 - a23 * b3) - b1 * m2 + a13 * (a21 * b3 - b2 * a31)) / det
     x3 = (a11 * (a22 * b3 - b2 * a32) - a12 * (a21 * b3 - b2 * a31) + b1 * m3) / det
-    return (x1, x2, x3)
+    return True, x1, x2, x3
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
@@ -310,9 +368,19 @@ class AdaptiveTrackingController:
                  initial: AdaptiveEstimates | None = None) -> None:
         self.params = params or TrackingParams()
         p = self.params
-        self._projection = p.gamma_measurement == "projection"
-        self._bounds = (p.t_o_bounds_mps2[0], p.t_o_bounds_mps2[1], p.eps_bound_rad,
-                        *p.tau_o_bound_nm)
+        self._p = np.array(
+            (p.gravity_mps2, p.gamma_per_s, *p.inertia_kgm2, p.k_gamma_per_s, p.big_lambda_1_per_s,
+             p.big_lambda_2_per_s2, p.lambda_1_per_s, p.lambda_2_per_s2, p.lambda_3_per_s3,
+             *p.k_tau_kgm2ps, *p.upsilon, *p.delta, *p.psi, p.thrust_max_mps2, *p.torque_max_nm,
+             p.gamma_min_mps2, float(p.gamma_measurement == "projection"), p.r33_min,
+             float(p.exact_thrust_inverse), float(p.gamma_dot_terms), float(p.yaw_accel_from_estimate),
+             p.max_dt_s, p.mass_kg, float(p.heading_control), p.lambda_h_per_s, p.heading_rad,
+             p.alpha_per_s, p.predictor_warmup_s, float(p.freeze_adaptation_on_saturation),
+             p.t_o_bounds_mps2[0], p.t_o_bounds_mps2[1], p.eps_bound_rad, *p.tau_o_bound_nm),
+            dtype=np.float64)
+        assert self._p.size == K_N
+        self._s = np.zeros(C_N)
+        self._row = np.zeros(R_N)
         self.reset(initial)
 
     def reset(self, initial: AdaptiveEstimates | None = None) -> None:
@@ -323,20 +391,18 @@ class AdaptiveTrackingController:
         if len(e.tau_o_nm) != 3 or not all(math.isfinite(v) for v in vals):
             raise ValueError(f"initial estimates must be finite with 3 torques, got {e!r}")
         eb = p.eps_bound_rad
-        self._a = (_clip(e.t_o_mps2, *p.t_o_bounds_mps2), _clip(e.eps_i, -eb, eb),
-                   _clip(e.eps_j, -eb, eb))
-        self._tau = tuple(_clip(t, -b, b) for t, b in zip(e.tau_o_nm, p.tau_o_bound_nm))
-        self._est_obj = AdaptiveEstimates(*self._a, self._tau)
-        self._t_prev: float | None = None
-        self._t_start = 0.0
-        self._f_thrust = 0.0
-        self._y: list | None = None  # 24 states of the four f_alpha^2 filters
-        self._dt_cache = (-1.0, 0.0, 0.0)
+        s = self._s
+        s[:] = 0.0
+        s[C_A:C_A + 3] = (_clip(e.t_o_mps2, *p.t_o_bounds_mps2), _clip(e.eps_i, -eb, eb),
+                          _clip(e.eps_j, -eb, eb))
+        s[C_TAU:C_TAU + 3] = tuple(_clip(t, -b, b) for t, b in zip(e.tau_o_nm, p.tau_o_bound_nm))
+        s[C_DTC] = -1.0
 
     @property
     def estimates(self) -> AdaptiveEstimates:
         """Current estimates (those the next step will use)."""
-        return self._est_obj
+        v = self._s[C_A:C_A + 6].tolist()
+        return AdaptiveEstimates(v[0], v[1], v[2], (v[3], v[4], v[5]))
 
     # ------------------------------------------------------------------------------------
     def update(self, t_s: float, est: Estimate, ref: ReferenceSample,
@@ -346,215 +412,296 @@ class AdaptiveTrackingController:
         ``est``: state estimate; ``ref``: reference sample (world frame, with derivatives up
         to snap); ``ff``: optional ILC feedforward (section 4.5).
         """
-        if not est.valid:
-            return zero_output(self._est_obj, "estimate not valid")
-        if not math.isfinite(t_s):
-            return zero_output(self._est_obj, "non-finite input: t_s")
-        t_prev = self._t_prev
-        if t_prev is not None and t_s < t_prev:
-            return zero_output(self._est_obj, "time went backwards")
-        p = self.params   # gains by name (a positional unpack would swap them silently if reordered)
-        g, gamma, inertia = p.gravity_mps2, p.gamma_per_s, p.inertia_kgm2
-        k_g, big_l1, big_l2 = p.k_gamma_per_s, p.big_lambda_1_per_s, p.big_lambda_2_per_s2
-        l1, l2, l3 = p.lambda_1_per_s, p.lambda_2_per_s2, p.lambda_3_per_s3
-        kt, ups, dl, ps = p.k_tau_kgm2ps, p.upsilon, p.delta, p.psi
-        t_max, tm, gam_min = p.thrust_max_mps2, p.torque_max_nm, p.gamma_min_mps2
-        projection, r33_min, exact = self._projection, p.r33_min, p.exact_thrust_inverse
-        gdot_on, yaw_est = p.gamma_dot_terms, p.yaw_accel_from_estimate
-        max_dt, mass = p.max_dt_s, p.mass_kg
-        ji, jj, jk = inertia
-        r = est.rotation
-        w = est.omega_body_radps
-        wi, wj, wk = w
-        pos, vel, acc = est.position_m, est.velocity_mps, est.accel_mps2
-        t_o, eps_i, eps_j = self._a
-        flags = 0
-
-        # measured normalised thrust (eq. 11 text)
-        ax, ay, az = acc[0], acc[1], acc[2] + g
-        if projection:
-            gam = r[2] * ax + r[5] * ay + r[8] * az
+        row = self._row
+        estimate_to_row(est, row, R_EST)
+        reference_to_row(ref, row, R_REF)
+        if ff is None:
+            row[R_FF:R_FF + 3] = 0.0
         else:
-            gam = math.sqrt(ax * ax + ay * ay + az * az)
-        if gam < gam_min:
-            gam, flags = gam_min, SAT_GAMMA_FLOOR
-        if t_prev is None:
-            self._t_start = t_s
-            self._f_thrust = t_o + gam
-            dt = 0.0
-        else:
-            dt = t_s - t_prev
-            if dt > max_dt:
-                dt = max_dt
-        f_thr = self._f_thrust
+            row[R_FF:R_FF + 3] = (1.0, ff.d_thrust_mps2, ff.d_tau_bar_radps2)
+        code = track_kernel(self._s, self._p, t_s, row)
+        if code != TRACK_OK:
+            return zero_output(self.estimates, self.abort_reason(code, t_s, est, ref, ff))
+        return output_from_row(row.tolist())
 
-        # ---- altitude: eq. (8), (11), (22)-(25)
-        rp, rv, ra, rj, rs = ref.position_m, ref.velocity_mps, ref.accel_mps2, \
-            ref.jerk_mps3, ref.snap_mps4
-        s_g, dzr = altitude_composite(pos[2], vel[2], acc[2], (rp[2], rv[2], ra[2], rj[2]),
-                                      big_l1, big_l2)
-        t_c_raw, mu, inv, fl = thrust_command(gam, r, w, eps_i, eps_j, t_o, s_g, dzr, gamma,
-                                              k_g, r33_min, exact)
-        flags |= fl
-        if ff is not None:
-            t_c_raw += ff.d_thrust_mps2
-        t_c = t_c_raw
-        if t_c > t_max:
-            t_c, flags = t_max, flags | SAT_THRUST_MAX
-        elif t_c < 0.0:
-            t_c, flags = 0.0, flags | SAT_THRUST_MIN
-        y_g = altitude_regressor(gam, r, w, eps_i, eps_j, mu, inv, s_g, gamma, k_g)
+    @staticmethod
+    def abort_reason(code: int, t_s: float, est: Estimate, ref: ReferenceSample,
+                     ff: Feedforward2D | None) -> str:
+        """The text of a non-OK code of :func:`track_kernel`."""
+        if code == TRACK_INVALID:
+            return "estimate not valid"
+        if code == TRACK_T_NONFINITE:
+            return "non-finite input: t_s"
+        if code == TRACK_BACKWARDS:
+            return "time went backwards"
+        return check_inputs(t_s, est, ref, ff) or "non-finite control output"
 
-        # ---- tracking: eq. (13), (26)-(28)
-        e1 = (vel[0] - rv[0], vel[1] - rv[1], vel[2] - rv[2])
-        e2 = (acc[0] - ra[0], acc[1] - ra[1], acc[2] - ra[2])
-        rr3 = reference_jerk((pos[0] - rp[0], pos[1] - rp[1], pos[2] - rp[2]), e1, e2, rj,
-                             l1, l2, l3)
-        gdot = gamma * (t_c - f_thr) if (gdot_on and not flags & SAT_GAMMA_FLOOR) else 0.0
-        r3h = estimated_jerk(gam, gdot, r, w, eps_i, eps_j)
-        drr3 = reference_jerk_rate(rs, r3h, rj, e2, e1, l1, l2, l3)
-        r11, r12, r13, r21, r22, r23, r31, r32, r33 = r
-        rr_i = rr3[0] * r11 + rr3[1] * r21 + rr3[2] * r31
-        rr_j = rr3[0] * r12 + rr3[1] * r22 + rr3[2] * r32
-        ginv = 1.0 / gam
-        # eq. (27) without the Gamma_dot/Gamma term the paper neglects; q = S_tau_hat - omega
-        q1 = rr_j * ginv - eps_i * wk
-        q2 = -rr_i * ginv + eps_j * wk
-        q3 = dq3 = 0.0
-        if self.params.heading_control:
-            lh = self.params.lambda_h_per_s
-            th, thd = heading_error(r, w, self.params.heading_rad)
-            q3, dq3 = lh * th, lh * thd
-        s1, s2, s3 = wi + q1, wj + q2, wk + q3
 
-        # ---- predictor eq. (33)-(35)
-        dtc = self._dt_cache
-        if abs(dt - dtc[0]) > 1e-12:
-            p = self.params
-            self._dt_cache = dtc = (dt, -math.expm1(-p.alpha_per_s * dt),
-                                    -math.expm1(-gamma * dt))
-        ca = dtc[1]
-        gam_hat = f_thr - t_o
-        u_lhs = (acc[0] - f_thr * r13, acc[1] - f_thr * r23, acc[2] + g - f_thr * r33)
-        k_ax = (r13, r23, r33)
-        c_i = (-gam_hat * r11, -gam_hat * r21, -gam_hat * r31)
-        c_j = (gam_hat * r12, gam_hat * r22, gam_hat * r32)
-        y = self._y
-        if y is None:  # start the filters at the steady state of the current inputs
-            self._y = y = list(u_lhs + u_lhs + k_ax + k_ax + c_i + c_i + c_j + c_j)
-        # eq. (34): f^2(r_ddot - f(T_c) k - g) = -W a,  W = f^2([k, -Gamma i, Gamma j])
-        yl = _filter2_step(y, u_lhs, ca, 0)
-        w1 = _filter2_step(y, k_ax, ca, 6)
-        w2 = _filter2_step(y, c_i, ca, 12)
-        w3 = _filter2_step(y, c_j, ca, 18)
-        # eq. (35): epsilon = f^2(...) + W a_hat = W a~
-        eps_v = (yl[0] + w1[0] * t_o + w2[0] * eps_i + w3[0] * eps_j,
-                 yl[1] + w1[1] * t_o + w2[1] * eps_i + w3[1] * eps_j,
-                 yl[2] + w1[2] * t_o + w2[2] * eps_i + w3[2] * eps_j)
+def output_from_row(v: list) -> ControlOutput:
+    """The :class:`ControlOutput` of a sample row (a list of floats) after an OK step."""
+    e = v[O_EST:O_EST + 6]
+    return ControlOutput(v[O_THRUST_N], (v[O_TORQUE], v[O_TORQUE + 1], v[O_TORQUE + 2]), v[O_T_C],
+                         v[O_S_GAMMA], (v[O_S_TAU], v[O_S_TAU + 1], v[O_S_TAU + 2]), v[O_V],
+                         AdaptiveEstimates(e[0], e[1], e[2], (e[3], e[4], e[5])), "", int(v[O_FLAGS]))
 
-        # ---- adaptive laws eq. (38)-(41)
-        # eq. (32): Y_tau = lambda_1 [[0, J_i w_k, -J_i Gd/G], [0, -J_j Gd/G, -J_j w_k], 0]
-        # (the Gamma_dot/Gamma entries come from the Gamma_dot (e_i i - e_j j) part of
-        # eq. 26 that the print neglects; zero with gamma_dot_terms off)
-        gr = gdot * ginv
-        yt1, yt2 = l1 * ji * s1, l1 * jj * s2
-        da0 = -ups[0] * y_g[0] * s_g
-        da1 = -ups[1] * (y_g[1] * s_g + yt1 * wk - yt2 * gr)
-        da2 = -ups[2] * (y_g[2] * s_g - yt1 * gr - yt2 * wk)
-        if t_s - self._t_start >= self.params.predictor_warmup_s:
-            a_pred = _solve3(w1, w2, w3, eps_v)  # (W^T W)^-1 W^T eps = W^-1 eps (W is 3x3)
-            if a_pred is not None:
-                # eq. (39)-(40): - Upsilon (Delta + Sigma S_Gamma) a~ with
-                # Sigma = gamma/2 [[0,-R31,R32],[-R31,0,0],[R32,0,0]]
-                hs = 0.5 * gamma * s_g
-                p0, p1, p2 = a_pred
-                da0 -= ups[0] * (dl[0] * p0 + hs * (-r31 * p1 + r32 * p2))
-                da1 -= ups[1] * (dl[1] * p1 - hs * r31 * p0)
-                da2 -= ups[2] * (dl[2] * p2 + hs * r32 * p0)
-        # eq. (38): tau_o_hat_dot = -Psi S_tau_hat
-        dt0, dt1, dt2 = -ps[0] * s1, -ps[1] * s2, -ps[2] * s3
 
-        # ---- torque: eq. (30) (+ eq. 42 and the ILC term of section 4.5)
-        jw0, jw1, jw2 = ji * wi, jj * wj, jk * wk
-        tau_o = self._tau
-        # third row first: omega_k_dot of the model needs it
-        tau2 = tau_o[2] - (q1 * jw1 - q2 * jw0) - jk * dq3 - kt[2] * s3
-        if yaw_est:
-            wk_dot = est.omega_dot_body_radps2[2]
-        else:
-            wk_dot = (tau2 - tau_o[2] - (wi * jw1 - wj * jw0)) / jk
-        # d/dt (r_r^(3) . j), d/dt (r_r^(3) . i) with eq. (2): i_dot = w_k j - w_j k,
-        # j_dot = w_i k - w_k i
-        d_rr_j = (drr3[0] * r12 + drr3[1] * r22 + drr3[2] * r32
-                  + wi * (rr3[0] * r13 + rr3[1] * r23 + rr3[2] * r33) - wk * rr_i)
-        d_rr_i = (drr3[0] * r11 + drr3[1] * r21 + drr3[2] * r31
-                  + wk * rr_j - wj * (rr3[0] * r13 + rr3[1] * r23 + rr3[2] * r33))
-        gg = gdot * ginv * ginv
-        dq1 = d_rr_j * ginv - gg * rr_j - da1 * wk - eps_i * wk_dot
-        dq2 = -d_rr_i * ginv + gg * rr_i + da2 * wk + eps_j * wk_dot
-        # eq. (30): tau_c = tau_o_hat - q x J w - J q_hat_dot - K_tau S_tau_hat
-        tau0 = tau_o[0] - (q2 * jw2 - q3 * jw1) - ji * dq1 - kt[0] * s1
-        tau1 = tau_o[1] - (q3 * jw0 - q1 * jw2) - jj * dq2 - kt[1] * s2
-        if ff is not None and ff.d_tau_bar_radps2 != 0.0:
-            # section 4.5: tau_bar about world -J -> body R^T (0,-1,0) = -(R21, R22, R23)
-            dtb = ff.d_tau_bar_radps2
-            tau0 -= ji * dtb * r21
-            tau1 -= jj * dtb * r22
-        v_s = 0.5 * s_g * s_g + 0.5 * (ji * s1 * s1 + jj * s2 * s2 + jk * s3 * s3)
-        if not math.isfinite(t_c_raw + tau0 + tau1 + tau2 + v_s + da0 + da1 + da2 + dt0 + dt1
-                             + dt2 + eps_v[0] + eps_v[1] + eps_v[2]):
-            self._y = None  # filter states may hold the bad value: restart them
-            self._t_prev = None
-            return zero_output(self._est_obj, check_inputs(t_s, est, ref, ff)
-                               or "non-finite control output")
-        m0, m1, m2 = tm
-        if tau0 > m0:
-            tau0, flags = m0, flags | SAT_TORQUE
-        elif tau0 < -m0:
-            tau0, flags = -m0, flags | SAT_TORQUE
-        if tau1 > m1:
-            tau1, flags = m1, flags | SAT_TORQUE
-        elif tau1 < -m1:
-            tau1, flags = -m1, flags | SAT_TORQUE
-        if tau2 > m2:
-            tau2, flags = m2, flags | SAT_TORQUE
-        elif tau2 < -m2:
-            tau2, flags = -m2, flags | SAT_TORQUE
+@jit.kernel
+def track_kernel(c, k, t_s, row):
+    """One step of the law at ``t_s`` [s]: state ``c`` (C_*), parameters ``k`` (K_*), inputs and
+    output in the sample ``row`` (R_*). Returns a TRACK_* code; the state is not advanced unless
+    TRACK_OK (after TRACK_NONFINITE the filters restart)."""
+    if row[R_EST + 29] == 0.0:     # E_VALID
+        return TRACK_INVALID
+    if not math.isfinite(t_s):
+        return TRACK_T_NONFINITE
+    has_prev = c[C_HAS_PREV] != 0.0
+    t_prev = c[C_T_PREV]
+    if has_prev and t_s < t_prev:
+        return TRACK_BACKWARDS
+    g, gamma = k[K_G], k[K_GAMMA]
+    ji, jj, jk = k[K_J], k[K_J + 1], k[K_J + 2]
+    k_g, big_l1, big_l2 = k[K_KG], k[K_BL1], k[K_BL2]
+    l1, l2, l3 = k[K_L1], k[K_L2], k[K_L3]
+    t_max, gam_min = k[K_TMAX], k[K_GMIN]
+    r33_min, exact = k[K_R33MIN], k[K_EXACT] != 0.0
+    gdot_on, yaw_est = k[K_GDOT] != 0.0, k[K_YAWEST] != 0.0
+    max_dt, mass = k[K_MAXDT], k[K_MASS]
+    o = R_EST
+    r = (row[o + 9], row[o + 10], row[o + 11], row[o + 12], row[o + 13], row[o + 14],
+         row[o + 15], row[o + 16], row[o + 17])
+    w = (row[o + 22], row[o + 23], row[o + 24])
+    wi, wj, wk = w
+    pos = (row[o], row[o + 1], row[o + 2])
+    vel = (row[o + 3], row[o + 4], row[o + 5])
+    acc = (row[o + 6], row[o + 7], row[o + 8])
+    t_o, eps_i, eps_j = c[C_A], c[C_A + 1], c[C_A + 2]
+    flags = 0
 
-        # ---- commit: Euler steps of the estimates with projection, ZOH step of f_gamma(T_c)
-        if dt > 0.0:
-            if not (flags & (SAT_THRUST_MAX | SAT_THRUST_MIN | SAT_TORQUE)
-                    and self.params.freeze_adaptation_on_saturation):
-                flags |= self._integrate(dt, da0, da1, da2, dt0, dt1, dt2)
-            self._f_thrust = f_thr + dtc[2] * (t_c - f_thr)
-        self._t_prev = t_s
-        return ControlOutput(mass * t_c, (tau0, tau1, tau2), t_c, s_g, (s1, s2, s3), v_s,
-                             self._est_obj, "", flags)
+    # measured normalised thrust (eq. 11 text)
+    ax, ay, az = acc[0], acc[1], acc[2] + g
+    if k[K_PROJ] != 0.0:
+        gam = r[2] * ax + r[5] * ay + r[8] * az
+    else:
+        gam = math.sqrt(ax * ax + ay * ay + az * az)
+    if gam < gam_min:
+        gam, flags = gam_min, SAT_GAMMA_FLOOR
+    if not has_prev:
+        t_start = t_s
+        f_thr = t_o + gam
+        dt = 0.0
+    else:
+        t_start = c[C_T_START]
+        f_thr = c[C_F_THRUST]
+        dt = t_s - t_prev
+        if dt > max_dt:
+            dt = max_dt
 
-    def _integrate(self, dt: float, da0: float, da1: float, da2: float, dt0: float,
-                   dt1: float, dt2: float) -> int:
-        """Euler step of the estimates with projection onto the bounds; returns flags."""
-        lo, hi, eb, tb0, tb1, tb2 = self._bounds
-        a, tau_o = self._a, self._tau
-        x0, x1, x2 = a[0] + dt * da0, a[1] + dt * da1, a[2] + dt * da2
-        y0, y1, y2 = tau_o[0] + dt * dt0, tau_o[1] + dt * dt1, tau_o[2] + dt * dt2
-        hit = 0
-        if not lo <= x0 <= hi:
-            x0, hit = (lo if x0 < lo else hi), SAT_ESTIMATE_BOUND
-        if not -eb <= x1 <= eb:
-            x1, hit = (-eb if x1 < 0.0 else eb), SAT_ESTIMATE_BOUND
-        if not -eb <= x2 <= eb:
-            x2, hit = (-eb if x2 < 0.0 else eb), SAT_ESTIMATE_BOUND
-        if not -tb0 <= y0 <= tb0:
-            y0, hit = (-tb0 if y0 < 0.0 else tb0), SAT_ESTIMATE_BOUND
-        if not -tb1 <= y1 <= tb1:
-            y1, hit = (-tb1 if y1 < 0.0 else tb1), SAT_ESTIMATE_BOUND
-        if not -tb2 <= y2 <= tb2:
-            y2, hit = (-tb2 if y2 < 0.0 else tb2), SAT_ESTIMATE_BOUND
-        self._a = (x0, x1, x2)
-        self._tau = (y0, y1, y2)
-        self._est_obj = AdaptiveEstimates(x0, x1, x2, self._tau)
-        return hit
+    # ---- altitude: eq. (8), (11), (22)-(25)
+    q0 = R_REF
+    rp = (row[q0], row[q0 + 1], row[q0 + 2])
+    rv = (row[q0 + 3], row[q0 + 4], row[q0 + 5])
+    ra = (row[q0 + 6], row[q0 + 7], row[q0 + 8])
+    rj = (row[q0 + 9], row[q0 + 10], row[q0 + 11])
+    rs = (row[q0 + 12], row[q0 + 13], row[q0 + 14])
+    s_g, dzr = altitude_composite(pos[2], vel[2], acc[2], (rp[2], rv[2], ra[2], rj[2]),
+                                  big_l1, big_l2)
+    t_c_raw, mu, inv, fl = thrust_command(gam, r, w, eps_i, eps_j, t_o, s_g, dzr, gamma,
+                                          k_g, r33_min, exact)
+    flags |= fl
+    has_ff = row[R_FF] != 0.0
+    if has_ff:
+        t_c_raw += row[R_FF + 1]
+    t_c = t_c_raw
+    if t_c > t_max:
+        t_c, flags = t_max, flags | SAT_THRUST_MAX
+    elif t_c < 0.0:
+        t_c, flags = 0.0, flags | SAT_THRUST_MIN
+    y_g = altitude_regressor(gam, r, w, eps_i, eps_j, mu, inv, s_g, gamma, k_g)
+
+    # ---- tracking: eq. (13), (26)-(28)
+    e1 = (vel[0] - rv[0], vel[1] - rv[1], vel[2] - rv[2])
+    e2 = (acc[0] - ra[0], acc[1] - ra[1], acc[2] - ra[2])
+    rr3 = reference_jerk((pos[0] - rp[0], pos[1] - rp[1], pos[2] - rp[2]), e1, e2, rj,
+                         l1, l2, l3)
+    gdot = gamma * (t_c - f_thr) if (gdot_on and not flags & SAT_GAMMA_FLOOR) else 0.0
+    r3h = estimated_jerk(gam, gdot, r, w, eps_i, eps_j)
+    drr3 = reference_jerk_rate(rs, r3h, rj, e2, e1, l1, l2, l3)
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = r
+    rr_i = rr3[0] * r11 + rr3[1] * r21 + rr3[2] * r31
+    rr_j = rr3[0] * r12 + rr3[1] * r22 + rr3[2] * r32
+    ginv = 1.0 / gam
+    # eq. (27) without the Gamma_dot/Gamma term the paper neglects; q = S_tau_hat - omega
+    q1 = rr_j * ginv - eps_i * wk
+    q2 = -rr_i * ginv + eps_j * wk
+    q3 = 0.0
+    dq3 = 0.0
+    if k[K_HEAD] != 0.0:
+        lh = k[K_LH]
+        th, thd = heading_error(r, w, k[K_HRAD])
+        q3, dq3 = lh * th, lh * thd
+    s1, s2, s3 = wi + q1, wj + q2, wk + q3
+
+    # ---- predictor eq. (33)-(35)
+    if abs(dt - c[C_DTC]) > 1e-12:
+        c[C_DTC] = dt
+        c[C_DTC + 1] = -math.expm1(-k[K_ALPHA] * dt)
+        c[C_DTC + 2] = -math.expm1(-gamma * dt)
+    ca = c[C_DTC + 1]
+    cg = c[C_DTC + 2]
+    gam_hat = f_thr - t_o
+    u_lhs = (acc[0] - f_thr * r13, acc[1] - f_thr * r23, acc[2] + g - f_thr * r33)
+    k_ax = (r13, r23, r33)
+    c_i = (-gam_hat * r11, -gam_hat * r21, -gam_hat * r31)
+    c_j = (gam_hat * r12, gam_hat * r22, gam_hat * r32)
+    # the filters: states c[C_Y:C_Y + 24], advanced in place (restarted below when not finite)
+    y = c[C_Y:C_Y + 24]
+    if c[C_Y_ON] == 0.0:  # start the filters at the steady state of the current inputs
+        for i in range(3):
+            y[i] = y[3 + i] = u_lhs[i]
+            y[6 + i] = y[9 + i] = k_ax[i]
+            y[12 + i] = y[15 + i] = c_i[i]
+            y[18 + i] = y[21 + i] = c_j[i]
+    # eq. (34): f^2(r_ddot - f(T_c) k - g) = -W a,  W = f^2([k, -Gamma i, Gamma j])
+    yl = _filter2_step(y, u_lhs, ca, 0)
+    w1 = _filter2_step(y, k_ax, ca, 6)
+    w2 = _filter2_step(y, c_i, ca, 12)
+    w3 = _filter2_step(y, c_j, ca, 18)
+    # eq. (35): epsilon = f^2(...) + W a_hat = W a~
+    eps_v = (yl[0] + w1[0] * t_o + w2[0] * eps_i + w3[0] * eps_j,
+             yl[1] + w1[1] * t_o + w2[1] * eps_i + w3[1] * eps_j,
+             yl[2] + w1[2] * t_o + w2[2] * eps_i + w3[2] * eps_j)
+
+    # ---- adaptive laws eq. (38)-(41)
+    # eq. (32): Y_tau = lambda_1 [[0, J_i w_k, -J_i Gd/G], [0, -J_j Gd/G, -J_j w_k], 0]
+    # (the Gamma_dot/Gamma entries come from the Gamma_dot (e_i i - e_j j) part of
+    # eq. 26 that the print neglects; zero with gamma_dot_terms off)
+    ups0, ups1, ups2 = k[K_UPS], k[K_UPS + 1], k[K_UPS + 2]
+    gr = gdot * ginv
+    yt1, yt2 = l1 * ji * s1, l1 * jj * s2
+    da0 = -ups0 * y_g[0] * s_g
+    da1 = -ups1 * (y_g[1] * s_g + yt1 * wk - yt2 * gr)
+    da2 = -ups2 * (y_g[2] * s_g - yt1 * gr - yt2 * wk)
+    if t_s - t_start >= k[K_WARM]:
+        ok, p0, p1, p2 = _solve3(w1, w2, w3, eps_v)  # (W^T W)^-1 W^T eps = W^-1 eps (W is 3x3)
+        if ok:
+            # eq. (39)-(40): - Upsilon (Delta + Sigma S_Gamma) a~ with
+            # Sigma = gamma/2 [[0,-R31,R32],[-R31,0,0],[R32,0,0]]
+            hs = 0.5 * gamma * s_g
+            da0 -= ups0 * (k[K_DL] * p0 + hs * (-r31 * p1 + r32 * p2))
+            da1 -= ups1 * (k[K_DL + 1] * p1 - hs * r31 * p0)
+            da2 -= ups2 * (k[K_DL + 2] * p2 + hs * r32 * p0)
+    # eq. (38): tau_o_hat_dot = -Psi S_tau_hat
+    dt0, dt1, dt2 = -k[K_PS] * s1, -k[K_PS + 1] * s2, -k[K_PS + 2] * s3
+
+    # ---- torque: eq. (30) (+ eq. 42 and the ILC term of section 4.5)
+    kt0, kt1, kt2 = k[K_KT], k[K_KT + 1], k[K_KT + 2]
+    jw0, jw1, jw2 = ji * wi, jj * wj, jk * wk
+    tau_o0, tau_o1, tau_o2 = c[C_TAU], c[C_TAU + 1], c[C_TAU + 2]
+    # third row first: omega_k_dot of the model needs it
+    tau2 = tau_o2 - (q1 * jw1 - q2 * jw0) - jk * dq3 - kt2 * s3
+    if yaw_est:
+        wk_dot = row[o + 27]       # E_WD + 2
+    else:
+        wk_dot = (tau2 - tau_o2 - (wi * jw1 - wj * jw0)) / jk
+    # d/dt (r_r^(3) . j), d/dt (r_r^(3) . i) with eq. (2): i_dot = w_k j - w_j k,
+    # j_dot = w_i k - w_k i
+    d_rr_j = (drr3[0] * r12 + drr3[1] * r22 + drr3[2] * r32
+              + wi * (rr3[0] * r13 + rr3[1] * r23 + rr3[2] * r33) - wk * rr_i)
+    d_rr_i = (drr3[0] * r11 + drr3[1] * r21 + drr3[2] * r31
+              + wk * rr_j - wj * (rr3[0] * r13 + rr3[1] * r23 + rr3[2] * r33))
+    gg = gdot * ginv * ginv
+    dq1 = d_rr_j * ginv - gg * rr_j - da1 * wk - eps_i * wk_dot
+    dq2 = -d_rr_i * ginv + gg * rr_i + da2 * wk + eps_j * wk_dot
+    # eq. (30): tau_c = tau_o_hat - q x J w - J q_hat_dot - K_tau S_tau_hat
+    tau0 = tau_o0 - (q2 * jw2 - q3 * jw1) - ji * dq1 - kt0 * s1
+    tau1 = tau_o1 - (q3 * jw0 - q1 * jw2) - jj * dq2 - kt1 * s2
+    if has_ff and row[R_FF + 2] != 0.0:
+        # section 4.5: tau_bar about world -J -> body R^T (0,-1,0) = -(R21, R22, R23)
+        dtb = row[R_FF + 2]
+        tau0 -= ji * dtb * r21
+        tau1 -= jj * dtb * r22
+    v_s = 0.5 * s_g * s_g + 0.5 * (ji * s1 * s1 + jj * s2 * s2 + jk * s3 * s3)
+    if not math.isfinite(t_c_raw + tau0 + tau1 + tau2 + v_s + da0 + da1 + da2 + dt0 + dt1
+                         + dt2 + eps_v[0] + eps_v[1] + eps_v[2]):
+        c[C_Y_ON] = 0.0  # filter states may hold the bad value: restart them
+        c[C_HAS_PREV] = 0.0
+        return TRACK_NONFINITE
+    m0, m1, m2 = k[K_TM], k[K_TM + 1], k[K_TM + 2]
+    if tau0 > m0:
+        tau0, flags = m0, flags | SAT_TORQUE
+    elif tau0 < -m0:
+        tau0, flags = -m0, flags | SAT_TORQUE
+    if tau1 > m1:
+        tau1, flags = m1, flags | SAT_TORQUE
+    elif tau1 < -m1:
+        tau1, flags = -m1, flags | SAT_TORQUE
+    if tau2 > m2:
+        tau2, flags = m2, flags | SAT_TORQUE
+    elif tau2 < -m2:
+        tau2, flags = -m2, flags | SAT_TORQUE
+
+    # ---- commit: Euler steps of the estimates with projection, ZOH step of f_gamma(T_c)
+    c[C_Y_ON] = 1.0
+    c[C_T_START] = t_start
+    if dt > 0.0:
+        if not (flags & (SAT_THRUST_MAX | SAT_THRUST_MIN | SAT_TORQUE)
+                and k[K_FREEZE] != 0.0):
+            flags |= _integrate(c, k, dt, da0, da1, da2, dt0, dt1, dt2)
+        c[C_F_THRUST] = f_thr + cg * (t_c - f_thr)
+    else:
+        c[C_F_THRUST] = f_thr
+    c[C_T_PREV] = t_s
+    c[C_HAS_PREV] = 1.0
+    row[O_THRUST_N] = mass * t_c
+    row[O_TORQUE], row[O_TORQUE + 1], row[O_TORQUE + 2] = tau0, tau1, tau2
+    row[O_T_C] = t_c
+    row[O_S_GAMMA] = s_g
+    row[O_S_TAU], row[O_S_TAU + 1], row[O_S_TAU + 2] = s1, s2, s3
+    row[O_V] = v_s
+    row[O_FLAGS] = flags
+    for i in range(6):
+        row[O_EST + i] = c[C_A + i]
+    return TRACK_OK
+
+
+@jit.kernel
+def _integrate(c, k, dt, da0, da1, da2, dt0, dt1, dt2):
+    """Euler step of the estimates with projection onto the bounds; returns flags."""
+    lo, hi, eb = k[K_BND], k[K_BND + 1], k[K_BND + 2]
+    tb0, tb1, tb2 = k[K_BND + 3], k[K_BND + 4], k[K_BND + 5]
+    x0, x1, x2 = c[C_A] + dt * da0, c[C_A + 1] + dt * da1, c[C_A + 2] + dt * da2
+    y0, y1, y2 = c[C_TAU] + dt * dt0, c[C_TAU + 1] + dt * dt1, c[C_TAU + 2] + dt * dt2
+    hit = 0
+    if not lo <= x0 <= hi:
+        x0, hit = (lo if x0 < lo else hi), SAT_ESTIMATE_BOUND
+    if not -eb <= x1 <= eb:
+        x1, hit = (-eb if x1 < 0.0 else eb), SAT_ESTIMATE_BOUND
+    if not -eb <= x2 <= eb:
+        x2, hit = (-eb if x2 < 0.0 else eb), SAT_ESTIMATE_BOUND
+    if not -tb0 <= y0 <= tb0:
+        y0, hit = (-tb0 if y0 < 0.0 else tb0), SAT_ESTIMATE_BOUND
+    if not -tb1 <= y1 <= tb1:
+        y1, hit = (-tb1 if y1 < 0.0 else tb1), SAT_ESTIMATE_BOUND
+    if not -tb2 <= y2 <= tb2:
+        y2, hit = (-tb2 if y2 < 0.0 else tb2), SAT_ESTIMATE_BOUND
+    c[C_A], c[C_A + 1], c[C_A + 2] = x0, x1, x2
+    c[C_TAU], c[C_TAU + 1], c[C_TAU + 2] = y0, y1, y2
+    return hit
+
+
+@jit.on_warm_up("bee_control.adaptive_tracking")
+def _warm_up() -> None:
+    ctrl = AdaptiveTrackingController()
+    est = Estimate(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                   (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0),
+                   (0.0, 0.0, 0.0), 0.0, True)
+    ref = ReferenceSample(0.0, (0.0, 0.0, 0.01))
+    for k in range(3):
+        ctrl.update(k * 1e-4, est, ref, Feedforward2D(0.1, 0.1) if k else None)
+    estimated_jerk(9.81, 0.0, est.rotation, (0.0, 0.0, 0.0), 0.0, 0.0)
+
+
+jit.KERNEL_MODULES.append(__name__)
 
 
 def check_inputs(t_s: float, est: Estimate, ref: ReferenceSample,

@@ -11,6 +11,9 @@
 
 All positions are world-frame metres; a trajectory's ``sample(t_traj_s)`` takes *trajectory*
 time (0 at the trajectory start) and holds the end samples outside [0, duration].
+
+The per-sample evaluations are kernels (bee_common.jit) writing a reference row (layout RS_*);
+``sample()`` and the flight manager's block loop call the same kernels on the same tables.
 """
 from __future__ import annotations
 
@@ -22,8 +25,14 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from bee_common import jit
+
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+# reference row: position, velocity, acceleration, jerk, snap (3 each), trajectory time
+RS_POS, RS_VEL, RS_ACC, RS_JERK, RS_SNAP, RS_T = 0, 3, 6, 9, 12, 15
+RS_N = 16
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -43,6 +52,19 @@ class Feedforward2D:
     tau_bar [rad/s^2] about the world -J axis (docs/conventions.md)."""
     d_thrust_mps2: float = 0.0
     d_tau_bar_radps2: float = 0.0
+
+
+def reference_from_row(v: list, o: int) -> ReferenceSample:
+    """The :class:`ReferenceSample` of a reference row (a list of floats) at index ``o``."""
+    return ReferenceSample(v[o + RS_T], (v[o], v[o + 1], v[o + 2]), (v[o + 3], v[o + 4], v[o + 5]),
+                           (v[o + 6], v[o + 7], v[o + 8]), (v[o + 9], v[o + 10], v[o + 11]),
+                           (v[o + 12], v[o + 13], v[o + 14]))
+
+
+def reference_to_row(r: ReferenceSample, row: np.ndarray, o: int) -> None:
+    """Write a :class:`ReferenceSample` into a row at index ``o``."""
+    row[o:o + RS_N] = (*r.position_m, *r.velocity_mps, *r.accel_mps2, *r.jerk_mps3, *r.snap_mps4,
+                       r.t_s)
 
 
 class Reference(Protocol):
@@ -123,31 +145,46 @@ class PolynomialTrajectory:
             b = np.zeros(_DEG + 1)
             b[0], b[5], b[6] = wps[0][axis], wps[1][axis], wps[2][axis]
             coef.append(np.linalg.solve(a, b))
-        # coefficient lists of derivative k per axis, highest power first (Horner)
-        self._horner: list[list[list[float]]] = []
+        # coefficients of derivative k per axis (row 3 k + axis), highest power first (Horner),
+        # padded with leading zeros to _DEG + 1
+        self._h = np.zeros((15, _DEG + 1))
         for k in range(5):
-            per_axis = []
             for axis in range(3):
                 p = np.polynomial.Polynomial(coef[axis]).deriv(k) if k else \
                     np.polynomial.Polynomial(coef[axis])
-                per_axis.append([float(c) for c in p.coef[::-1]])
-            self._horner.append(per_axis)
+                cs = p.coef[::-1]
+                self._h[3 * k + axis, _DEG + 1 - cs.size:] = cs
+        self._row = np.zeros(RS_N)
+
+    def kernel_table(self) -> tuple[int, np.ndarray, float, float]:
+        """(kind, table, duration, dt) for the flight manager's block loop."""
+        return REF_POLY, self._h, self.duration_s, 0.0
 
     def sample(self, t_traj_s: float) -> ReferenceSample:
         """Reference at trajectory time ``t_traj_s`` [s] (held at the ends)."""
-        t = min(max(t_traj_s, 0.0), self.duration_s)
-        out = []
-        for per_axis in self._horner:
-            v = []
-            for cs in per_axis:
-                acc = 0.0
-                for c in cs:
-                    acc = acc * t + c
-                v.append(acc)
-            out.append((v[0], v[1], v[2]))
-        if t != t_traj_s:  # outside the trajectory: at rest at the end point
-            out[1:] = [_ZERO3] * 4
-        return ReferenceSample(t_traj_s, out[0], out[1], out[2], out[3], out[4])
+        row = self._row
+        poly_kernel(self._h, self.duration_s, t_traj_s, row, 0)
+        return reference_from_row(row.tolist(), 0)
+
+
+@jit.kernel
+def poly_kernel(h, duration_s, t_traj_s, row, o):
+    """Horner evaluation of the 15 polynomials of ``h`` at ``t_traj_s`` held to [0, duration]
+    (outside it at rest at the end point) into ``row[o:o + RS_N]``."""
+    t = t_traj_s
+    if 0.0 > t:
+        t = 0.0
+    if duration_s < t:
+        t = duration_s
+    for i in range(15):
+        acc = 0.0
+        for c in range(h.shape[1]):
+            acc = acc * t + h[i, c]
+        row[o + i] = acc
+    if t != t_traj_s:  # outside the trajectory: at rest at the end point
+        for i in range(3, 15):
+            row[o + i] = 0.0
+    row[o + RS_T] = t_traj_s
 
 
 # ----------------------------------------------------------------------------------------
@@ -198,8 +235,13 @@ class SampledTrajectory:
         self.meta = dict(meta or {})
         stacked = np.hstack([self.position_m, self.velocity_mps, self.accel_mps2,
                              self.jerk_mps3, self.snap_mps4])
-        self._rows: list[tuple[float, ...]] = [tuple(map(float, r)) for r in stacked]
+        self._tab = np.ascontiguousarray(stacked, dtype=np.float64)
         self._n = t.size
+        self._row = np.zeros(RS_N)
+
+    def kernel_table(self) -> tuple[int, np.ndarray, float, float]:
+        """(kind, table, duration, dt) for the flight manager's block loop."""
+        return REF_SAMPLED, self._tab, self.duration_s, self.dt_s
 
     @classmethod
     def from_npz(cls, path: str | Path, origin_m: Sequence[float] = _ZERO3) -> "SampledTrajectory":
@@ -224,21 +266,54 @@ class SampledTrajectory:
     def sample(self, t_traj_s: float) -> ReferenceSample:
         """Linear interpolation at trajectory time ``t_traj_s`` [s]; the first sample before
         the start; after the end the last position at rest (zero derivatives)."""
-        x = t_traj_s / self.dt_s
-        if x <= 0.0:
-            r = self._rows[0]
-            return ReferenceSample(t_traj_s, r[0:3], r[3:6], r[6:9], r[9:12], r[12:15])
+        row = self._row
+        sampled_kernel(self._tab, self.dt_s, self.duration_s, t_traj_s, row, 0)
+        return reference_from_row(row.tolist(), 0)
+
+
+@jit.kernel
+def sampled_kernel(tab, dt_s, duration_s, t_traj_s, row, o):
+    """Linear interpolation of the rows of ``tab`` (uniform grid ``dt_s``) into ``row[o:o + RS_N]``."""
+    x = t_traj_s / dt_s
+    n = tab.shape[0]
+    if x <= 0.0:
+        for c in range(15):
+            row[o + c] = tab[0, c]
+    else:
         i = int(x)
-        if i >= self._n - 1:
-            r = self._rows[-1]
-            if t_traj_s <= self.duration_s:  # the last sample itself
-                return ReferenceSample(t_traj_s, r[0:3], r[3:6], r[6:9], r[9:12], r[12:15])
-            return ReferenceSample(t_traj_s, r[0:3])
-        f = x - i
-        a, b = self._rows[i], self._rows[i + 1]
-        v = [ai + f * (bi - ai) for ai, bi in zip(a, b)]
-        return ReferenceSample(t_traj_s, (v[0], v[1], v[2]), (v[3], v[4], v[5]),
-                               (v[6], v[7], v[8]), (v[9], v[10], v[11]), (v[12], v[13], v[14]))
+        if i >= n - 1:
+            for c in range(15):
+                row[o + c] = tab[n - 1, c]
+            if not t_traj_s <= duration_s:  # after the end: the last position at rest
+                for c in range(3, 15):
+                    row[o + c] = 0.0
+        else:
+            f = x - i
+            for c in range(15):
+                a = tab[i, c]
+                row[o + c] = a + f * (tab[i + 1, c] - a)
+    row[o + RS_T] = t_traj_s
+
+
+REF_CONST = 0      # kinds of reference tables of the block loop: a setpoint (row 0 = its position),
+REF_POLY = 1       # PolynomialTrajectory, SampledTrajectory, any other object with sample() (Python)
+REF_SAMPLED = 2
+REF_OTHER = 3
+
+
+@jit.kernel
+def reference_kernel(kind, tab, duration_s, dt_s, t_traj_s, row, o):
+    """The reference of a table of ``kind`` at trajectory time ``t_traj_s`` into ``row[o:]``."""
+    if kind == REF_POLY:
+        poly_kernel(tab, duration_s, t_traj_s, row, o)
+    elif kind == REF_SAMPLED:
+        sampled_kernel(tab, dt_s, duration_s, t_traj_s, row, o)
+    elif kind == REF_CONST:
+        for c in range(3):
+            row[o + c] = tab[0, c]
+        for c in range(3, 15):
+            row[o + c] = 0.0
+        row[o + RS_T] = t_traj_s
 
 
 # ----------------------------------------------------------------------------------------
@@ -309,19 +384,48 @@ class FeedforwardTable:
         if not (np.all(np.isfinite(thr)) and np.all(np.isfinite(tau))):
             raise ValueError("d_thrust_mps2 / d_tau_bar_radps2 contain non-finite values")
         self.t0_s, self.dt_s = float(t0_s), float(dt_s)
-        self._thr = [float(x) for x in thr]
-        self._tau = [float(x) for x in tau]
+        self._tab = np.ascontiguousarray(np.vstack([thr, tau]), dtype=np.float64)
         self._n = thr.size
         self.duration_s = (self._n - 1) * self.dt_s
+        self._row = np.zeros(3)
+
+    def kernel_table(self) -> tuple[np.ndarray, float, float]:
+        """(table [thrust row; tau_bar row], t0, dt) for the flight manager's block loop."""
+        return self._tab, self.t0_s, self.dt_s
 
     def sample(self, t_traj_s: float) -> Feedforward2D:
         """Feedforward at trajectory time ``t_traj_s`` [s]."""
-        x = (t_traj_s - self.t0_s) / self.dt_s
-        if x < 0.0 or x > self._n - 1:
-            return Feedforward2D(0.0, 0.0)
-        i = min(int(x), self._n - 2) if self._n > 1 else 0
-        if self._n == 1:
-            return Feedforward2D(self._thr[0], self._tau[0])
+        row = self._row
+        feedforward_kernel(self._tab, self.t0_s, self.dt_s, t_traj_s, row, 0)
+        return Feedforward2D(float(row[1]), float(row[2]))
+
+
+@jit.kernel
+def feedforward_kernel(tab, t0_s, dt_s, t_traj_s, row, o):
+    """Linear interpolation of the feedforward table: row[o:o + 3] = (1, d_thrust, d_tau_bar)."""
+    x = (t_traj_s - t0_s) / dt_s
+    n = tab.shape[1]
+    row[o] = 1.0
+    if x < 0.0 or x > n - 1:
+        row[o + 1] = 0.0
+        row[o + 2] = 0.0
+    elif n == 1:
+        row[o + 1] = tab[0, 0]
+        row[o + 2] = tab[1, 0]
+    else:
+        i = min(int(x), n - 2)
         f = x - i
-        return Feedforward2D(self._thr[i] + f * (self._thr[i + 1] - self._thr[i]),
-                             self._tau[i] + f * (self._tau[i + 1] - self._tau[i]))
+        row[o + 1] = tab[0, i] + f * (tab[0, i + 1] - tab[0, i])
+        row[o + 2] = tab[1, i] + f * (tab[1, i + 1] - tab[1, i])
+
+
+@jit.on_warm_up("bee_control.reference")
+def _warm_up() -> None:
+    PolynomialTrajectory().sample(0.3)
+    t = np.arange(5) * 0.01
+    z = np.zeros((5, 3))
+    SampledTrajectory(t, z, z, z, z, z).sample(0.015)
+    FeedforwardTable(0.0, 0.01, [0.0, 1.0], [0.0, 1.0]).sample(0.005)
+
+
+jit.KERNEL_MODULES.append(__name__)
