@@ -7,12 +7,19 @@
 * flight manager step (estimate + reference + controller);
 * drive mapper: map_block per sample (blocks of 1 and of 100 samples).
 
+The controller cores are bee_common.jit kernels: the script measures them compiled and then, in a
+child process of the same run with BEE_JIT=0, interpreted, and prints both with the ratio
+(``--only compiled|interpreted`` runs one side; the mapper is measured as it is built).
+Also: WindowLoop.run on 20-sample hover blocks without a pose inside (the lockstep window).
+
 Run: python bench/bench_controller.py   (uses time.perf_counter_ns; CPU noise shows in p99)
 """
 from __future__ import annotations
 
 import gc
+import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -28,15 +35,21 @@ from bee_control.estimator import StateEstimator  # noqa: E402
 from bee_control.flight_manager import FlightManager, FlightManagerParams  # noqa: E402
 from bee_control.mapper import DriveMapper, MapperParams  # noqa: E402
 from bee_control.reference import PolynomialTrajectory  # noqa: E402
+from bee_control.window_loop import WindowLoop  # noqa: E402
 from nominal_model import ModelTruth, NominalModel  # noqa: E402
 
 DT = 1e-4
 TRUTH = AdaptiveEstimates(0.8, 0.08, -0.06, (0.3e-6, -0.2e-6, 0.05e-6))
 
 
-def _stats(samples_ns: list[int], per: int = 1) -> str:
+_MEDIANS: dict[str, float] = {}
+
+
+def _stats(samples_ns: list[int], per: int = 1, key: str = "") -> str:
     us = sorted(s / 1e3 / per for s in samples_ns)
     p99 = us[min(len(us) - 1, int(0.99 * len(us)))]
+    if key:
+        _MEDIANS[key] = statistics.median(us)
     return f"median {statistics.median(us):6.2f} us   p99 {p99:6.2f} us   (n = {len(us)})"
 
 
@@ -60,7 +73,10 @@ def _time_calls(fn, args_list, repeats: int = 3, setup=None) -> list[int]:
     return best
 
 
-def main() -> None:
+def cores() -> None:
+    """The controller cores (compiled or interpreted as BEE_JIT says); medians in _MEDIANS."""
+    from bee_common import jit
+    jit.warm_up()
     traj = PolynomialTrajectory()
     model = NominalModel(ModelTruth(unknowns=TRUTH))
     ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
@@ -78,20 +94,20 @@ def main() -> None:
     ns = _time_calls(lambda t, e, r: outs.append(ctrl.update(t, e, r)), states,
                      setup=lambda: (ctrl.reset(AdaptiveEstimates()), outs.clear()))
     assert not any(o.abort_reason for o in outs)  # timed the full law, not an abort path
-    print(f"single-loop adaptive tracking update : {_stats(ns)}   goal: median <= 15 us")
+    print(f"single-loop adaptive tracking update : {_stats(ns, key='update')}   goal: median <= 15 us")
     casc = CascadedController(CascadedParams(), AdaptiveEstimates())
     ns = _time_calls(lambda t, e, r: casc.update(t, e, r), states,
                      setup=lambda: casc.reset(AdaptiveEstimates()))
-    print(f"cascaded baseline update             : {_stats(ns)}")
+    print(f"cascaded baseline update             : {_stats(ns, key='cascaded')}")
 
     print("== estimator")
     est = StateEstimator()
     poses = [(t, e.position_m, e.quat_xyzw) for t, e, _ in states[::20]]
     ns = _time_calls(lambda t, p, q: est.update_mocap(t, p, q), poses, repeats=1)
-    print(f"update_mocap (500 Hz)                : {_stats(ns)}")
+    print(f"update_mocap (500 Hz)                : {_stats(ns, key='update_mocap')}")
     ns = _time_calls(lambda t: est.estimate(t), [(poses[-1][0] + 1e-4 * k,) for k in range(20)]
                      * 500)
-    print(f"estimate (every step)                : {_stats(ns)}")
+    print(f"estimate (every step)                : {_stats(ns, key='estimate')}")
 
     print("== flight manager step (hover: estimate + setpoint + controller)")
     est = StateEstimator()
@@ -104,8 +120,44 @@ def main() -> None:
     ns = _time_calls(lambda t: steps.append(fm.step(t)),
                      [(t_arm + 1e-6 * k,) for k in range(10000)], repeats=1)
     assert all(s.mode == "hover" for s in steps)
-    print(f"FlightManager.step                   : {_stats(ns)}")
+    assert steps[-1].output.thrust_n > 0.0 and not steps[-1].output.abort_reason
+    print(f"FlightManager.step                   : {_stats(ns, key='fm_step')}   goal: median <= 5 us")
 
+    print("== window loop (hover, 20-sample blocks, no pose inside)")
+    est = StateEstimator()
+    for t, p, q in poses[:40]:
+        est.update_mocap(t, p, q)
+    loop = WindowLoop(lambda: FlightManager(FlightManagerParams(),
+                                            AdaptiveTrackingController(TrackingParams()), est),
+                      TrackingParams().mass_kg, TrackingParams().gravity_mps2)
+    loop.new_flight()
+    loop.manager.set_mode("hover", t_arm, setpoint_m=poses[39][1])
+    loop.run(t_arm, 20, DT, [])          # reports the arming event
+    # one 2 ms window per mocap sample, the pose fed just before the window (none inside it)
+    clock = time.perf_counter_ns
+    ns, results = [], []
+    gc.disable()
+    for t, p, q in poses[40:760]:
+        loop.manager.on_mocap(t, p, q)
+        t0 = clock()
+        results.append(loop.run(t, 20, DT, []))
+        ns.append(clock() - t0)
+    gc.enable()
+    assert all(r.last.mode == "hover" and r.armed for r in results)
+    print(f"WindowLoop.run, 20 samples           : {_stats(ns, key='window20')}   goal: well under 100 us")
+
+
+def mapper() -> None:
+    traj = PolynomialTrajectory()
+    model = NominalModel(ModelTruth(unknowns=TRUTH))
+    ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
+    states = []
+    for k in range(int(1.6 / DT)):
+        t = k * DT
+        est, ref = model.estimate(), traj.sample(t)
+        states.append((t, est, ref))
+        out = ctrl.update(t, est, ref)
+        model.step(DT, out.thrust_norm_mps2, out.torque_nm)
     print("== drive mapper")
     outs = []
     c = AdaptiveTrackingController(TrackingParams(), TRUTH)
@@ -126,5 +178,34 @@ def main() -> None:
     print(f"map_block, 100-sample blocks         : {_stats(ns, per=100)}   per sample")
 
 
+_LABELS = (("update", "adaptive tracking update"), ("cascaded", "cascaded update (not compiled)"),
+           ("update_mocap", "estimator update_mocap"), ("estimate", "estimator estimate"),
+           ("fm_step", "FlightManager.step"), ("window20", "WindowLoop.run, 20 samples"))
+
+
+def main(argv: list[str]) -> None:
+    only = argv[argv.index("--only") + 1] if "--only" in argv else ""
+    if only:
+        cores()
+        print("MEDIANS " + " ".join(f"{k}={v:.4f}" for k, v in _MEDIANS.items()))
+        return
+    from bee_common import jit
+    print(f"#### compiled (numba, BEE_JIT={os.environ.get('BEE_JIT', '1')}: enabled={jit.ENABLED})")
+    cores()
+    compiled = dict(_MEDIANS)
+    print("#### interpreted (same kernels, BEE_JIT=0, child process)")
+    out = subprocess.run([sys.executable, __file__, "--only", "interpreted"],
+                         env={**os.environ, "BEE_JIT": "0"}, capture_output=True, text=True, check=True)
+    lines = out.stdout.splitlines()
+    print("\n".join(x for x in lines if not x.startswith("MEDIANS")))
+    interp = dict(kv.split("=") for x in lines if x.startswith("MEDIANS") for kv in x.split()[1:])
+    print("#### medians: compiled vs interpreted (same run)")
+    for key, label in _LABELS:
+        if key in compiled and key in interp:
+            c, i = compiled[key], float(interp[key])
+            print(f"{label:<36s} {c:8.2f} us  vs {i:8.2f} us   x{i / c:5.1f}")
+    mapper()
+
+
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

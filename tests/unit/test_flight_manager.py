@@ -243,8 +243,7 @@ def test_trim_carries_over_between_flights_with_a_factory():
     fm = FlightManager(FlightManagerParams(), factory, est, EST)
     fm.set_mode("hover", 0.058, setpoint_m=(0.0, 0.0, 0.0))
     assert made[0].estimates == EST
-    made[0]._a = (0.7, 0.02, -0.01)  # as if adapted in flight
-    made[0]._est_obj = AdaptiveEstimates(0.7, 0.02, -0.01, made[0]._tau)
+    made[0].reset(AdaptiveEstimates(0.7, 0.02, -0.01, EST.tau_o_nm))  # as if adapted in flight
     assert fm.trim_estimates.t_o_mps2 == 0.7
     fm.set_mode("idle", 0.059)
     fm.set_mode("hover", 0.059, setpoint_m=(0.0, 0.0, 0.0))

@@ -10,13 +10,21 @@ loop (``bee_sim.closed_loop``), so both run exactly the same sequence per 100 us
 While a request waits for a valid estimate (the first ~50 ms of a flight) the output is the
 open-loop trim command: thrust m (g + T_o_hat) and torque tau_o_hat, the command whose net effect
 on the controller's model is zero (tau = tau_c - tau_o, Gamma = T_c - T_o).
+
+While the manager is on its compiled path with nothing pending, the samples up to the next pose
+delivery (or deferred request) run as one block (``FlightManager.run_block``); a sample at which
+the block stops is resolved by the manager exactly as ``step`` would, so the numbers are those of
+the per-sample path.
 """
 from __future__ import annotations
 
 import dataclasses
 from typing import Any, Callable, Container, Sequence
 
-from bee_control.flight_manager import FlightManager, Step
+import numpy as np
+
+from bee_control.adaptive_tracking import O_THRUST_N, O_TORQUE, R_N
+from bee_control.flight_manager import FM_OK, FlightManager, Step
 from bee_common.timegrid import block_grid, sample_time
 
 
@@ -78,7 +86,9 @@ class WindowLoop:
         armed = False
         kept = []
         k0, r0 = block_grid(t0_s, dt_s)
-        for j in range(n):
+        rows = None
+        j = 0
+        while j < n:
             t = sample_time(k0, r0, j, dt_s)
             while di < nd and deliveries[di][0] <= j:
                 _, cap, pos, quat = deliveries[di]
@@ -95,7 +105,36 @@ class WindowLoop:
             elif self.deferred is not None and t >= self.deferred[0]:
                 pm, self.deferred = self.deferred[1], None
                 self._arm(pm, t, events)
-            step = m.step(t)
+            if self.pending is None and m.block_ready:
+                # a block up to the next delivery / deferred request (none of them inside it)
+                end = deliveries[di][0] if di < nd and deliveries[di][0] < n else n
+                if self.deferred is not None:
+                    due, e = self.deferred[0], j + 1
+                    while e < end and sample_time(k0, r0, e, dt_s) < due:
+                        e += 1
+                    end = e
+                if rows is None:
+                    rows = np.empty((n, R_N))
+                code, js = m.run_block(k0, r0, dt_s, j, end, rows)
+                if js > j:
+                    thrust[j:js] = rows[j:js, O_THRUST_N].tolist()
+                    tx[j:js] = rows[j:js, O_TORQUE].tolist()
+                    ty[j:js] = rows[j:js, O_TORQUE + 1].tolist()
+                    tz[j:js] = rows[j:js, O_TORQUE + 2].tolist()
+                    armed = True
+                    mode, reason, pr, hf = m.mode, m.mode_reason, m.perch_running, m.feedforward_on
+                    for jj in range(j, js):
+                        if jj in keep:
+                            kept.append((jj, Step.from_row(rows[jj], mode, reason, (), pr, hf)))
+                    step = Step.from_row(rows[js - 1], mode, reason, (), pr, hf)
+                if code == FM_OK:
+                    j = js
+                    continue
+                j = js      # the sample the block stopped at: the manager decides
+                t = sample_time(k0, r0, j, dt_s)
+                step = m.resolve(code, t, rows[j].copy(), [])
+            else:
+                step = m.step(t)
             if self.pending is not None and step.mode == "idle":
                 e = m.trim_estimates
                 thrust[j] = self.mass_kg * (self.gravity_mps2 + e.t_o_mps2)
@@ -110,6 +149,7 @@ class WindowLoop:
                 events.append((kind, reason, t))
             if j in keep:
                 kept.append((j, step))
+            j += 1
         return WindowResult(thrust, tx, ty, tz, armed, step, tuple(events), tuple(kept))
 
     def _arm(self, pm: ModeRequest, t: float, events: list) -> None:
