@@ -30,6 +30,9 @@ ENABLED = _numba is not None and os.environ.get("BEE_JIT", "1") != "0"
 
 #: modules whose import registers warm-ups (``python -m bee_common.jit`` imports them all)
 KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
+# bee_control: the controller's 10 kHz path (estimator, reference tables, tracking law, flight manager blocks)
+KERNEL_MODULES += ["bee_control.estimator", "bee_control.reference", "bee_control.adaptive_tracking",
+                   "bee_control.flight_manager"]
 
 _warm_ups: list[tuple[str, Callable[[], None]]] = []
 
@@ -68,16 +71,20 @@ def warm_up(names: tuple[str, ...] | None = None) -> list[tuple[str, float]]:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m bee_common.jit``: compile (or load from cache) every kernel, print the times."""
-    for mod in KERNEL_MODULES:
+    # run as ``python -m`` this file is ``__main__``: the kernel modules register with the imported
+    # ``bee_common.jit``, so use that module's registry
+    reg = importlib.import_module("bee_common.jit")
+    for mod in reg.KERNEL_MODULES:
         importlib.import_module(mod)
-    if not ENABLED:
+    if not reg.ENABLED:
         print("bee_common.jit: kernels run interpreted (BEE_JIT=0 or numba missing)")
         return 0
     total = 0.0
-    for name, s in warm_up():
+    for name, s in reg.warm_up():
         total += s
         print(f"  {name:<32s} {s:6.2f} s")
-    print(f"bee_common.jit: {len(_warm_ups)} kernel groups ready in {total:.1f} s (numba {_numba.__version__})")
+    print(f"bee_common.jit: {len(reg._warm_ups)} kernel groups ready in {total:.1f} s "
+          f"(numba {_numba.__version__})")
     return 0
 
 

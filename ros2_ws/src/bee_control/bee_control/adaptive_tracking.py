@@ -701,8 +701,6 @@ def _warm_up() -> None:
     estimated_jerk(9.81, 0.0, est.rotation, (0.0, 0.0, 0.0), 0.0, 0.0)
 
 
-jit.KERNEL_MODULES.append(__name__)
-
 
 def check_inputs(t_s: float, est: Estimate, ref: ReferenceSample,
                   ff: Feedforward2D | None) -> str:

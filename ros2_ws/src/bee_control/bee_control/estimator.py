@@ -437,5 +437,3 @@ def _warm_up() -> None:
     est.update_mocap(0.07, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
     est.estimate(0.0601)
 
-
-jit.KERNEL_MODULES.append(__name__)

@@ -649,5 +649,3 @@ def _warm_up() -> None:
     rows = np.empty((4, R_N))
     fm.run_block(581, 0.0, 1e-4, 1, 4, rows)
 
-
-jit.KERNEL_MODULES.append(__name__)

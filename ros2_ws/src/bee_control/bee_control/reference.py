@@ -427,5 +427,3 @@ def _warm_up() -> None:
     SampledTrajectory(t, z, z, z, z, z).sample(0.015)
     FeedforwardTable(0.0, 0.01, [0.0, 1.0], [0.0, 1.0]).sample(0.005)
 
-
-jit.KERNEL_MODULES.append(__name__)
