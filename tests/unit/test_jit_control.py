@@ -16,6 +16,7 @@ import yaml
 from bee_common import jit
 from bee_common.schema import from_mapping
 from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
+from bee_control.cascaded import CascadedController, CascadedParams
 from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
 from bee_control.mapper import DriveMapper, MapperParams
@@ -29,13 +30,14 @@ from bee_sim.plant import Plant, RobotParams
 from test_open_loop_trim import CFG, _group
 
 SETPOINT = (0.0, 0.0, 0.08)
-FLIGHTS = {"hover": 1.0, "trajectory": 1.0, "perch": 2.6}   # flight -> duration [s] (perch: gate at ~2.2 s)
+FLIGHTS = {"hover": 1.0, "trajectory": 1.0, "perch": 2.6,    # flight -> duration [s] (perch: gate at ~2.2 s)
+           "cascaded": 1.0}                                   # a trajectory with the cascaded baseline
 
 
 def _request(kind: str) -> ModeRequest:
     if kind == "hover":
         return ModeRequest("hover", SETPOINT)
-    if kind == "trajectory":   # hover 0.1 s at its start (deferred request), fly 0.6 s, hover at its end
+    if kind in ("trajectory", "cascaded"):   # hover 0.1 s at its start (deferred request), fly 0.6 s, hover at its end
         poly = PolynomialTrajectory(((0.0, 0.0, 0.0), (0.01, 0.0, 0.005), (0.02, 0.0, 0.0)), 0.6,
                                     origin_m=SETPOINT)
         return ModeRequest("trajectory", reference=poly, start_delay_s=0.1)
@@ -69,8 +71,11 @@ def fly(kind: str, per_sample: bool = False) -> dict:
     emu = MocapEmulator(mocap, np.random.default_rng(0))
     emu.reseed(3)
 
-    loop = WindowLoop(lambda: FlightManager(modes, lambda i: AdaptiveTrackingController(track, i),
-                                            StateEstimator(est_p), trim), track.mass_kg, track.gravity_mps2)
+    casc = from_mapping(CascadedParams, ctrl["cascaded"])
+    law = (lambda i: CascadedController(casc, i)) if kind == "cascaded" else \
+        (lambda i: AdaptiveTrackingController(track, i))
+    loop = WindowLoop(lambda: FlightManager(modes, law, StateEstimator(est_p), trim), track.mass_kg,
+                      track.gravity_mps2)
     loop.request(_request(kind))
     saved = FlightManager.block_ready
     if per_sample:   # every sample through FlightManager.step (the same kernel, one sample per call)
@@ -113,11 +118,12 @@ def test_compiled_flight_matches_the_interpreted_kernels(other, kind):
     np.testing.assert_allclose(c["tau_o_nm"], i["tau_o_nm"], rtol=1e-9, atol=1e-18)
     np.testing.assert_allclose(c["trim"], i["trim"], rtol=1e-9, atol=1e-18)
     expect = {"hover": {"armed"}, "trajectory": {"armed", "trajectory_done"},
+              "cascaded": {"armed", "trajectory_done"},
               "perch": {"armed", "hover_ready", "perch_start", "trajectory_done"}}[kind]
     assert expect <= {k for k, _ in c["events"]}, c["events"]
 
 
-@pytest.mark.parametrize("kind", ["trajectory", "perch"])
+@pytest.mark.parametrize("kind", ["trajectory", "perch", "cascaded"])
 def test_block_path_is_the_per_sample_path_byte_for_byte(kind):
     """WindowLoop's blocks stop where Python decides (deferred request, trajectory end, hover gate) and
     the manager resolves that sample as step() would: the flight is bit-identical to stepping each

@@ -32,7 +32,7 @@ ENABLED = _numba is not None and os.environ.get("BEE_JIT", "1") != "0"
 KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
 # bee_control: the controller's 10 kHz path (estimator, reference tables, tracking law, flight manager blocks)
 KERNEL_MODULES += ["bee_control.estimator", "bee_control.reference", "bee_control.adaptive_tracking",
-                   "bee_control.flight_manager"]
+                   "bee_control.cascaded", "bee_control.flight_manager"]
 
 _warm_ups: list[tuple[str, Callable[[], None]]] = []
 

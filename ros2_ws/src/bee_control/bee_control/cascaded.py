@@ -16,17 +16,27 @@ controller adapted six unknowns, here the baseline adapts T_o and tau_o (the qua
 that dominate hover, section 6.1). Same ``update()`` signature and :class:`ControlOutput`
 as the single-loop controller: ``s_gamma`` is the altitude sliding variable S_z [m/s],
 ``s_tau`` the attitude sliding variable omega - (k_p/k_d) e_att [rad/s].
+
+The law is one kernel (:func:`cascaded_kernel`, bee_common.jit) on the sample row of the
+single-loop controller (same inputs, same output layout), so the flight manager's compiled path
+runs either controller.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 
-from bee_control.adaptive_tracking import (SAT_ESTIMATE_BOUND, SAT_R33_FLOOR, SAT_THRUST_MAX,
-                                           SAT_THRUST_MIN, SAT_TORQUE, AdaptiveEstimates,
-                                           ControlOutput, check_inputs, zero_output)
-from bee_control.estimator import Estimate
-from bee_control.reference import Feedforward2D, ReferenceSample
+import numpy as np
+
+from bee_control.adaptive_tracking import (O_EST, O_FLAGS, O_S_GAMMA, O_S_TAU, O_T_C, O_THRUST_N,
+                                           O_TORQUE, O_V, R_EST, R_FF, R_N, R_REF, SAT_ESTIMATE_BOUND,
+                                           SAT_R33_FLOOR, SAT_THRUST_MAX, SAT_THRUST_MIN, SAT_TORQUE,
+                                           TRACK_BACKWARDS, TRACK_INVALID, TRACK_NONFINITE, TRACK_OK,
+                                           AdaptiveEstimates, AdaptiveTrackingController, ControlOutput,
+                                           output_from_row, zero_output)
+from bee_control.estimator import Estimate, estimate_to_row
+from bee_control.reference import Feedforward2D, ReferenceSample, reference_to_row
+from bee_common import jit
 from bee_common.schema import param
 
 
@@ -68,116 +78,191 @@ class CascadedController:
     def __init__(self, params: CascadedParams | None = None,
                  initial: AdaptiveEstimates | None = None) -> None:
         self.params = params or CascadedParams()
+        p = self.params
+        self._p = np.array(
+            (p.mass_kg, *p.inertia_kgm2, p.gravity_mps2, p.lateral_kp_per_s2, p.lateral_kd_per_s,
+             float(p.reference_feedforward), p.max_tilt_rad, p.attitude_kp_per_s2, p.attitude_kd_per_s,
+             p.yaw_kd_per_s, p.altitude_lambda_per_s, p.altitude_k_per_s, *p.psi_torque, p.psi_thrust,
+             *p.t_o_bounds_mps2, *p.tau_o_bound_nm, p.r33_min, p.thrust_max_mps2, *p.torque_max_nm,
+             p.max_dt_s), dtype=np.float64)
+        assert self._p.size == Q_N
+        self._s = np.zeros(D_N)
+        self._row = np.zeros(R_N)
         self.reset(initial)
 
     def reset(self, initial: AdaptiveEstimates | None = None) -> None:
         e = initial or AdaptiveEstimates()
         if not all(math.isfinite(v) for v in (e.t_o_mps2, e.eps_i, e.eps_j, *e.tau_o_nm)):
             raise ValueError(f"initial estimates must be finite, got {e!r}")
-        self._t_o = e.t_o_mps2
-        self._eps = (e.eps_i, e.eps_j)
-        self._tau = tuple(e.tau_o_nm)
-        self._t_prev: float | None = None
+        s = self._s
+        s[:] = 0.0
+        s[D_EST:D_EST + 6] = (e.t_o_mps2, e.eps_i, e.eps_j, *e.tau_o_nm)
 
     @property
     def estimates(self) -> AdaptiveEstimates:
-        return AdaptiveEstimates(self._t_o, self._eps[0], self._eps[1], self._tau)
+        v = self._s[D_EST:D_EST + 6].tolist()
+        return AdaptiveEstimates(v[0], v[1], v[2], (v[3], v[4], v[5]))
 
     def update(self, t_s: float, est: Estimate, ref: ReferenceSample,
                ff: Feedforward2D | None = None) -> ControlOutput:
         """One control step; ``ff`` is added like in the single-loop controller."""
-        reason = check_inputs(t_s, est, ref, ff)
-        if reason:
-            return zero_output(self.estimates, reason)
-        if self._t_prev is not None and t_s < self._t_prev:
-            return zero_output(self.estimates, "time went backwards")
-        p = self.params
-        g = p.gravity_mps2
-        ji, jj, jk = p.inertia_kgm2
-        r11, r12, r13, r21, r22, r23, r31, r32, r33 = est.rotation
-        wi, wj, wk = est.omega_body_radps
-        pos, vel = est.position_m, est.velocity_mps
-        rp = ref.position_m
-        use_ff = p.reference_feedforward
-        rv = ref.velocity_mps if use_ff else (0.0, 0.0, 0.0)
-        ra = ref.accel_mps2 if use_ff else (0.0, 0.0, 0.0)
-        flags = 0
+        row = self._row
+        estimate_to_row(est, row, R_EST)
+        reference_to_row(ref, row, R_REF)
+        if ff is None:
+            row[R_FF:R_FF + 3] = 0.0
+        else:
+            row[R_FF:R_FF + 3] = (1.0, ff.d_thrust_mps2, ff.d_tau_bar_radps2)
+        code = cascaded_kernel(self._s, self._p, t_s, row)
+        if code != TRACK_OK:
+            return zero_output(self.estimates, AdaptiveTrackingController.abort_reason(code, t_s, est, ref, ff))
+        return output_from_row(row.tolist())
 
-        # lateral controller: desired acceleration -> desired thrust direction k_d
-        kp, kd = p.lateral_kp_per_s2, p.lateral_kd_per_s
-        ax = ra[0] - kd * (vel[0] - rv[0]) - kp * (pos[0] - rp[0])
-        ay = ra[1] - kd * (vel[1] - rv[1]) - kp * (pos[1] - rp[1])
-        az = g + ra[2]
-        if az < 0.2 * g:
-            az = 0.2 * g
-        lim = math.tan(p.max_tilt_rad) * az
-        h = math.hypot(ax, ay)
-        if h > lim:
-            ax, ay = ax * lim / h, ay * lim / h
-        # thrust along k + eps_i i - eps_j j: aim k at k_d - eps_i i + eps_j j
-        n = math.sqrt(ax * ax + ay * ay + az * az)
-        ei, ej = self._eps
-        kx = ax / n - ei * r11 + ej * r12
-        ky = ay / n - ei * r21 + ej * r22
-        kz = az / n - ei * r31 + ej * r32
-        # attitude error: rotation vector in the body frame taking k to k_d
-        bx = r11 * kx + r21 * ky + r31 * kz
-        by = r12 * kx + r22 * ky + r32 * kz
-        bz = r13 * kx + r23 * ky + r33 * kz
-        ex, ey = -by, bx
-        s = math.hypot(ex, ey)
-        if s > 1e-12:
-            ang = math.atan2(s, bz) / s
-            ex, ey = ex * ang, ey * ang
-        # attitude controller: PD that damps the rates to zero + adaptive offsets
-        akp, akd = p.attitude_kp_per_s2, p.attitude_kd_per_s
-        c = akp / akd if akd > 0.0 else 0.0
-        s_att = (wi - c * ex, wj - c * ey, wk)
-        tau = [self._tau[0] - akd * ji * s_att[0], self._tau[1] - akd * jj * s_att[1],
-               self._tau[2] - p.yaw_kd_per_s * jk * wk]
-        if ff is not None and ff.d_tau_bar_radps2 != 0.0:
-            tau[0] -= ji * ff.d_tau_bar_radps2 * r21
-            tau[1] -= jj * ff.d_tau_bar_radps2 * r22
 
-        # altitude controller (separate), first-order thrust assumed
-        lam, kz_ = p.altitude_lambda_per_s, p.altitude_k_per_s
-        ez, ezd = pos[2] - rp[2], vel[2] - rv[2]
-        s_z = ezd + lam * ez
-        r33f = r33
-        if r33f < p.r33_min:
-            r33f, flags = p.r33_min, flags | SAT_R33_FLOOR
-        t_c = self._t_o + (g + ra[2] - lam * ezd - kz_ * s_z) / r33f
-        if ff is not None:
-            t_c += ff.d_thrust_mps2
-        if not math.isfinite(t_c + tau[0] + tau[1] + tau[2]):
-            return zero_output(self.estimates, "non-finite control output")
-        if t_c > p.thrust_max_mps2:
-            t_c, flags = p.thrust_max_mps2, flags | SAT_THRUST_MAX
-        elif t_c < 0.0:
-            t_c, flags = 0.0, flags | SAT_THRUST_MIN
-        for k in range(3):
-            m = p.torque_max_nm[k]
-            if abs(tau[k]) > m:
-                tau[k], flags = math.copysign(m, tau[k]), flags | SAT_TORQUE
+# ---- state array: T_o, eps_i, eps_j (fixed), tau_o (3), t_prev, has_prev
+D_EST, D_T_PREV, D_HAS_PREV, D_N = 0, 6, 7, 8
+# ---- parameter array (packed once from CascadedParams)
+Q_MASS, Q_J, Q_G, Q_KP, Q_KD, Q_FF, Q_TILT, Q_AKP, Q_AKD, Q_YKD = 0, 1, 4, 5, 6, 7, 8, 9, 10, 11
+Q_LAM, Q_KZ, Q_PSI, Q_PSI_T, Q_TO_BND, Q_TAU_BND, Q_R33MIN, Q_TMAX, Q_TM, Q_MAXDT = \
+    12, 13, 14, 17, 18, 20, 23, 24, 25, 28
+Q_N = 29
 
-        # adaptation (Euler): tau_o_hat_dot = -Psi S_att, T_o_hat_dot = -psi R33 S_z
-        if self._t_prev is not None:
-            dt = min(t_s - self._t_prev, p.max_dt_s)
-            ps = p.psi_torque
-            tb = p.tau_o_bound_nm
-            new = []
-            for k in range(3):
-                v = self._tau[k] - dt * ps[k] * s_att[k]
-                if abs(v) > tb[k]:
-                    v, flags = math.copysign(tb[k], v), flags | SAT_ESTIMATE_BOUND
-                new.append(v)
-            self._tau = tuple(new)
-            lo, hi = p.t_o_bounds_mps2
-            v = self._t_o - dt * p.psi_thrust * r33 * s_z
-            if not lo <= v <= hi:
-                v, flags = min(max(v, lo), hi), flags | SAT_ESTIMATE_BOUND
-            self._t_o = v
-        self._t_prev = t_s
-        v_s = 0.5 * s_z * s_z + 0.5 * (ji * s_att[0] ** 2 + jj * s_att[1] ** 2 + jk * wk * wk)
-        return ControlOutput(p.mass_kg * t_c, (tau[0], tau[1], tau[2]), t_c, s_z, s_att, v_s,
-                             self.estimates, "", flags)
+
+@jit.kernel
+def cascaded_kernel(c, k, t_s, row):
+    """One step of the cascade: state ``c`` (D_*), parameters ``k`` (Q_*), inputs and output in the
+    sample ``row`` (bee_control.adaptive_tracking R_*); TRACK_* code (state advanced only if OK)."""
+    if row[R_EST + 29] == 0.0:     # E_VALID
+        return TRACK_INVALID
+    total = t_s
+    for i in range(28):            # estimate: position .. omega_dot (E_POS .. E_WD + 2)
+        if i < 18 or i >= 22:
+            total += row[R_EST + i]
+    for i in range(15):
+        total += row[R_REF + i]
+    if row[R_FF] != 0.0:
+        total += row[R_FF + 1] + row[R_FF + 2]
+    if not math.isfinite(total):
+        return TRACK_NONFINITE     # the reason names the input (check_inputs)
+    has_prev = c[D_HAS_PREV] != 0.0
+    if has_prev and t_s < c[D_T_PREV]:
+        return TRACK_BACKWARDS
+    g = k[Q_G]
+    ji, jj, jk = k[Q_J], k[Q_J + 1], k[Q_J + 2]
+    o = R_EST
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = (row[o + 9], row[o + 10], row[o + 11], row[o + 12],
+                                                   row[o + 13], row[o + 14], row[o + 15], row[o + 16],
+                                                   row[o + 17])
+    wi, wj, wk = row[o + 22], row[o + 23], row[o + 24]
+    pos = (row[o], row[o + 1], row[o + 2])
+    vel = (row[o + 3], row[o + 4], row[o + 5])
+    q0 = R_REF
+    rp = (row[q0], row[q0 + 1], row[q0 + 2])
+    if k[Q_FF] != 0.0:
+        rv = (row[q0 + 3], row[q0 + 4], row[q0 + 5])
+        ra = (row[q0 + 6], row[q0 + 7], row[q0 + 8])
+    else:
+        rv = (0.0, 0.0, 0.0)
+        ra = (0.0, 0.0, 0.0)
+    flags = 0
+
+    # lateral controller: desired acceleration -> desired thrust direction k_d
+    kp, kd = k[Q_KP], k[Q_KD]
+    ax = ra[0] - kd * (vel[0] - rv[0]) - kp * (pos[0] - rp[0])
+    ay = ra[1] - kd * (vel[1] - rv[1]) - kp * (pos[1] - rp[1])
+    az = g + ra[2]
+    if az < 0.2 * g:
+        az = 0.2 * g
+    lim = math.tan(k[Q_TILT]) * az
+    h = math.hypot(ax, ay)
+    if h > lim:
+        ax, ay = ax * lim / h, ay * lim / h
+    # thrust along k + eps_i i - eps_j j: aim k at k_d - eps_i i + eps_j j
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    ei, ej = c[D_EST + 1], c[D_EST + 2]
+    kx = ax / n - ei * r11 + ej * r12
+    ky = ay / n - ei * r21 + ej * r22
+    kz = az / n - ei * r31 + ej * r32
+    # attitude error: rotation vector in the body frame taking k to k_d
+    bx = r11 * kx + r21 * ky + r31 * kz
+    by = r12 * kx + r22 * ky + r32 * kz
+    bz = r13 * kx + r23 * ky + r33 * kz
+    ex, ey = -by, bx
+    s = math.hypot(ex, ey)
+    if s > 1e-12:
+        ang = math.atan2(s, bz) / s
+        ex, ey = ex * ang, ey * ang
+    # attitude controller: PD that damps the rates to zero + adaptive offsets
+    akp, akd = k[Q_AKP], k[Q_AKD]
+    cc = akp / akd if akd > 0.0 else 0.0
+    sa0, sa1, sa2 = wi - cc * ex, wj - cc * ey, wk
+    tau0 = c[D_EST + 3] - akd * ji * sa0
+    tau1 = c[D_EST + 4] - akd * jj * sa1
+    tau2 = c[D_EST + 5] - k[Q_YKD] * jk * wk
+    has_ff = row[R_FF] != 0.0
+    if has_ff and row[R_FF + 2] != 0.0:
+        tau0 -= ji * row[R_FF + 2] * r21
+        tau1 -= jj * row[R_FF + 2] * r22
+
+    # altitude controller (separate), first-order thrust assumed
+    lam, kz_ = k[Q_LAM], k[Q_KZ]
+    ez, ezd = pos[2] - rp[2], vel[2] - rv[2]
+    s_z = ezd + lam * ez
+    r33f = r33
+    if r33f < k[Q_R33MIN]:
+        r33f, flags = k[Q_R33MIN], flags | SAT_R33_FLOOR
+    t_c = c[D_EST] + (g + ra[2] - lam * ezd - kz_ * s_z) / r33f
+    if has_ff:
+        t_c += row[R_FF + 1]
+    if not math.isfinite(t_c + tau0 + tau1 + tau2):
+        return TRACK_NONFINITE
+    if t_c > k[Q_TMAX]:
+        t_c, flags = k[Q_TMAX], flags | SAT_THRUST_MAX
+    elif t_c < 0.0:
+        t_c, flags = 0.0, flags | SAT_THRUST_MIN
+    m0, m1, m2 = k[Q_TM], k[Q_TM + 1], k[Q_TM + 2]
+    if abs(tau0) > m0:
+        tau0, flags = math.copysign(m0, tau0), flags | SAT_TORQUE
+    if abs(tau1) > m1:
+        tau1, flags = math.copysign(m1, tau1), flags | SAT_TORQUE
+    if abs(tau2) > m2:
+        tau2, flags = math.copysign(m2, tau2), flags | SAT_TORQUE
+
+    # adaptation (Euler): tau_o_hat_dot = -Psi S_att, T_o_hat_dot = -psi R33 S_z
+    if has_prev:
+        dt = min(t_s - c[D_T_PREV], k[Q_MAXDT])
+        sa = (sa0, sa1, sa2)
+        for i in range(3):
+            v = c[D_EST + 3 + i] - dt * k[Q_PSI + i] * sa[i]
+            tb = k[Q_TAU_BND + i]
+            if abs(v) > tb:
+                v, flags = math.copysign(tb, v), flags | SAT_ESTIMATE_BOUND
+            c[D_EST + 3 + i] = v
+        lo, hi = k[Q_TO_BND], k[Q_TO_BND + 1]
+        v = c[D_EST] - dt * k[Q_PSI_T] * r33 * s_z
+        if not lo <= v <= hi:
+            v, flags = min(max(v, lo), hi), flags | SAT_ESTIMATE_BOUND
+        c[D_EST] = v
+    c[D_T_PREV] = t_s
+    c[D_HAS_PREV] = 1.0
+    row[O_THRUST_N] = k[Q_MASS] * t_c
+    row[O_TORQUE], row[O_TORQUE + 1], row[O_TORQUE + 2] = tau0, tau1, tau2
+    row[O_T_C] = t_c
+    row[O_S_GAMMA] = s_z
+    row[O_S_TAU], row[O_S_TAU + 1], row[O_S_TAU + 2] = sa0, sa1, sa2
+    row[O_V] = 0.5 * s_z * s_z + 0.5 * (ji * sa0 ** 2 + jj * sa1 ** 2 + jk * wk * wk)
+    row[O_FLAGS] = flags
+    for i in range(6):
+        row[O_EST + i] = c[D_EST + i]
+    return TRACK_OK
+
+
+@jit.on_warm_up("bee_control.cascaded")
+def _warm_up() -> None:
+    ctrl = CascadedController()
+    est = Estimate(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                   (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0),
+                   (0.0, 0.0, 0.0), 0.0, True)
+    ref = ReferenceSample(0.0, (0.0, 0.0, 0.01))
+    for k in range(3):
+        ctrl.update(k * 1e-4, est, ref, Feedforward2D(0.1, 0.1) if k else None)

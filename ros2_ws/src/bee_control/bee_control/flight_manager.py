@@ -32,6 +32,7 @@ from bee_control.adaptive_tracking import (K_N, O_S_TAU, R_EST, R_FF, R_N, R_REF
                                            AdaptiveEstimates, AdaptiveTrackingController,
                                            ControlOutput, output_from_row, track_kernel,
                                            zero_output)
+from bee_control.cascaded import Q_N, CascadedController, cascaded_kernel
 from bee_control.estimator import (E_N, P_N, Estimate, StateEstimator, estimate_from_row,
                                    estimate_kernel, estimate_to_row)
 from bee_control.reference import (REF_CONST, REF_OTHER, RS_T, Feedforward2D, FeedforwardTable,
@@ -178,9 +179,10 @@ F_GATE_SN = 24
 F_K0 = 25            # block grid: sample j at (k0 + j) dt + r0
 F_R0 = 26
 F_DT = 27
-F_EP = 28            # estimator parameters (P_N)
-F_CP = F_EP + P_N    # controller parameters (K_N)
-F_N = F_CP + K_N
+F_CTRL = 28          # 0: AdaptiveTrackingController, 1: CascadedController
+F_EP = 29            # estimator parameters (P_N)
+F_CP = F_EP + P_N    # controller parameters (K_N or Q_N)
+F_N = F_CP + max(K_N, Q_N)
 FM_HOVER, FM_TRAJECTORY, FM_PERCH_WAIT, FM_PERCH_RUN = 1.0, 2.0, 3.0, 4.0
 # ---- codes of fm_sample / fm_block (controller codes: FM_CONTROLLER + TRACK_* code)
 FM_OK = 0
@@ -258,7 +260,10 @@ def fm_sample(es, cs, w, reft, fft, row, t_s):
         else:
             for i in range(3):
                 row[R_FF + i] = 0.0
-    code = track_kernel(cs, w[F_CP:F_CP + K_N], t_s, row)
+    if w[F_CTRL] == 0.0:
+        code = track_kernel(cs, w[F_CP:F_CP + K_N], t_s, row)
+    else:
+        code = cascaded_kernel(cs, w[F_CP:F_CP + Q_N], t_s, row)
     if code != TRACK_OK:
         return FM_CONTROLLER + code
     if mode == FM_PERCH_WAIT and gate_kernel(w, row, t_s):
@@ -583,8 +588,8 @@ class FlightManager:
         """Mirror the mode, timing and tables into the work array; decide the compiled path."""
         mode, w = self._mode, self._w
         ctrl = self._controller
-        fast = self._est_compiled and type(ctrl) is AdaptiveTrackingController and \
-            mode in ("hover", "trajectory", "perch")
+        fast = self._est_compiled and type(ctrl) in (AdaptiveTrackingController, CascadedController) \
+            and mode in ("hover", "trajectory", "perch")
         if not fast:
             self._fast = False
             return
@@ -616,7 +621,8 @@ class FlightManager:
                 w[F_FF_ON] = 1.0 if (mode == "trajectory" or w[F_MODE] == FM_PERCH_RUN) else 0.0
             else:
                 fast = False
-        w[F_CP:F_CP + K_N] = ctrl._p
+        w[F_CTRL] = 0.0 if type(ctrl) is AdaptiveTrackingController else 1.0
+        w[F_CP:F_CP + ctrl._p.size] = ctrl._p
         self._cs = ctrl._s
         self._fast = fast
 
@@ -648,4 +654,7 @@ def _warm_up() -> None:
     fm.step(0.0581)
     rows = np.empty((4, R_N))
     fm.run_block(581, 0.0, 1e-4, 1, 4, rows)
+    fm = FlightManager(None, CascadedController(), est)
+    fm.set_mode("hover", 0.058, setpoint_m=(0.0, 0.0, 0.0))
+    fm.step(0.0581)
 
