@@ -178,7 +178,7 @@ def mapper() -> None:
     print(f"map_block, 100-sample blocks         : {_stats(ns, per=100)}   per sample")
 
 
-_LABELS = (("update", "adaptive tracking update"), ("cascaded", "cascaded update (not compiled)"),
+_LABELS = (("update", "adaptive tracking update"), ("cascaded", "cascaded baseline update"),
            ("update_mocap", "estimator update_mocap"), ("estimate", "estimator estimate"),
            ("fm_step", "FlightManager.step"), ("window20", "WindowLoop.run, 20 samples"))
 
