@@ -40,3 +40,18 @@ def test_warm_up_runs_registered_groups_by_name():
         assert [n for n, _ in jit.warm_up(("test_group",))] == ["test_group"] and calls == [1]
     finally:
         jit._warm_ups.remove(("test_group", f))
+
+
+def test_cache_key_changes_with_any_kernel_source_but_not_with_node_files(tmp_path):
+    (tmp_path / "core.py").write_text("x = 1\n")
+    (tmp_path / "helper.py").write_text("y = 2\n")
+    (tmp_path / "thing_node.py").write_text("z = 3\n")
+    k0 = jit.sources_key([tmp_path])
+    (tmp_path / "thing_node.py").write_text("z = 4\n")
+    assert jit.sources_key([tmp_path]) == k0
+    (tmp_path / "helper.py").write_text("y = 3\n")      # a callee in another file
+    k1 = jit.sources_key([tmp_path])
+    assert k1 != k0
+    assert jit.cache_dir().name == jit.sources_key(jit._package_dirs())
+    if jit.ENABLED:
+        assert os.environ["NUMBA_CACHE_DIR"] == str(jit.cache_dir())
