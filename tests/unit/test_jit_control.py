@@ -99,7 +99,8 @@ def other(tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("interp") / "flights.json"
     code = ("import json, sys; sys.path.insert(0, %r); import test_jit_control as t; "
             "json.dump({k: t.fly(k) for k in t.FLIGHTS}, open(%r, 'w'))" % (str(Path(__file__).parent), str(out)))
-    subprocess.run([sys.executable, "-c", code], env={**os.environ, "BEE_JIT": "0" if jit.ENABLED else "1"}, check=True, timeout=600)
+    subprocess.run([sys.executable, "-c", code], env={**os.environ, "BEE_JIT": "0" if jit.ENABLED else "1"},
+                   check=True, timeout=600)
     return json.loads(out.read_text())
 
 

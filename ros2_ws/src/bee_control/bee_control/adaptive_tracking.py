@@ -53,8 +53,7 @@ import math
 import numpy as np
 
 from bee_control.estimator import E_N, Estimate, estimate_to_row
-from bee_control.reference import (RS_N, Feedforward2D, ReferenceSample, reference_from_row,
-                                   reference_to_row)
+from bee_control.reference import RS_N, Feedforward2D, ReferenceSample, reference_to_row
 from bee_common import jit
 from bee_common.schema import param
 

@@ -33,7 +33,7 @@ from bee_control.adaptive_tracking import (K_N, O_S_TAU, R_EST, R_FF, R_N, R_REF
                                            ControlOutput, output_from_row, track_kernel,
                                            zero_output)
 from bee_control.cascaded import Q_N, CascadedController, cascaded_kernel
-from bee_control.estimator import (E_N, P_N, Estimate, StateEstimator, estimate_from_row,
+from bee_control.estimator import (P_N, Estimate, StateEstimator, estimate_from_row,
                                    estimate_kernel, estimate_to_row)
 from bee_control.reference import (REF_CONST, REF_OTHER, RS_T, Feedforward2D, FeedforwardTable,
                                    Reference, ReferenceSample, SampledTrajectory, Setpoint,
