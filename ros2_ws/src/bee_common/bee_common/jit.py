@@ -29,6 +29,9 @@ from typing import Callable, Iterable
 KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
 KERNEL_MODULES += ["bee_control.mapper"]
 KERNEL_MODULES += ["bee_sim.plant"]   # with bee_sim.actuation, .contact, .disturbance
+# the controller's 10 kHz path: estimator, reference tables, both control laws, flight-manager blocks
+KERNEL_MODULES += ["bee_control.estimator", "bee_control.reference", "bee_control.adaptive_tracking",
+                   "bee_control.cascaded", "bee_control.flight_manager"]
 
 
 def sources_key(dirs: Iterable[Path]) -> str:
