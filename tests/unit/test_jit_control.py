@@ -128,5 +128,9 @@ def test_compiled_flight_matches_the_interpreted_kernels(other, kind):
 def test_block_path_is_the_per_sample_path_byte_for_byte(kind):
     """WindowLoop's blocks stop where Python decides (deferred request, trajectory end, hover gate) and
     the manager resolves that sample as step() would: the flight is bit-identical to stepping each
-    sample (same kernels, same machine)."""
-    assert fly(kind) == fly(kind, per_sample=True)
+    sample (same kernels, same machine). The perch flight ends disarmed (idle after the perch), where
+    a block of samples up to the next pose shares one Step's output."""
+    blocks = fly(kind)
+    if kind == "perch":
+        assert blocks["mode"].count("idle") >= 10, "the perch flight must end in idle for this to test it"
+    assert blocks == fly(kind, per_sample=True)

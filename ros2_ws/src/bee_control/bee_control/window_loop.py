@@ -105,6 +105,25 @@ class WindowLoop:
             elif self.deferred is not None and t >= self.deferred[0]:
                 pm, self.deferred = self.deferred[1], None
                 self._arm(pm, t, events)
+            if self.pending is None and self.deferred is None and m.block_ready and m.mode in ("idle", "abort"):
+                # disarmed (between flights, after an abort): every sample's output is the same until a
+                # pose or a request arrives, so one Step gives the samples up to the next delivery; the
+                # ones asked for with ``keep`` still get their own Step (their estimate at their time)
+                end = deliveries[di][0] if di < nd and deliveries[di][0] < n else n
+                end = max(end, j + 1)
+                step = m.step(t)
+                o = step.output
+                thrust[j:end] = [o.thrust_n] * (end - j)
+                tx[j:end] = [o.torque_nm[0]] * (end - j)
+                ty[j:end] = [o.torque_nm[1]] * (end - j)
+                tz[j:end] = [o.torque_nm[2]] * (end - j)
+                for kind, reason in step.events:
+                    events.append((kind, reason, t))
+                for jj in range(j, end):
+                    if jj in keep:
+                        kept.append((jj, step if jj == j else m.step(sample_time(k0, r0, jj, dt_s))))
+                j = end
+                continue
             if self.pending is None and m.block_ready:
                 # a block up to the next delivery / deferred request (none of them inside it)
                 end = deliveries[di][0] if di < nd and deliveries[di][0] < n else n
