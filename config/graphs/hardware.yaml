@@ -23,7 +23,7 @@ nodes:
     executable: flight_recorder_node
     params: [config/recorder.yaml]
     nice: 10                     # off the flight chain: yields the cores to it under load (buffers meanwhile)
-    set: {use_sim_time: false}
+    set: {use_sim_time: false, recorder.require_publishers: "/bee/mocap/pose,/bee/control/wrench,/bee/control/state,/bee/drive"}
   - name: ilc_server
     package: bee_ilc
     executable: ilc_server_node

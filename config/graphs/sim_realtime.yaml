@@ -38,7 +38,7 @@ nodes:
     params: [config/recorder.yaml]
     nice: 10                     # off the flight chain: yields the cores to it under load (buffers meanwhile)
     # the controller streams blocks between flights, so the graph is never quiet: close 0.3 s after stop
-    set: {use_sim_time: false, recorder.close_after_s: 0.3}
+    set: {use_sim_time: false, recorder.close_after_s: 0.3, recorder.require_publishers: "/bee/sim/tick,/bee/mocap/pose,/bee/control/wrench,/bee/control/state,/bee/drive,/bee/truth/odom"}
   - name: ilc_server
     package: bee_ilc
     executable: ilc_server_node

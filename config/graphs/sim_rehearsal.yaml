@@ -32,6 +32,8 @@ nodes:
     package: bee_record
     executable: flight_recorder_node
     params: [config/recorder.yaml]
+    # a record starts once every stream of the graph has reached the recorder (else it misses their first messages)
+    set: {recorder.require_publishers: "/bee/sim/tick,/bee/sim/mocap_sync,/bee/mocap/pose,/bee/control/wrench,/bee/control/state,/bee/drive,/bee/truth/odom"}
   - name: ilc_server
     package: bee_ilc
     executable: ilc_server_node

@@ -4,4 +4,5 @@
 
 std_msgs/Header header          # stamp = wall clock of the report
 string flight_id                # flight of the SimTick messages being recorded
-uint64 window                   # latest SimTick window written to the record
+uint64 window                   # latest SimTick window written to the record; 0 = the record of
+                                # flight_id is open and none of its ticks is written yet

@@ -94,6 +94,10 @@ class RecorderParams:
     auto_from_events: bool = param(False, doc="start on ARMED and stop on ENDED flight events (name = flight id)")
     progress_every_windows: int = param(5, 1, 1000, "", "lockstep: report the recorded SimTick window this often "
                                         "on /bee/recorder/progress (the simulator waits when the recorder lags)")
+    require_publishers: str = param("", doc="comma-separated recorded topics that must have a matched publisher "
+                                    "before a record starts (the graph's streams, set per graph): the check on "
+                                    "discovered publishers cannot see a node not discovered yet, whose first "
+                                    "messages a record started then would miss")
 
 
 class RecorderNode(Node):
@@ -108,6 +112,11 @@ class RecorderNode(Node):
             from bee_common.node_support import ParameterError
             raise ParameterError(f"{self.get_name()}: parameter 'recorder.topics' names unknown "
                                  f"topic(s) {unknown}; known: {list(TOPICS)}")
+        self.required = [t.strip() for t in self.p.require_publishers.split(",") if t.strip()]
+        if not_recorded := [t for t in self.required if t not in wanted]:
+            from bee_common.node_support import ParameterError
+            raise ParameterError(f"{self.get_name()}: parameter 'recorder.require_publishers' names topic(s) "
+                                 f"{not_recorded} that are not recorded (recorder.topics)")
         self.root = Path(self.p.root)
         self.writer: BagWriter | None = None
         self.closing = False
@@ -204,10 +213,18 @@ class RecorderNode(Node):
         self.failed = ""
         self.closing = False
         self.get_logger().info(f"recording to {w.path}")
+        # lockstep backpressure from the first window: "this flight's record is open, none of its ticks
+        # written yet" (window 0; the session names the record after the flight)
+        msg = RecorderProgress(flight_id=name, window=0)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_progress.publish(msg)
         return True, str(w.path)
 
     def on_start(self, req: StartRecording.Request, resp: StartRecording.Response):
         pending = discovery_pending(self, subscriptions=list(self._subs.values())) if self.writer is None else []
+        if self.writer is None:
+            pending += [f"{t} (no publisher matched yet)" for t in self.required
+                        if self._subs[t].get_publisher_count() == 0]
         if pending:
             resp.success, resp.message, resp.path = False, "discovering: " + ", ".join(pending), ""
             return resp

@@ -139,6 +139,7 @@ class PlantSimulatorNode(Node):
         self.flight: _Flight | None = None
         self._repair_seed = 0   # the repair the robot is in (0: as configured)
         self._rec_progress: tuple[str, int] | None = None   # (flight id, window) the recorder has written
+        self._window0 = 0                                    # self.window when the current flight started
         self._held_since: float | None = None   # wall time a tick was held back for the recorder
         self._no_wait_flight = ""               # flight for which the recorder was given up
         self._last_progress = time.monotonic()
@@ -163,7 +164,8 @@ class PlantSimulatorNode(Node):
             self.sub_drive = drain_subscription(self, DriveSignal, "/bee/drive", self.on_drive, REALTIME_INPUT_QOS)
         else:
             self.sub_drive = self.create_subscription(DriveSignal, "/bee/drive", self.on_drive, STREAM_QOS)
-            self.create_subscription(RecorderProgress, "/bee/recorder/progress", self.on_recorder_progress, EVENT_QOS)
+            self.sub_progress = self.create_subscription(RecorderProgress, "/bee/recorder/progress",
+                                                         self.on_recorder_progress, EVENT_QOS)
         self.srv_start = self.create_service(StartFlight, "/bee/sim/start_flight", self.on_start_flight)
         self.create_timer(0.5, self._check_stall, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diag = Diagnostics(self, "plant_simulator", self._diag_values)
@@ -182,6 +184,12 @@ class PlantSimulatorNode(Node):
         pending = discovery_pending(self, [self.pub_tick, self.pub_odom, self.pub_event], [self.sub_drive])
         # lockstep: the ticks must reach the mocap emulator, not only the recorder
         if self.rt is None and (missing := consumer_missing(self, "/bee/sim/tick", "/bee/sim/mocap_sync")):
+            pending.append(missing)
+        # a recorder in the graph (its progress writer matched here) must be a matched tick reader too: a
+        # reliable volatile writer drops what it publishes before that, and the record would start late
+        # (discovery_pending only sees readers this node has discovered)
+        if self.rt is None and self.sub_progress.get_publisher_count() > 0 and \
+                (missing := consumer_missing(self, "/bee/sim/tick", "/bee/recorder/progress")):
             pending.append(missing)
         if self.pub_tick.get_subscription_count() < 1 or self.sub_drive.get_publisher_count() < 1 or pending:
             resp.accepted = False
@@ -204,6 +212,7 @@ class PlantSimulatorNode(Node):
         if self.rt is not None:
             self.t_ns = time.time_ns()   # real time: the flight starts now (after the spin-up)
         # Align flights to the window grid; sim time never goes backwards.
+        self._window0 = self.window     # the flight's ticks are windows > this (the counter runs across flights)
         self.flight = _Flight(flight_id=req.flight_id, seed=int(req.seed), t0_ns=self.t_ns,
                               end_ns=self.t_ns + msg_util.s_to_ns(req.duration_s),
                               linger_ns=msg_util.s_to_ns(max(0.0, req.linger_s)),
@@ -293,7 +302,10 @@ class PlantSimulatorNode(Node):
         f = self.flight
         if lag <= 0 or rp is None or f is None or rp[0] != f.flight_id or self._no_wait_flight == f.flight_id:
             return False
-        return self.window - rp[1] > lag
+        # window 0: the recorder has opened this flight's record and written none of its ticks yet (it says
+        # so before the flight starts, so that a recorder slow to take the first ticks holds the lockstep too)
+        written = rp[1] if rp[1] > 0 else self._window0
+        return self.window - written > lag
 
     def on_recorder_progress(self, msg: RecorderProgress) -> None:
         self._rec_progress = (msg.flight_id, int(msg.window))
