@@ -35,13 +35,15 @@ KERNEL_MODULES += ["bee_control.estimator", "bee_control.reference", "bee_contro
 
 
 def sources_key(dirs: Iterable[Path]) -> str:
-    """Hash of every ``*.py`` under ``dirs`` except ``*_node.py`` (nodes hold no kernels).
+    """Hash of the directories ``dirs`` and of every ``*.py`` in them except ``*_node.py`` (nodes hold no
+    kernels).
 
     numba's own cache checks only the file of the kernel it loads, not the kernels it calls in
     other files: an edited callee would leave a stale compiled caller. Keying the whole cache
     directory by this hash recompiles everything after any change to a file that can hold a kernel."""
     h = hashlib.sha256()
     for d in sorted({Path(d) for d in dirs}):
+        h.update(str(d).encode() + b"\0")    # one cache per checkout: numba's index holds the files' mtimes
         for f in sorted(d.glob("*.py")):
             if not f.name.endswith("_node.py"):
                 h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")

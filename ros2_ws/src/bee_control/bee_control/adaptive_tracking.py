@@ -411,17 +411,7 @@ class AdaptiveTrackingController:
         ``est``: state estimate; ``ref``: reference sample (world frame, with derivatives up
         to snap); ``ff``: optional ILC feedforward (section 4.5).
         """
-        row = self._row
-        estimate_to_row(est, row, R_EST)
-        reference_to_row(ref, row, R_REF)
-        if ff is None:
-            row[R_FF:R_FF + 3] = 0.0
-        else:
-            row[R_FF:R_FF + 3] = (1.0, ff.d_thrust_mps2, ff.d_tau_bar_radps2)
-        code = track_kernel(self._s, self._p, t_s, row)
-        if code != TRACK_OK:
-            return zero_output(self.estimates, self.abort_reason(code, t_s, est, ref, ff))
-        return output_from_row(row.tolist())
+        return update_on_row(self, track_kernel, t_s, est, ref, ff)
 
     @staticmethod
     def abort_reason(code: int, t_s: float, est: Estimate, ref: ReferenceSample,
@@ -688,15 +678,39 @@ def _integrate(c, k, dt, da0, da1, da2, dt0, dt1, dt2):
     return hit
 
 
-@jit.on_warm_up("bee_control.adaptive_tracking")
-def _warm_up() -> None:
-    ctrl = AdaptiveTrackingController()
+def update_on_row(ctrl, kernel, t_s: float, est: Estimate, ref: ReferenceSample,
+                  ff: Feedforward2D | None) -> ControlOutput:
+    """One ``update`` of a row-kernel controller (this one, the cascaded baseline): its inputs into the
+    sample row, the kernel, the output (or the abort reason) from the row."""
+    row = ctrl._row
+    estimate_to_row(est, row, R_EST)
+    reference_to_row(ref, row, R_REF)
+    if ff is None:
+        row[R_FF:R_FF + 3] = 0.0
+    else:
+        row[R_FF:R_FF + 3] = (1.0, ff.d_thrust_mps2, ff.d_tau_bar_radps2)
+    code = kernel(ctrl._s, ctrl._p, t_s, row)
+    if code != TRACK_OK:
+        return zero_output(ctrl.estimates, AdaptiveTrackingController.abort_reason(code, t_s, est, ref, ff))
+    return output_from_row(row.tolist())
+
+
+def warm_up_controller(ctrl) -> None:
+    """Three updates of ``ctrl`` (with and without feedforward) at hover: compiles its kernels."""
     est = Estimate(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                    (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0),
                    (0.0, 0.0, 0.0), 0.0, True)
     ref = ReferenceSample(0.0, (0.0, 0.0, 0.01))
     for k in range(3):
         ctrl.update(k * 1e-4, est, ref, Feedforward2D(0.1, 0.1) if k else None)
+
+
+@jit.on_warm_up("bee_control.adaptive_tracking")
+def _warm_up() -> None:
+    warm_up_controller(AdaptiveTrackingController())
+    est = Estimate(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                   (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0),
+                   (0.0, 0.0, 0.0), 0.0, True)
     estimated_jerk(9.81, 0.0, est.rotation, (0.0, 0.0, 0.0), 0.0, 0.0)
 
 

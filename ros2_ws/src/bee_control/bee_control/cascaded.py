@@ -32,10 +32,9 @@ from bee_control.adaptive_tracking import (O_EST, O_FLAGS, O_S_GAMMA, O_S_TAU, O
                                            O_TORQUE, O_V, R_EST, R_FF, R_N, R_REF, SAT_ESTIMATE_BOUND,
                                            SAT_R33_FLOOR, SAT_THRUST_MAX, SAT_THRUST_MIN, SAT_TORQUE,
                                            TRACK_BACKWARDS, TRACK_INVALID, TRACK_NONFINITE, TRACK_OK,
-                                           AdaptiveEstimates, AdaptiveTrackingController, ControlOutput,
-                                           output_from_row, zero_output)
-from bee_control.estimator import Estimate, estimate_to_row
-from bee_control.reference import Feedforward2D, ReferenceSample, reference_to_row
+                                           AdaptiveEstimates, ControlOutput, update_on_row, warm_up_controller)
+from bee_control.estimator import Estimate
+from bee_control.reference import Feedforward2D, ReferenceSample
 from bee_common import jit
 from bee_common.schema import param
 
@@ -106,17 +105,7 @@ class CascadedController:
     def update(self, t_s: float, est: Estimate, ref: ReferenceSample,
                ff: Feedforward2D | None = None) -> ControlOutput:
         """One control step; ``ff`` is added like in the single-loop controller."""
-        row = self._row
-        estimate_to_row(est, row, R_EST)
-        reference_to_row(ref, row, R_REF)
-        if ff is None:
-            row[R_FF:R_FF + 3] = 0.0
-        else:
-            row[R_FF:R_FF + 3] = (1.0, ff.d_thrust_mps2, ff.d_tau_bar_radps2)
-        code = cascaded_kernel(self._s, self._p, t_s, row)
-        if code != TRACK_OK:
-            return zero_output(self.estimates, AdaptiveTrackingController.abort_reason(code, t_s, est, ref, ff))
-        return output_from_row(row.tolist())
+        return update_on_row(self, cascaded_kernel, t_s, est, ref, ff)
 
 
 # ---- state array: T_o, eps_i, eps_j (fixed), tau_o (3), t_prev, has_prev
@@ -259,10 +248,4 @@ def cascaded_kernel(c, k, t_s, row):
 
 @jit.on_warm_up("bee_control.cascaded")
 def _warm_up() -> None:
-    ctrl = CascadedController()
-    est = Estimate(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                   (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0),
-                   (0.0, 0.0, 0.0), 0.0, True)
-    ref = ReferenceSample(0.0, (0.0, 0.0, 0.01))
-    for k in range(3):
-        ctrl.update(k * 1e-4, est, ref, Feedforward2D(0.1, 0.1) if k else None)
+    warm_up_controller(CascadedController())
