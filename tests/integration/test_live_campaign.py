@@ -56,7 +56,10 @@ def test_live_campaign_learns_and_perches_judged_like_the_simulator_on_the_rehea
         assert a["outcome_source"] == "mocap" and a["mocap_outcome"] == a["outcome"] and a["mocap_evidence"]
         rec = flight_data.read_flight(a["record_path"])
         sim = [e for e in rec.events if e.source == "plant_simulator"]
-        assert sim, a["record_path"]          # a rehearsal: the simulator's events are in the record ...
+        if not sim:     # the simulator reports contacts and the end; its ARMED came before the record opened
+            assert a["outcome"] == "aborted", (a["record_path"], a["outcome"], a["mocap_evidence"])
+            continue    # an attempt that never reached a surface (e.g. stopped before the perch): nothing to compare
+        # a rehearsal: the simulator's events are in the record ...
         sim_perched = any(e.kind == "perched" for e in sim)
         assert a["perched"] == sim_perched, (a["record_path"], a["mocap_evidence"],
                                              [(e.kind, e.reason) for e in sim])

@@ -289,7 +289,8 @@ def test_hover_10s_at_10khz_stays_up_unless_the_drive_output_reports_it_was_star
     assert g["rt_applied"] + g["rt_held_steps"] == steps      # each step: a fresh sample or the held one
     # underruns are counted per block on arrival and reported as a share of the blocks of the flight
     assert 0 <= g["rt_underruns"] <= g["rt_blocks_in"] > 0
-    assert g["flight_underrun_share"] == pytest.approx(g["rt_underruns"] / g["rt_blocks_in"])
+    # /diagnostics values are text with 6 significant digits: rel 1e-5 covers their rounding
+    assert g["flight_underrun_share"] == pytest.approx(g["rt_underruns"] / g["rt_blocks_in"], rel=1e-5)
     starved = g["flight_underrun_share"] >= 0.05 or slipped > 0 or any("mocap" in a for a in aborted)
     if not starved:
         assert ended.reason == "timeout" and not crashed, (ended.reason, crashed, aborted)

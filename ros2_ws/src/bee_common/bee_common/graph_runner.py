@@ -411,9 +411,16 @@ def _run_watched(graph: Graph, name: str, count: int, watch: DomainWatch | None,
             print(_domain_message(taken, "nothing started"), file=sys.stderr, flush=True)
             return 1
     clash: list[str] = []
+    last = [0.0]
 
-    def domain_clash() -> bool:   # a graph-cache lookup: cheap at the wait's poll period
-        clash[:] = watch.duplicates() if watch is not None else []
+    def domain_clash() -> bool:
+        # a graph-cache lookup, once a second (a name clash is no emergency): a lookup runs in the rmw with
+        # the GIL held, and Ctrl-C is only acted on between them (one fresh-clone run saw ./bee up ignore it
+        # for 60 s right after start, cause not proven)
+        now = time.monotonic()
+        if watch is not None and now - last[0] >= 1.0:
+            last[0] = now
+            clash[:] = watch.duplicates()
         return bool(clash)
 
     print(f"bee up: graph '{name}' with {count} nodes; Ctrl-C stops all", flush=True)

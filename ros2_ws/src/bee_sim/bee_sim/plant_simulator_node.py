@@ -308,7 +308,10 @@ class PlantSimulatorNode(Node):
         return self.window - written > lag
 
     def on_recorder_progress(self, msg: RecorderProgress) -> None:
-        self._rec_progress = (msg.flight_id, int(msg.window))
+        window, f = int(msg.window), self.flight
+        if window == 0 and f is not None and msg.flight_id == f.flight_id:
+            window = self.window     # a record opened mid-flight starts now: no tick before it is owed
+        self._rec_progress = (msg.flight_id, window)
         if self._held_since is not None and self.flight is not None and not self._recorder_lags():
             self._held_since = None
             self._send_tick()
