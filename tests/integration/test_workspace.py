@@ -177,11 +177,17 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
     assert sum(bag.counts().values()) == sum(len(v) for v in sizes.values())
 
 
-def _bee_up(ros_env, *args):
+def _bee_up(ros_env, *args, preexec_fn=None):
     env = dict(os.environ)
     env.update(ros_env)
     return subprocess.Popen([str(ROOT / "bee"), "up", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env, cwd=ROOT, start_new_session=True)
+                            text=True, env=env, cwd=ROOT, start_new_session=True, preexec_fn=preexec_fn)
+
+
+def _sigint_ignored_and_blocked() -> None:
+    """What ./bee up may inherit: a shell's background job ignores SIGINT, a parent may block it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 
 
 def _listed(node):
@@ -223,7 +229,9 @@ GRAPH_NODES = ["plant_simulator", "mocap_emulator", "controller", "drive_mapper"
 
 @pytest.mark.graph
 def test_bee_up_starts_the_graph_and_ctrl_c_stops_every_node(ros_env, rclpy_node):
-    proc = _bee_up(ros_env, "sim_lockstep.yaml")
+    # started with SIGINT ignored and blocked (inherited by ./bee and, without care, by every node): Ctrl-C
+    # must still stop the graph (two fresh-clone runs saw ./bee up ignore it for 60 s inside the full suite)
+    proc = _bee_up(ros_env, "sim_lockstep.yaml", preexec_fn=_sigint_ignored_and_blocked)
     try:
         wait_for(lambda: set(GRAPH_NODES) <= set(_listed(rclpy_node)), 90, "the six nodes of the graph",
                  spin=rclpy_node.spin_once)

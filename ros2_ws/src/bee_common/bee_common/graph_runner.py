@@ -71,7 +71,18 @@ def dies_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
             os._exit(126)                      # refuse to run a node that could outlive us
         if os.getppid() != parent:             # the parent died between fork and prctl
             os._exit(126)
+        accept_stop_signals()                  # the graph is stopped with SIGINT: never inherit it ignored
     return preexec
+
+
+def accept_stop_signals() -> None:
+    """SIGINT and SIGTERM unblocked and at their default disposition in this process (a Python program
+    then turns SIGINT into KeyboardInterrupt). Dispositions set to 'ignore' and blocked signals are
+    inherited across fork and exec - a shell's background job ignores SIGINT, and a parent may block
+    it - and a graph that ignores Ctrl-C keeps driving the robot."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class GraphError(RuntimeError):
@@ -394,6 +405,9 @@ def run_graph(graph_file: str | Path, root: Path, sets: Sequence[str] = (), doma
     on which nodes with the graph's names already run: two controllers would both drive the robot. The
     check before start listens ``domain_check_s``; one found later (slow discovery, or a graph started
     afterwards) stops this graph (exit 1). ``domain_check_s`` 0 skips both."""
+    # Ctrl-C must stop the graph whatever the parent left ignored or blocked (see accept_stop_signals)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     name, specs = load_graph(graph_file, enable)
     graph = Graph(specs, root, overrides=parse_sets(sets))
     watch = DomainWatch([s.name for s in specs]) if domain_check_s > 0 else None
