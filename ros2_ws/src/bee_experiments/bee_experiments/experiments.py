@@ -253,6 +253,11 @@ class PerchCampaign(Experiment):
     def run(self) -> int:
         p = self.p
         self.say(f"perching campaign '{self.name}' -> {self.out}")
+        if not self.progress_path.exists():
+            # from here on --resume can continue, whenever the campaign stops (progress.json holds the state
+            # after the last completed flight: a flight cut short by a dead node or Ctrl-C is flown again)
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._save_progress()
         with self.session() as s:
             self.loop = s.flight_loops
             if self.state.repaired:
@@ -517,11 +522,23 @@ class PerchCampaign(Experiment):
                                      open_loop=self.state.open_loop_results)
 
     def interrupted(self, why: str = "interrupted (Ctrl-C)") -> int:
-        self._save_progress()
+        # progress.json is not written here: it holds the state after the last completed flight, and a
+        # flight cut short must not count (its attempt would be lost from the iteration's budget)
         self._write_report(False, f"{why}; continue with --resume " + str(self.out))
         self.say(f"\ninterrupted: everything recorded so far is in {self.out}; continue with "
                  f"./bee perch --resume {self.out}")
         return 130
+
+    def stopped(self, why: str) -> str:
+        """The graph failed (a node died, a service or event did not come): the one line for the user. The
+        report says why; progress.json keeps the state after the last completed flight, so --resume flies
+        the flight that was cut short again (its partial record is set aside, Session.flight)."""
+        try:
+            self._write_report(False, f"{why}; continue with --resume {self.out}", figures=False)
+        except Exception as exc:     # noqa: BLE001 - e.g. the output folder is full: the stop is what to say
+            why += f" (no report: {type(exc).__name__}: {exc})"
+        return (f"{why}; the campaign stopped after its last completed flight: continue with "
+                f"./bee perch --resume {self.out}")
 
 
 # ---------------------------------------------------------------------------------- hover / track / trim
@@ -826,21 +843,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return exp.interrupted() if isinstance(exp, PerchCampaign) else 130
     except (GraphError, FlightGraphError) as exc:
-        print(f"\n./bee {kind}: {exc}", file=sys.stderr)
-        if isinstance(exp, PerchCampaign):
-            try:
-                exp._save_progress()
-            except OSError as save_exc:     # the output folder filled up too (the recorder's failure above)
-                print(f"./bee {kind}: progress not saved: {save_exc}", file=sys.stderr)
+        print(f"\n./bee {kind}: {exp.stopped(str(exc)) if isinstance(exp, PerchCampaign) else exc}",
+              file=sys.stderr)
         return 1
     except Exception as exc:      # no traceback reaches a user: one line, the traceback in the output folder
-        log = report_internal_error(exp.out, f"./bee {kind}", exc)
-        if isinstance(exp, PerchCampaign):
-            try:
-                exp._save_progress()
-            except Exception:     # noqa: BLE001 - the error above is the one to report
-                pass
-        return log
+        # (a perching campaign's progress.json holds the state after its last completed flight)
+        return report_internal_error(exp.out, f"./bee {kind}", exc)
 
 
 def report_internal_error(out_dir, prog: str, exc: BaseException) -> int:

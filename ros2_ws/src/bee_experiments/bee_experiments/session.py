@@ -117,6 +117,7 @@ class SimulatedFlights:
         c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
                    alive=s.alive, trim_tau_o_nm=trim_tau_o_nm)
         if record and s.has_recorder:
+            s.set_aside_record(flight_id)
             c.start_recording(flight_id, alive=s.alive)
         t0 = time.monotonic()
         try:
@@ -182,6 +183,20 @@ class Session:
                            log_dir=self.out_dir / "logs")
         self.has_recorder = "flight_recorder" in present
         self.has_ilc = "ilc_server" in present
+
+    def set_aside_record(self, flight_id: str) -> None:
+        """A record of ``flight_id`` left by a run that stopped during that flight (a node died, Ctrl-C;
+        ``--resume`` flies it again) is renamed ``<flight>.interrupted[-N]``: kept readable, and the recorder,
+        which never overwrites, can open the new one."""
+        old = self.out_dir / "flights" / flight_id
+        if not old.exists():
+            return
+        n, aside = 1, old.with_name(old.name + ".interrupted")
+        while aside.exists():
+            n += 1
+            aside = old.with_name(f"{old.name}.interrupted-{n}")
+        old.rename(aside)
+        self.log(f"  {flight_id}: the record of the interrupted earlier try is kept as {aside.name}")
 
     def alive(self) -> None:
         if self.graph is None:
