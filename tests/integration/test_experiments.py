@@ -109,7 +109,8 @@ ORIGIN_M = (0.0, 0.0, 0.08)
 
 
 def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool = False,
-                  abort_at_s: float | None = None, ended: bool = True, traj_end_s: float | None = None):
+                  abort_at_s: float | None = None, ended: bool = True, traj_end_s: float | None = None,
+                  ff_iteration: int = 0):
     """A perching attempt as the graph records it (mocap poses, controller states, events, the latched
     feedforward), flown along ``reference`` with a 2 mm Z error: learnable unless one defect is asked for."""
     import math
@@ -133,7 +134,7 @@ def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool
         p.pose.orientation.y, p.pose.orientation.w = math.sin(-th / 2), math.cos(-th / 2)   # theta about -J
         if nan_poses and 1.7 <= t < 1.72:
             p.pose.position.x = math.nan
-        s = ControllerState(mode=4 if t >= T_PERCH_S else 3)
+        s = ControllerState(mode=4 if t >= T_PERCH_S else 3, ff_iteration=ff_iteration if t >= T_PERCH_S else 0)
         stamp(s, t)
         s.traj_time_s = (t - T_PERCH_S) if t >= T_PERCH_S else math.nan
         s.ref_position_m.x, s.ref_position_m.z = ORIGIN_M[0] + x, ORIGIN_M[2] + z
@@ -161,9 +162,9 @@ def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool
 
 
 def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclpy_node, tmp_path):
-    """NaN poses, a record of another reference (hash, grid length, reference time), an aborted flight and one
-    that never ended are refused with the reason and the state unchanged; the same record without the defect
-    is learnt from (so each refusal is for its defect)."""
+    """NaN poses, a record of another reference (hash, grid length, reference time), an aborted flight, one
+    that never ended and one flown with another estimate than the server's are refused with the reason and the
+    state unchanged; the same record without the defect is learnt from (so each refusal is for its defect)."""
     from bee_msgs.srv import ComputeFeedforward
     from bee_ilc.ilc_state import sha256_file
     from bee_ilc.trajectory import load_reference
@@ -179,6 +180,7 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
         "longer_reference": (dict(traj_end_s=0.8), "reference time up to 0.8"),
         "aborted": (dict(abort_at_s=1.8), "aborted by drive_mapper at t = 1.800 s (watchdog: no command for 5 ms)"),
         "never_ended": (dict(ended=False), "no ENDED event"),
+        "flown_with_1": (dict(ff_iteration=1), "flown with the estimate of iteration 1, this server holds iteration 0"),
     }
     for name, (kw, _) in cases.items():
         _write_record(root / name, reference, **{"sha": sha, "ff_samples": n, **kw})
@@ -193,8 +195,8 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
     wait_for(index.exists, 10, "ILC state index")
     before = index.read_bytes()
 
-    def ask(name):
-        fut = cli.call_async(ComputeFeedforward.Request(record_path=name))
+    def ask(name, flown_iteration=-1):
+        fut = cli.call_async(ComputeFeedforward.Request(record_path=name, flown_iteration=flown_iteration))
         wait_for(fut.done, 60, f"answer for {name}", spin=rclpy_node.spin_once)
         return fut.result()
     for name, (_, expect) in cases.items():
@@ -202,6 +204,19 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
         assert not r.accepted and r.iteration == 0, (name, r.reason)
         assert r.reason.startswith("record refused: ") and expect in r.reason, (name, r.reason)
     assert index.read_bytes() == before
-    r = ask("good")
+    r = ask("good", flown_iteration=0)
     assert r.accepted and r.iteration == 1, r.reason
+    # the estimate in force is now iteration 1: a campaign that names another, or a record flown with another
+    # (the same one again), is refused by name, state unchanged; the record flown with 1 is now learnt from
+    after_1 = index.read_bytes()
+    for name, flown, expect in (("good", -1, "record refused: flown with the estimate of iteration 0, this server "
+                                 "holds iteration 1"),
+                                ("flown_with_1", 0, "request refused: it names iteration 0, this server holds "
+                                 "iteration 1"),
+                                ("flown_with_1", 2, "it names iteration 2")):
+        r = ask(name, flown)
+        assert not r.accepted and r.iteration == 1 and expect in r.reason, (name, flown, r.reason)
+    assert index.read_bytes() == after_1
+    r = ask("flown_with_1", flown_iteration=1)
+    assert r.accepted and r.iteration == 2, r.reason
     assert node.proc.poll() is None

@@ -67,3 +67,21 @@ def test_every_live_timing_parameter_is_in_the_config_file_within_its_range():
     assert set(doc["campaign"]["ros__parameters"]["live"]) == {f.name for f in dataclasses.fields(LiveParams)}
     p = load_live_params(sets={"stale_pose_s": 3})
     assert p.stale_pose_s == 3.0 and p.settle_s == doc["campaign"]["ros__parameters"]["live"]["settle_s"]
+
+
+def test_an_ilc_state_ahead_of_the_campaign_is_refused_before_an_attempt_flies():
+    """After a lost answer (the server committed iteration 2, progress.json says 1) the latched estimate of 2
+    never becomes 1: the campaign says so at once instead of waiting out its timeout or flying the wrong one;
+    an older estimate may still be in transit (the service answer can overtake it) and is waited for."""
+    from types import SimpleNamespace
+    from bee_experiments.flight_client import FlightClient, FlightGraphError
+    c = FlightClient.__new__(FlightClient)          # no ROS: the estimate seen so far is set by hand
+    c.feedforward = SimpleNamespace(iteration=2, campaign="c")
+    with pytest.raises(FlightGraphError, match="holds iteration 2 .*this campaign is at iteration 1"):
+        c.wait_feedforward(1, timeout_s=5.0)
+    c.wait_feedforward(2, timeout_s=5.0)            # the one in force: returns at once
+    spins = []
+    c.executor = SimpleNamespace(spin_once=lambda timeout_sec: spins.append(1) or setattr(
+        c, "feedforward", SimpleNamespace(iteration=3, campaign="c")))
+    c.wait_feedforward(3, timeout_s=5.0)            # 2 -> 3 arrives while waiting
+    assert spins == [1]

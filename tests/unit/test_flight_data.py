@@ -169,3 +169,19 @@ def test_start_s_tau_is_weighted_as_the_controllers_hover_gate():
     rec = dataclasses.replace(rec, state_s_tau=s_tau)
     assert start_conditions(rec, 0.0).s_tau_norm == pytest.approx(2.0 * np.sqrt(w_yaml[2]), rel=1e-12)
     assert start_conditions(rec, 0.0, (1.0, 1.0, 0.5)).s_tau_norm == pytest.approx(2.0 * np.sqrt(0.5), rel=1e-12)
+
+
+def test_a_record_is_learnt_from_only_with_the_estimate_it_was_flown_with():
+    """The controller's ff_iteration over the perching segment is the estimate flown; an update from a record of
+    another (a stale campaign, a record submitted twice) would step from the wrong base."""
+    from bee_ilc.flight_data import not_flown_with
+    rec = _record(noise_m=0.0)
+    perch = rec.state_mode == 4
+    flown_2 = dataclasses.replace(rec, state_ff_iteration=np.where(perch, 2, 0))   # hover before: no estimate
+    assert not_flown_with(flown_2, 2) is None
+    assert "flown with the estimate of iteration 2, this server holds iteration 3" in not_flown_with(flown_2, 3)
+    assert "iteration 2, this server holds iteration 0" in not_flown_with(flown_2, 0)
+    mixed = dataclasses.replace(rec, state_ff_iteration=np.where(perch & (rec.state_t_s > 2.2), 2, 1))
+    assert "iteration 1, 2, this server holds iteration 2" in not_flown_with(mixed, 2)
+    no_perch = dataclasses.replace(flown_2, state_mode=np.full(rec.state_mode.shape, 3))
+    assert not_flown_with(no_perch, 5) is None          # no perching segment: refused for that, elsewhere

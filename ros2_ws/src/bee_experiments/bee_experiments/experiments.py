@@ -448,8 +448,7 @@ class PerchCampaign(Experiment):
         it = self.state.iteration
         flight_id = f"iter{it:02d}/attempt{a_no:02d}"
         seed = flight_seed(self.seed, "attempt", len(self.state.attempts))
-        if it > 0:
-            s.wait_feedforward(it)
+        s.wait_feedforward(it)     # also at 0: an ILC state ahead of progress.json is refused before flying
         try:
             o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                          duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
@@ -479,7 +478,7 @@ class PerchCampaign(Experiment):
             self.state.perches_this_iteration += 1
             reason = "perched: estimate kept"
         else:
-            r = s.compute_feedforward(o.record_path)
+            r = s.compute_feedforward(o.record_path, flown_iteration=it)
             accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
             delta_rms = tuple(r.delta_rms)
             if accepted:

@@ -309,14 +309,24 @@ class FlightClient:
                                lambda r: r.reason.startswith("lockstep graph not connected"),
                                f"simulator refused flight '{req.flight_id}'", timeout_s, alive=alive)
 
-    def compute_feedforward(self, record_path: str, alive=None,
-                            timeout_s: float = 120.0) -> ComputeFeedforward.Response:
-        return self.call(self.cli_ilc, ComputeFeedforward.Request(record_path=record_path),
+    def compute_feedforward(self, record_path: str, alive=None, timeout_s: float = 120.0,
+                            flown_iteration: int = -1) -> ComputeFeedforward.Response:
+        return self.call(self.cli_ilc, ComputeFeedforward.Request(record_path=record_path,
+                                                                  flown_iteration=int(flown_iteration)),
                          timeout_s=timeout_s, alive=alive)
 
     def wait_feedforward(self, iteration: int, timeout_s: float = 30.0, alive=None) -> None:
-        self.spin_until(lambda: self.feedforward is not None and self.feedforward.iteration == iteration,
-                        timeout_s, f"feedforward iteration {iteration}", alive)
+        """Until the latched estimate of ``iteration`` arrives. One of a later iteration never turns into it (an
+        earlier one may: the service answer can overtake the new estimate): FlightGraphError at once."""
+        def arrived() -> bool:
+            ff = self.feedforward
+            if ff is not None and ff.iteration > iteration:
+                raise FlightGraphError(
+                    f"the ILC server holds iteration {ff.iteration} (campaign '{ff.campaign}'), this campaign is at "
+                    f"iteration {iteration}: the two states disagree (the server's answer to the last update was "
+                    f"lost, or another campaign's ILC state); not flying an attempt with the wrong estimate")
+            return ff is not None and ff.iteration == iteration
+        self.spin_until(arrived, timeout_s, f"feedforward iteration {iteration}", alive)
 
     def close(self) -> None:
         import rclpy

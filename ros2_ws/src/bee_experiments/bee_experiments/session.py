@@ -245,8 +245,11 @@ class Session:
                                 ff_iteration=ff_iteration, controller_type=controller_type,
                                 start_delay_s=start_delay_s, record=record, trim_tau_o_nm=trim_tau_o_nm)
 
-    def compute_feedforward(self, record_path: str):
-        return self.client.compute_feedforward(record_path, alive=self.alive, timeout_s=self.flights.ilc_timeout_s)
+    def compute_feedforward(self, record_path: str, flown_iteration: int = -1):
+        """The ILC server's update from ``record_path``, flown with estimate ``flown_iteration`` (the server
+        refuses when it holds another; -1: not stated)."""
+        return self.client.compute_feedforward(record_path, alive=self.alive, timeout_s=self.flights.ilc_timeout_s,
+                                               flown_iteration=flown_iteration)
 
     def wait_feedforward(self, iteration: int) -> None:
         self.client.wait_feedforward(iteration, alive=self.alive, timeout_s=self.flights.feedforward_timeout_s)

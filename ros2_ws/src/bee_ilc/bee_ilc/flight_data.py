@@ -58,6 +58,8 @@ class FlightRecord:
     truth_quat: np.ndarray       # (k, 4)
     # the ILC feedforwards in force during the flight (latched /bee/ilc/feedforward), in record order
     feedforwards: tuple = ()     # FeedforwardSeen
+    # (m,) the controller's ControllerState.ff_iteration: the estimate it flew (0 = none)
+    state_ff_iteration: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=int))
 
     def first(self, *kinds: str) -> Event | None:
         for ev in self.events:
@@ -98,7 +100,7 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
     for needed in ("/bee/mocap/pose", "/bee/control/state", "/bee/flight/event"):
         if needed not in topics:
             raise BagError(f"{bag_dir}: record has no topic {needed} (topics: {sorted(topics)})")
-    mt, mp, mq, st, smode, stt, sst, sref, truth_t, truth_p, truth_q, events = ([] for _ in range(12))
+    mt, mp, mq, st, smode, stt, sst, sref, truth_t, truth_p, truth_q, events, sff = ([] for _ in range(13))
     est = {k: [] for k in ("tau_o_x", "tau_o_y", "tau_o_z", "eps_i", "eps_j", "t_o", "x", "y", "z")}
     flight_id = ""
     feedforwards = []
@@ -114,6 +116,7 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
             s = deserialize_message(m.data, ControllerState)
             st.append(_stamp(s.header))
             smode.append(s.mode)
+            sff.append(s.ff_iteration)
             stt.append(s.traj_time_s)
             sst.append((s.s_tau.x, s.s_tau.y, s.s_tau.z))
             sref.append((s.ref_position_m.x, s.ref_position_m.y, s.ref_position_m.z))
@@ -147,7 +150,7 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
         state_s_tau=arr(sst, 3), state_ref_pos=arr(sref, 3),
         state_est={k: arr(v) for k, v in est.items()},
         truth_t_s=arr(truth_t), truth_pos=arr(truth_p, 3), truth_quat=arr(truth_q, 4),
-        feedforwards=tuple(feedforwards))
+        feedforwards=tuple(feedforwards), state_ff_iteration=np.asarray(sff, dtype=int))
 
 
 PERCH_MODE = 4
@@ -211,6 +214,18 @@ def unlearnable(rec: FlightRecord, reference_sha256: str, grid_n: int, t_ref_end
         return (f"the controller flew reference time up to {float(tt.max()):.3f} s, this server's reference "
                 f"ends at {t_ref_end_s:.3f} s (a record of another reference)")
     return None
+
+
+def not_flown_with(rec: FlightRecord, iteration: int) -> str | None:
+    """Why ``rec`` was not flown with estimate ``iteration`` (the one the ILC server holds), or None. What was
+    flown is the controller's ff_iteration over the perching segment (ControllerState): an update computed
+    from another estimate's flight would step from the wrong base (eq. 57: U_d_{j+1} = U_d_j + L delta_j,
+    delta_j of the flight of U_d_j), e.g. a stale campaign's record after a restart, or one submitted twice."""
+    flown = sorted({int(v) for v in rec.state_ff_iteration[rec.state_mode == PERCH_MODE]})
+    if not flown or flown == [int(iteration)]:
+        return None                      # no perching segment: refused later, naming that
+    return (f"flown with the estimate of iteration {', '.join(map(str, flown))}, this server holds iteration "
+            f"{int(iteration)} (an update must start from the estimate the flight used)")
 
 
 def perch_time_map(rec: FlightRecord) -> tuple[float, float] | None:

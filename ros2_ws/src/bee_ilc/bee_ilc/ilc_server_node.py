@@ -3,7 +3,9 @@
 For each call: the record path must lie under ``server.flights_root`` (no ``..``, no symlink out);
 the bag is read (a missing, truncated or wrong-topic record is refused, state unchanged); a record it
 cannot learn from is refused naming why (``flight_data.unlearnable``: no ENDED event, aborted before its
-free flight ended, non-finite poses, flown for another reference); the mocap
+free flight ended, non-finite poses, flown for another reference; ``flight_data.not_flown_with``: flown with
+another estimate than the one in force), as is a request naming another iteration than the server holds
+(``flown_iteration``: a stale campaign); the mocap
 trajectory is turned into the eq. 43 state and its derivative (``bee_ilc.flight_data``); the
 section 4.4 discard rule and the eq. 57 update run in the ``bee_ilc.ilc`` core; the result is
 committed atomically with its provenance to the campaign's ILC state (``bee_ilc.ilc_state``) and
@@ -130,6 +132,11 @@ class IlcServerNode(Node):
         resp.iteration = int(self.iteration)
         resp.delta_norm = math.nan
         resp.delta_norm_previous = float(self.last_norm)
+        if req.flown_iteration >= 0 and req.flown_iteration != self.iteration:
+            return self._refuse(resp, f"request refused: it names iteration {req.flown_iteration}, this server "
+                                      f"holds iteration {self.iteration} ({self.p.state_dir}): the caller's "
+                                      f"campaign state and this ILC state disagree (a stale campaign after a "
+                                      f"restart?)")
         try:
             path = resolve_record(Path(self.p.flights_root), req.record_path)
             rec = flight_data.read_flight(path)
@@ -138,6 +145,7 @@ class IlcServerNode(Node):
         rec = flight_data.without_event_sources(rec, [v.strip() for v in self.p.ignored_event_sources.split(",")])
         why = flight_data.unlearnable(rec, self.ref_sha, self.problem.n, float(self.problem.t_s[-1]),
                                       float(self.problem.dt_s))
+        why = why or flight_data.not_flown_with(rec, self.iteration)
         if why:
             return self._refuse(resp, f"record refused: {why}")
         meas = flight_data.measured_2d(rec, self._ref_xz, self.problem.dt_s, self.p.smoothing_window_s)
