@@ -175,32 +175,79 @@ def test_carrier_peak_and_argument_checks():
         override(MapperParams(), v_mid_v=300.0)
 
 
-def test_seeded_sweep_never_drives_outside_the_rail_or_the_slew_limit():
-    """Property (seeded random sweep; hypothesis is not installed): for random rails, mid-rails and
-    slew limits inside their declared ranges and random command blocks -- huge, negative, NaN and
-    inf included -- every output voltage is finite, inside [0, v_rail_v], and moves at most
-    slew_limit_v_per_sample per sample, also across blocks and into the watchdog ramp."""
+def _random_limits(rng, rail: float) -> dict:
+    """Limits and trims drawn over their declared ranges (bee_control.mapper.MapperParams)."""
+    return dict(v_rail_v=rail, v_mid_v=rng.uniform(0.02, 0.98) * rail,
+                slew_limit_v_per_sample=rng.uniform(0.1, 1000.0), max_amplitude_v=rng.uniform(0.0, 1000.0),
+                max_bias_v=rng.uniform(0.0, 500.0), max_split=rng.uniform(0.0, 1.0),
+                trim_amp_diff_v=rng.uniform(-100.0, 100.0), trim_bias_v=rng.uniform(-100.0, 100.0),
+                trim_split=rng.uniform(-1.0, 1.0), ramp_down_rate_vps=10 ** rng.uniform(0.0, 7.0),
+                trim_torque_nm=tuple(rng.uniform(-1e-5, 1e-5) for _ in range(3)))
+
+
+def test_limits_outside_the_safe_envelope_are_refused_naming_the_parameter():
+    """|bias| up to the rail headroom min(v_mid, rail - v_mid) keeps the drive's mean inside the rail;
+    beyond it the mapper would invert the stroke (negative amplitude), so such limits never start."""
+    assert MapperParams().max_bias_v <= MapperParams().rail_headroom_v       # today's config is inside
+    for mid, bias in ((150.0, 150.0), (100.0, 100.0), (250.0, 50.0)):        # at the headroom: allowed
+        MapperParams(v_mid_v=mid, max_bias_v=bias)
+    for mid, bias, head in ((150.0, 150.5, 150.0), (100.0, 120.0, 100.0), (250.0, 60.0, 50.0)):
+        with pytest.raises(ValueError, match=rf"'max_bias_v' = {bias:g} V is outside the actuator's safe "
+                                             rf"envelope.*<= min\(v_mid_v, v_rail_v - v_mid_v\) = {head:g} V"):
+            MapperParams(v_mid_v=mid, max_bias_v=bias)
+    with pytest.raises(ValueError, match="max_bias_v"):     # as the node reads it (one line at start-up)
+        from bee_common.schema import from_mapping
+        from_mapping(MapperParams, {"max_bias_v": 200.0}, prefix="mapper.")
+
+
+def test_property_the_drive_never_leaves_the_actuators_safe_envelope():
+    """Property (seeded random sweep: hypothesis is not in the venv): for limits, trims, rails and mid-rails
+    drawn over their declared ranges, either the limits are refused at construction (|max_bias_v| beyond the
+    rail headroom) or, for random command blocks -- huge, negative, NaN and inf included -- and the watchdog
+    ramp after them, every sample is finite and inside [0, v_rail_v], moves at most slew_limit_v_per_sample
+    (also across blocks), and its drive parameters honour every limit with the waveform they describe,
+    v_mid + bias +- A carrier_peak(split), inside the rail (tolerance: float rounding of the rail, 1e-12 x
+    1000 V). Without the start-up refusal, a bias beyond the headroom gives A < 0: an inverted stroke."""
     import random
-    from bee_control.mapper import DriveMapper, MapperParams
-    rng = random.Random(20261216)
-    specials = (float("nan"), float("inf"), -float("inf"), 1e9, -1e9, 0.0)
-    for case in range(40):
+    rng = random.Random(20261217)
+    specials = (float("nan"), float("inf"), -float("inf"), 1e300, -1e300, 1e9, -1e9, 0.0, -0.0, 5e-324)
+    refused = accepted = samples = 0
+    for case in range(300):
         rail = rng.uniform(1.0, 1000.0)
-        p = MapperParams(v_rail_v=rail, v_mid_v=rng.uniform(0.05, 0.95) * rail,
-                         slew_limit_v_per_sample=rng.uniform(0.1, 1000.0),
-                         max_amplitude_v=rng.uniform(0.0, 1000.0), max_bias_v=rng.uniform(0.0, 500.0))
+        limits = _random_limits(rng, rail)
+        head = min(limits["v_mid_v"], rail - limits["v_mid_v"])
+        if rng.random() < 0.5:           # half the cases inside the bias envelope (the draw is mostly outside)
+            limits["max_bias_v"] = rng.uniform(0.0, head)
+        if limits["max_bias_v"] > head:
+            with pytest.raises(ValueError, match="'max_bias_v'"):
+                MapperParams(**limits)
+            refused += 1
+            continue
+        p = MapperParams(**limits)
+        accepted += 1
         m = DriveMapper(p)
-        prev = None
-        t0 = 0.0
-        for blk in range(6):
+        prev = (p.v_mid_v, p.v_mid_v)
+        t0 = rng.uniform(-10.0, 10.0)
+        tol = 1e-12 * 1000.0
+        for blk in range(8):
             n = rng.randint(1, 40)
-            cols = [[rng.choice(specials) if rng.random() < 0.1 else rng.uniform(-1, 1) * scale
-                     for _ in range(n)] for scale in (2e-3, 1e-5, 1e-5, 1e-5)]
-            b = m.map_block(t0, 1e-4, *cols) if blk < 5 else m.ramp_down_block(t0, 1e-4, n)
-            t0 += n * 1e-4
-            for vl, vr in zip(b.v_left_v, b.v_right_v):
-                for v, side in ((vl, 0), (vr, 1)):
+            scale = 10 ** rng.uniform(-1.0, 2.0)        # 0.1x to 100x the hover wrench: limits active
+            cols = [[rng.choice(specials) if rng.random() < 0.1 else rng.uniform(-1, 1) * scale * unit
+                     for _ in range(n)] for unit in (2e-3, 1e-6, 1e-6, 1e-6)]
+            cols[0] = [abs(f) if rng.random() < 0.8 else f for f in cols[0]]       # mostly positive thrust
+            b = m.map_block(t0, DT, *cols) if blk < 7 else m.ramp_down_block(t0, DT, n)
+            t0 += n * DT
+            samples += n
+            for k in range(n):
+                a_l, a_r, bias, split = b.amp_left_v[k], b.amp_right_v[k], b.bias_v[k], b.split[k]
+                assert all(map(math.isfinite, (a_l, a_r, bias, split))), (case, blk, k)
+                assert 0.0 <= a_l <= p.max_amplitude_v and 0.0 <= a_r <= p.max_amplitude_v, (case, blk, a_l, a_r)
+                assert abs(bias) <= p.max_bias_v and abs(split) <= p.max_split, (case, blk, bias, split)
+                reach = max(a_l, a_r) * carrier_peak(split)
+                assert p.v_mid_v + bias - reach >= -tol and p.v_mid_v + bias + reach <= rail + tol, \
+                    (case, blk, k, bias, reach, rail)
+                for side, v in enumerate((b.v_left_v[k], b.v_right_v[k])):
                     assert math.isfinite(v) and 0.0 <= v <= rail, (case, blk, v, rail)
-                    if prev is not None:
-                        assert abs(v - prev[side]) <= p.slew_limit_v_per_sample * (1 + 1e-12) + 1e-9, (case, blk)
-                prev = (vl, vr)
+                    assert abs(v - prev[side]) <= p.slew_limit_v_per_sample * (1 + 1e-12) + 1e-9, (case, blk)
+                prev = (b.v_left_v[k], b.v_right_v[k])
+    assert refused > 50 and accepted > 100 and samples > 15_000, (refused, accepted, samples)

@@ -24,6 +24,19 @@ The inverse is a Gauss-Seidel sweep per sample, warm-started from the previous s
 thrust and roll fix the two lifts (a 2x2 linear solve) and so the amplitudes; yaw is affine in
 the split; pitch is solved for the bias by Newton steps. Hard limits (rail, amplitude, bias,
 split, slew per sample) are applied afterwards and flagged.
+
+Safe envelope of the actuator (sec. 2.1: a ground, a 300 V rail and one drive signal per bimorph, so each
+piezo layer sees V or V_rail - V): every output voltage lies in [0, V_rail], and so does the waveform the
+drive parameters describe, V_mid + bias + A (sin p +- (split/2) sin 2p), not only its clipped samples.
+The limits are checked against it at start-up (:class:`MapperParams`): ``max_bias_v`` must not exceed the
+rail headroom min(V_mid, V_rail - V_mid); past it the mean would sit beyond a rail and no carrier fits (the
+rail limit's headroom would go negative and invert the stroke: the roll torque's sign). ``max_amplitude_v``
+and ``max_split`` above what the rail admits are not refused: they bound the stroke (wing hinge), and
+the rail limit reduces the amplitude per sample to (headroom - |bias|) / carrier_peak(split), which is
+the guard that keeps the waveform inside [0, V_rail] at today's limits (150 V amplitude, 40 V bias and
+0.6 split cannot all be reached at once). The slew limit and a final clip to [0, V_rail] act on the
+samples (a clip toward an interval holding the previous sample never lengthens a step). Tested as a
+property over random limits and commands (tests/unit/test_mapper.py).
 """
 from __future__ import annotations
 
@@ -100,6 +113,19 @@ class MapperParams:
         if not 0.0 < self.v_mid_v < self.v_rail_v:
             raise ValueError(f"parameter 'v_mid_v' = {self.v_mid_v} must lie inside "
                              f"(0, v_rail_v = {self.v_rail_v})")
+        head = self.rail_headroom_v
+        if self.max_bias_v > head:
+            raise ValueError(
+                f"parameter 'max_bias_v' = {self.max_bias_v:g} V is outside the actuator's safe envelope: the drive's "
+                f"mean v_mid_v + bias must stay inside the rail [0, v_rail_v = {self.v_rail_v:g}] V, so |bias| <= "
+                f"min(v_mid_v, v_rail_v - v_mid_v) = {head:g} V (beyond it no carrier fits and the rail limit "
+                f"would invert the stroke)")
+
+    @property
+    def rail_headroom_v(self) -> float:
+        """min(v_mid_v, v_rail_v - v_mid_v): the largest |bias|, and the largest amplitude at zero bias and
+        split, whose waveform stays inside [0, v_rail_v]."""
+        return min(self.v_mid_v, self.v_rail_v - self.v_mid_v)
 
 
 @dataclasses.dataclass(frozen=True)
