@@ -249,3 +249,30 @@ def test_ctrl_c_in_a_live_flight_sets_idle_closes_the_flight_and_the_record():
                start_delay_s=0.0, record=True, trim_tau_o_nm=())
     assert c.calls == [("record", "iter00/attempt01"), ("armed", "iter00/attempt01"), ("mode", "perch"),
                        ("mode", "idle"), ("ended", "iter00/attempt01"), ("stop", "")]
+
+
+def test_a_live_flight_flown_again_after_an_interrupted_try_records_under_a_new_name():
+    """--resume flies a flight cut short again under its name; the recorder (never overwrites) holds the
+    first try's record, so this try is recorded as <flight>.try2 (then .try3 ...); other refusals stand."""
+    from bee_experiments.flight_client import FlightGraphError
+    from bee_experiments.live import start_record
+    taken = {"iter01/attempt01", "iter01/attempt01.try2"}
+
+    class Recorder(_FakeClient):
+        def start_recording(self, name, timeout_s=30.0):
+            self.calls.append(("record", name))
+            if name in taken:
+                raise FlightGraphError(f"recorder refused '{name}': cannot open record: [Errno 17] refusing to "
+                                       f"overwrite an existing record: 'runs/flights/{name}'")
+            return f"runs/flights/{name}"
+    c, said = Recorder(), []
+    assert start_record(c, "iter01/attempt01", 30.0, said.append) == "runs/flights/iter01/attempt01.try3"
+    assert [n for _, n in c.calls] == ["iter01/attempt01", "iter01/attempt01.try2", "iter01/attempt01.try3"]
+    assert len(said) == 2 and "iter01/attempt01.try3" in said[1]
+    assert start_record(c, "iter02/attempt01", 30.0, said.append) == "runs/flights/iter02/attempt01"
+
+    class Full(_FakeClient):
+        def start_recording(self, name, timeout_s=30.0):
+            raise FlightGraphError(f"recorder refused '{name}': cannot open record: No space left on device")
+    with pytest.raises(FlightGraphError, match="No space left"):
+        start_record(Full(), "iter01/attempt01", 30.0, said.append)

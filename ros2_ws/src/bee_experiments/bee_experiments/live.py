@@ -47,6 +47,25 @@ OUTCOME_KEYS = {"p": "perched", "b": "bounced", "c": "crashed", "f": "fell_short
                 "l": "landed", "t": "timeout"}
 
 
+EXISTING_RECORD = "refusing to overwrite an existing record"   # bee_record.bag.BagWriter's refusal
+
+
+def start_record(c, flight_id: str, timeout_s: float, log=print) -> str:
+    """Open the record of ``flight_id`` on the running graph's recorder. A record of that name left by an
+    earlier try that was cut short (Ctrl-C, a dead node: ``--resume`` flies the flight again) lies on the
+    recorder's disk, which never overwrites: this try is recorded as ``<flight>.try<N>``."""
+    name = flight_id
+    for n in range(2, 100):
+        try:
+            return c.start_recording(name, timeout_s=timeout_s)
+        except FlightGraphError as exc:
+            if EXISTING_RECORD not in str(exc):
+                raise
+        name = f"{flight_id}.try{n}"
+        log(f"  {flight_id}: a record of an earlier, interrupted try exists; recording this one as {name}")
+    raise FlightGraphError(f"recorder refused '{flight_id}': 98 earlier tries of it are recorded")
+
+
 class FlightSkipped(Exception):
     """The operator skipped this flight (it was not flown)."""
 
@@ -202,7 +221,7 @@ class LiveFlights:
         path, armed = "", False
         try:
             if record:
-                c.start_recording(flight_id, timeout_s=self.p.service_timeout_s)
+                start_record(c, flight_id, self.p.service_timeout_s, self.log)
             c.live_reset()
             c.publish_event("armed", flight_id, f"live flight ({mode})")
             c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
