@@ -184,6 +184,35 @@ def rclpy_node(ros_env):
     rclpy.try_shutdown(context=ctx)
 
 
+def stop_signal_state() -> tuple:
+    """How this process treats Ctrl-C and SIGTERM: their Python handlers and whether the main thread blocks
+    them. Children inherit 'ignored' and 'blocked' (./bee up unblocks and restores both, but a node started
+    otherwise would not)."""
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    return tuple((s.name, signal.getsignal(s), s in blocked) for s in (signal.SIGINT, signal.SIGTERM))
+
+
+@pytest.fixture(autouse=True)
+def _stop_signals_left_as_found():
+    """Each test leaves SIGINT / SIGTERM handled and unblocked as it found them (a few microseconds): a test
+    that ignored or blocked them in this process would leave every later test's children deaf to Ctrl-C."""
+    before = stop_signal_state()
+    yield
+    after = stop_signal_state()
+    assert after == before, f"this test changed the pytest process's stop signals {before} -> {after}: restore them"
+
+
+def pytest_report_header(config):
+    """Say so when pytest itself started with Ctrl-C ignored or blocked: inherited from how it was launched
+    (a background job of a non-interactive shell, ``cmd &`` in a script, ignores SIGINT; Python keeps that)."""
+    odd = [f"{name} {'ignored' if h == signal.SIG_IGN else 'blocked'}" for name, h, blk in stop_signal_state()
+           if h == signal.SIG_IGN or blk]
+    if odd:
+        return (f"note: this pytest process started with {', '.join(odd)} (inherited from its launcher); its "
+                f"child processes inherit it")
+    return None
+
+
 DDS_FIXTURES = {"launch", "ros_env", "rclpy_node"}
 
 

@@ -834,7 +834,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"./bee {kind}: {exc}", file=sys.stderr)
         return 2
     exp = PerchCampaign(args, params, sets, live_p) if kind == "perch" else FlightsExperiment(kind, args, params, sets)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    # SIGTERM stops like Ctrl-C; the caller's handler is back on return (main may run inside another program)
+    previous_sigterm = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        return _run(exp, kind)
+    finally:
+        signal.signal(signal.SIGTERM, previous_sigterm)
+
+
+def _run(exp, kind: str) -> int:
     try:
         return exp.run()
     except OperatorQuit:
