@@ -1,7 +1,9 @@
 """ILC campaigns over seeds, in-process (bench/perch_study.py's flights): the divergence guard, the
 paper's algorithm beside ours, repair after iteration N (issue 14).
 
-Per seed: a trimming hover, then attempts until a perch or ``--max-iterations``: each attempt flies the
+Per seed: the trimming of ``./bee perch`` (``perch_study.trim_phase``: open-loop flights, the authority check,
+closed-loop trimming flights, with config/campaign.yaml's settings; a refused robot or a failed trimming ends the
+campaign with that reason), optionally a hover (``--hover-s``), then attempts until a perch or ``--max-iterations``: each attempt flies the
 current estimate; a flight that passes the discard rule (sec. 4.4) gives an update, which the
 divergence guard (``bee_ilc.ilc.DivergenceGuard``, ``--ilc guard=false`` to switch off) keeps, shortens
 or reverts; every new estimate is a new iteration (sec. 5.6: iteration = version of U_d_hat). As
@@ -9,14 +11,14 @@ or reverts; every new estimate is a new iteration (sec. 5.6: iteration = version
 
     python bench/ilc_study.py --seeds 0 1 2 ... [--max-iterations 12] [--ilc KEY=VALUE ...]
                               [--robot FILE] [--robot-seed N] [--repair-after N [--repair-shrink F]]
-                              [--json OUT]
+                              [--hover-s 10] [--no-trim] [--json OUT]
 
 Prints one row per attempt, then the summary: success within 8 and 12 iterations, median iterations
 to the first perch, median |delta| per iteration. ``--robot FILE``: a robot preset
 (config/robots/*.yaml, bee_sim.robot_file); ``--robot-seed N``: family robot N around it.
 ``--repair-after N``: sec. 5.6, the robot is repaired (true actuator
 errors redrawn with the graph's repair seed, ``robot.repair_*``) before iteration N, or right after
-its first perch if that comes earlier, and re-trimmed (3 open-loop flights, one closed-loop hover);
+its first perch if that comes earlier, and re-trimmed (the same trimming phase, from the estimates it had);
 the estimate is kept (scaled by ``--repair-shrink``). Deterministic for a seed.
 """
 from __future__ import annotations
@@ -51,25 +53,36 @@ def repaired(s: ps.Setup, seed: int) -> ps.Setup:
     return r
 
 
-def closed_loop_trim(s: ps.Setup, seed: int, trim, duration_s: float):
-    """One closed-loop trimming hover from ``trim`` (sec. 5.2): its final estimates."""
-    from bee_control.mapper import DriveMapper
-    from bee_control.window_loop import ModeRequest
-    from bee_sim.closed_loop import run_flight
-    plant, emu, loop = ps._flight_parts(s, 1000 * seed + 998, trim)
-    loop.request(ModeRequest("hover", s.setpoint))
-    run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s, window_steps=ps.WINDOW_STEPS,
-               wall_x_m=s.wall.x_m)
-    return loop.manager.trim_estimates
+def _trim_summary(ph: ps.TrimPhase | None) -> dict:
+    if ph is None:
+        return dict(trimmed=False, stop="not trimmed (--no-trim)", flights=[], margin_nm=math.nan)
+    return dict(trimmed=not ph.stop, stop=ph.stop, margin_nm=ph.margin_nm, flights=ph.flights,
+                tau_uNm=[v * 1e6 for v in ph.trim.tau_o_nm], t_o_mps2=ph.trim.t_o_mps2,
+                open_loop_usable=sum(r is not None for r in ph.open_loop))
 
 
 def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration: int, attempt_s: float,
-             trim_s: float, repair_after: int = -1, repair_shrink: float = 1.0, quiet: bool = False) -> dict:
+             trim: bool = True, repair_after: int = -1, repair_shrink: float = 1.0, quiet: bool = False,
+             hover_s: float = 0.0) -> dict:
+    """Trimming as ./bee perch (perch_study.trim_phase), then attempts and ILC updates; with ``hover_s`` a hover
+    of that length after the trimming (RMS from campaign.rms_from_s, figure 8)."""
     pr: IlcProblem = s.problem
     guard = DivergenceGuard(pr)
     gstate = GuardState()
     u_d = np.zeros((pr.n, 2))
-    trim = ps.trim_flight(s, seed, trim_s) if trim_s > 0.0 else s.trim0
+    ph = ps.trim_phase(s, seed, quiet=quiet) if trim else None
+    trims = [_trim_summary(ph)]
+    hover = None
+    if ph is not None and ph.stop:
+        return dict(seed=seed, perched_at=None, attempts=0, stop=ph.stop, rows=[], trims=trims, hover=None,
+                    repair_iteration=None, perched_before_repair=None)
+    trim = ph.trim if ph is not None else s.trim0
+    if hover_s > 0.0:
+        _, h = ps.hover_flight(s, trim, hover_s, flight_seed(seed, "flight", 0), s.campaign_p.rms_from_s)
+        hover = dict(outcome=h["outcome"], rms_cm=float(np.linalg.norm(h["rms_m"])) * 100,
+                     axes_mm=(h["rms_m"] * 1e3).tolist(), sim_s=h["sim_s"])
+        if not quiet:
+            print(f"{seed:4d} hover {hover_s:g} s: {h['outcome']}, RMS {hover['rms_cm']:.2f} cm", flush=True)
     fs = s                                   # the setup the robot flies (changes at a repair)
     iteration, in_iter, attempt = 0, 0, 0
     rows, perched_at, repaired_done, stop = [], None, False, ""
@@ -77,8 +90,12 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
     while True:
         if repair_now or (0 <= repair_after <= iteration and not repaired_done):
             fs = repaired(s, seed)
-            trim, _ = ps.open_loop_trim(fs, seed, 3, trim)    # as ./bee perch after a repair
-            trim = closed_loop_trim(fs, seed, trim, trim_s) if trim_s > 0.0 else trim
+            ph = ps.trim_phase(fs, seed, trim, ph, quiet)      # as ./bee perch after a repair
+            trims.append(_trim_summary(ph))
+            if ph.stop:
+                stop = f"after the repair: {ph.stop}"
+                break
+            trim = ph.trim
             u_d = pr.clip(repair_shrink * u_d)
             repair_iteration, repair_now = iteration, False
             gstate = GuardState(iteration)      # the robot changed: the base flight no longer describes it
@@ -107,7 +124,8 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
         if hover_trim is not None:
             trim = hover_trim
         row = dict(seed=seed, attempt=attempt, iteration=iteration, max_x=summ["max_x"],
-                   outcome=summ["outcome"], delta=norm, predicted=pred, accepted=acc, action=action,
+                   outcome=summ["outcome"], contact=summ["contact_kind"], contact_tilt=summ["contact_tilt"],
+                   contact_vn=summ["contact_vn"], delta=norm, predicted=pred, accepted=acc, action=action,
                    reason=reason, repaired=repaired_done)
         rows.append(row)
         if not quiet:
@@ -129,7 +147,7 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
         elif in_iter >= attempts_per_iteration:
             stop = f"{in_iter} attempts with iteration {iteration} and no accepted update"
             break
-    return dict(seed=seed, perched_at=perched_at, attempts=attempt, stop=stop, rows=rows,
+    return dict(seed=seed, perched_at=perched_at, attempts=attempt, stop=stop, rows=rows, trims=trims, hover=hover,
                 repair_iteration=repair_iteration, perched_before_repair=perched_before)
 
 
@@ -173,7 +191,12 @@ def main() -> None:
     ap.add_argument("--max-iterations", type=int, default=12)
     ap.add_argument("--attempts-per-iteration", type=int, default=3)
     ap.add_argument("--attempt-s", type=float, default=3.0)
-    ap.add_argument("--trim-s", type=float, default=4.0)
+    ap.add_argument("--no-trim", action="store_true", help="no trimming: the attempts start from controller.yaml's "
+                    "initial estimates")
+    ap.add_argument("--trim-s", type=float, default=None, help="one closed-loop trimming flight [s] (default: "
+                    "campaign.yaml's trim_flight_s)")
+    ap.add_argument("--hover-s", type=float, default=0.0, help="a hover of this length after trimming, its RMS "
+                    "reported (figure 8; 0: none)")
     ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--robot", default=None, help="robot preset file (default config/robot.yaml), "
                     "e.g. config/robots/paper.yaml")
@@ -200,6 +223,8 @@ def main() -> None:
     else:
         preset = load_preset(base)
     s = ps.Setup(overrides, preset)
+    if args.trim_s is not None:
+        s.campaign_p = dataclasses.replace(s.campaign_p, trim_flight_s=args.trim_s)
     bound = s.problem.convergence_bound()
     print(f"ILC grid {s.problem.n} x {s.problem.dt_s * 1e3:.1f} ms; {bound.text()}")
     if args.radius:
@@ -207,8 +232,8 @@ def main() -> None:
         print(f"spectral radius of I - S F_model^T kappa F_closed-loop: {iteration_radius(s.problem, plant):.4f}")
     print("seed att  it maxX_cm outcome  |delta| pred  action    reason")
     w0 = time.perf_counter()
-    results = [campaign(s, seed, args.max_iterations, args.attempts_per_iteration, args.attempt_s, args.trim_s,
-                        args.repair_after, args.repair_shrink, args.quiet) for seed in args.seeds]
+    results = [campaign(s, seed, args.max_iterations, args.attempts_per_iteration, args.attempt_s, not args.no_trim,
+                        args.repair_after, args.repair_shrink, args.quiet, args.hover_s) for seed in args.seeds]
     label = args.label or " ".join(args.ilc) or "default"
     sm = summary(results, label, args.repair_after)
     print_summary(sm)

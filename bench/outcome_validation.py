@@ -145,7 +145,8 @@ def main() -> int:
     for seed in args.seeds:
         s.wall = wall0
         u_d = np.zeros((s.problem.n, 2))
-        trim = ps.trim_flight(s, seed, args.trim_s) if args.trim_s > 0 else s.trim0
+        trim = (ps.hover_flight(s, s.trim0, args.trim_s, 1000 * seed + 999)[0]   # one trimming hover, as measured
+                if args.trim_s > 0 else s.trim0)
         for it in range(args.iterations):
             ff = None if not u_d.any() else u_d
             rng_seed = 1000 * seed + it

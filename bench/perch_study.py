@@ -35,6 +35,8 @@ from bee_control.reference import FeedforwardTable, SampledTrajectory
 from bee_common.schema import from_mapping
 from bee_control.window_loop import ModeRequest, WindowLoop
 from bee_common.rotations import pitch_theta
+from bee_experiments.experiments import CampaignParams
+from bee_experiments.seeds import flight_seed
 from bee_ilc import flight_data
 from bee_ilc.flight_data import Event, FlightRecord
 from bee_ilc.ilc import IlcParams, IlcProblem
@@ -75,6 +77,8 @@ class Setup:
         self.origin = tuple(nd["perch_origin_m"])
         self.setpoint = (0.0, 0.0, self.origin[2])
         self.mapper_p = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
+        self.campaign_p = from_mapping(CampaignParams, _group("campaign.yaml", "campaign", "campaign"),
+                                       prefix="campaign.")
         self.ilc_p = from_mapping(IlcParams, {**_group("ilc.yaml", "ilc_server", "ilc"), **(ilc_overrides or {})})
         self.reference = load_reference(str(REF_PATH))
         self.perch_ref = SampledTrajectory.from_npz(REF_PATH, origin_m=self.origin)
@@ -111,25 +115,17 @@ def _flight_parts(s: Setup, rng_seed: int, trim: AdaptiveEstimates):
     return plant, emu, loop
 
 
-def trim_flight(s: Setup, seed: int, duration_s: float) -> AdaptiveEstimates:
-    """Closed-loop trimming hover before the campaign (sec. 5.2, 5.6): its final estimates."""
-    rng_seed = 1000 * seed + 999
-    plant, emu, loop = _flight_parts(s, rng_seed, s.trim0)
-    loop.request(ModeRequest("hover", s.setpoint))
-    run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s,
-               window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m)
-    return loop.manager.trim_estimates
-
-
 def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
-                   flight_s: float = 0.4, use_thrust: bool = True) -> tuple[AdaptiveEstimates, list]:
+                   flight_s: float = 0.4, use_thrust: bool = True, first: int = 0) -> tuple[AdaptiveEstimates, list]:
     """Sec. 5.2: short open-loop flights, each correcting tau_o_hat by the residual it measures
-    (bee_ilc.open_loop_trim, as ./bee perch's open-loop phase); (estimates, per-flight results)."""
+    (bee_ilc.open_loop_trim, as ./bee perch's open-loop phase) and, with ``use_thrust``, T_o_hat by the thrust
+    offset it measures (./bee perch hands both to the first closed-loop flight); flights ``first`` ..
+    (noise as the campaign's open-loop flight n); (estimates, per-flight results)."""
     from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque
     olp = OpenLoopTrimParams(inertia_kgm2=tuple(s.track_p.inertia_kgm2[:2]))
     results = []
-    for k in range(flights):
-        plant, emu, loop = _flight_parts(s, 1000 * seed + 500 + k, trim)
+    for k in range(first, first + flights):
+        plant, emu, loop = _flight_parts(s, flight_seed(seed, "open_loop", k), trim)
         loop.request(ModeRequest("open_loop", s.setpoint))
         tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=flight_s,
                         window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m,
@@ -151,10 +147,11 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
     return trim, results
 
 
-def hover_flight(s: Setup, seed: int, trim: AdaptiveEstimates, duration_s: float, rng_seed: int | None = None,
+def hover_flight(s: Setup, trim: AdaptiveEstimates, duration_s: float, rng_seed: int,
                  rms_from_s: float = 0.0) -> tuple[AdaptiveEstimates, dict]:
-    """One closed-loop hover from ``trim``: (final estimates, {rms_m (3,), outcome, tau_o_nm})."""
-    plant, emu, loop = _flight_parts(s, 1000 * seed + 999 if rng_seed is None else rng_seed, trim)
+    """One closed-loop hover from ``trim`` (a trimming flight, sec. 5.2, or figure 8's hover): (final
+    estimates, {rms_m (3,), outcome 'hovered' | 'crashed', tau_o_nm, sim_s})."""
+    plant, emu, loop = _flight_parts(s, rng_seed, trim)
     loop.request(ModeRequest("hover", s.setpoint))
     tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s,
                     window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m, stop=lambda st: st in ("crashed", "on_floor"))
@@ -169,10 +166,78 @@ def hover_flight(s: Setup, seed: int, trim: AdaptiveEstimates, duration_s: float
     return est, dict(rms_m=rms, outcome=outcome, tau_o_nm=tuple(est.tau_o_nm), sim_s=float(t[-1] - t[0]))
 
 
+def authority(s: Setup, trim: AdaptiveEstimates, when: str) -> tuple[bool, str, float]:
+    """The stack's torque authority at hover with ``trim``'s tau_o_hat cancelled at m (g + T_o_hat), as
+    ./bee perch checks it (bee_control.authority): (fly?, the message, smallest roll/pitch margin [N m])."""
+    from bee_control.authority import authority_verdict, stack_margins
+    m = stack_margins(s.mapper_p, s.track_p.mass_kg, s.track_p.gravity_mps2, trim.t_o_mps2, trim.tau_o_nm)
+    ok, msg = authority_verdict(m, s.campaign_p.min_torque_margin_nm, when)
+    return ok, msg, (m.smallest()[0] if m.feasible else 0.0)
+
+
+@dataclasses.dataclass
+class TrimPhase:
+    """What one trimming phase of ./bee perch gave (sec. 5.2): the estimates the attempts start from, or why
+    the campaign stops (refused by the authority check, or no closed-loop flight held the hover)."""
+    trim: AdaptiveEstimates
+    stop: str = ""                                  # "" = trimmed
+    margin_nm: float = math.nan                     # the stack's margin after open-loop trimming
+    authority: str = ""
+    open_loop: list = dataclasses.field(default_factory=list)     # bee_ilc.open_loop_trim results (None: unusable)
+    flights: list = dataclasses.field(default_factory=list)       # closed loop: outcome, rms_cm, tau_uNm, moved_nm
+    open_loop_flown: int = 0                        # flight numbers go on across phases (seeds stay distinct)
+    trim_flown: int = 0
+
+
+def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior: TrimPhase | None = None,
+               quiet: bool = False) -> TrimPhase:
+    """The trimming of ./bee perch (bee_experiments.experiments.PerchCampaign._trim_phase) in-process, with the
+    campaign's settings (config/campaign.yaml): ``open_loop_trim_flights`` open-loop flights (tau_o_hat and
+    T_o_hat from each, bee_ilc.open_loop_trim), the authority check (refused below ``min_torque_margin_nm``),
+    then closed-loop hovers of ``trim_flight_s`` until the campaign's settled rule
+    (bee_experiments.experiments.trimming_settled) or ``trim_flights_max``; the estimates of each flight (a
+    crashed one too) go to the next. Fails when no closed-loop flight held the hover. ``prior``: the phase
+    before (a repair re-trims; flight numbers go on)."""
+    from bee_experiments.experiments import trimming_settled
+    p = s.campaign_p
+    trim = s.trim0 if trim is None else trim
+    ph = TrimPhase(trim, open_loop_flown=prior.open_loop_flown if prior else 0,
+                   trim_flown=prior.trim_flown if prior else 0)
+    say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
+    if p.open_loop_trim_flights > 0:
+        trim, ph.open_loop = open_loop_trim(s, seed, p.open_loop_trim_flights, trim, p.open_loop_flight_s,
+                                            first=ph.open_loop_flown)
+        ph.open_loop_flown += p.open_loop_trim_flights
+        ok, ph.authority, ph.margin_nm = authority(s, trim, "after open-loop trimming (measured offsets)")
+        say(f"  open loop: tau_o_hat ({trim.tau_o_nm[0] * 1e6:+.3f}, {trim.tau_o_nm[1] * 1e6:+.3f}) uNm, "
+            f"T_o_hat {trim.t_o_mps2:+.2f} m/s^2; {ph.authority}")
+        ph.trim = trim
+        if not ok:
+            ph.stop = ph.authority
+            return ph
+    held = False
+    for i in range(p.trim_flights_max):
+        before = np.asarray(trim.tau_o_nm[:2])
+        trim, r = hover_flight(s, trim, p.trim_flight_s, flight_seed(seed, "trim", ph.trim_flown))
+        ph.trim_flown += 1
+        moved = float(np.max(np.abs(np.asarray(trim.tau_o_nm[:2]) - before)))
+        ph.flights.append(dict(outcome=r["outcome"], rms_cm=float(np.linalg.norm(r["rms_m"])) * 100,
+                               tau_uNm=[v * 1e6 for v in trim.tau_o_nm[:2]], moved_nm=moved, sim_s=r["sim_s"]))
+        say(f"  trim flight {i}: {r['outcome']}, RMS {ph.flights[-1]['rms_cm']:.2f} cm, tau_o_hat "
+            f"({trim.tau_o_nm[0] * 1e6:+.3f}, {trim.tau_o_nm[1] * 1e6:+.3f}) uNm, moved {moved * 1e6:.3f} uNm")
+        held = held or r["outcome"] == "hovered"
+        if trimming_settled(p, i + 1, moved, r["outcome"] == "hovered"):
+            break
+    ph.trim = trim
+    if ph.flights and not held:
+        ph.stop = (f"trimming failed: none of {len(ph.flights)} trimming flights held the hover; the robot is not "
+                   f"flyable with these estimates")
+    return ph
+
+
 def fly(s: Setup, trim: AdaptiveEstimates, u_d: np.ndarray | None, seed: int, attempt: int,
         duration_s: float) -> tuple[Trace, AdaptiveEstimates | None]:
-    rng_seed = 1000 * seed + attempt
-    plant, emu, loop = _flight_parts(s, rng_seed, trim)
+    plant, emu, loop = _flight_parts(s, flight_seed(seed, "attempt", attempt), trim)
     ff = None if u_d is None else FeedforwardTable(float(s.problem.t_s[0]), s.problem.dt_s,
                                                   u_d[:, 0].tolist(), u_d[:, 1].tolist())
     loop.request(ModeRequest("perch", s.setpoint, s.perch_ref, ff))
@@ -228,8 +293,15 @@ def summarise(tr: Trace) -> dict:
 
 
 def campaign(s: Setup, seed: int, iterations: int, attempt_s: float, trim_s: float) -> list[dict]:
+    """Attempts after ./bee perch's trimming (``trim_s`` 0: none), an ILC update from every usable one."""
     u_d = np.zeros((s.problem.n, 2))
-    trim = trim_flight(s, seed, trim_s) if trim_s > 0.0 else s.trim0
+    trim = s.trim0
+    if trim_s > 0.0:
+        ph = trim_phase(s, seed)
+        if ph.stop:
+            print(f"seed {seed}: {ph.stop}", flush=True)
+            return []
+        trim = ph.trim
     rows = []
     for it in range(iterations):
         w0 = time.perf_counter()
@@ -263,9 +335,9 @@ def campaign(s: Setup, seed: int, iterations: int, attempt_s: float, trim_s: flo
 
 
 def trim_study(s: Setup, seed: int, open_loop_flights: int, trim_flights: int, trim_s: float,
-               hover_s: float, min_margin_nm: float = 0.2e-6, refuse: bool = True, use_thrust: bool = True) -> dict:
-    """Open-loop trimming, the authority check, closed-loop trimming flights (figure 16), a hover (figure 8)."""
-    from bee_control.authority import authority_verdict, stack_margins
+               hover_s: float, refuse: bool = True, use_thrust: bool = True) -> dict:
+    """Open-loop trimming, the authority check, a fixed number of closed-loop trimming flights (figure 16), a
+    hover (figure 8)."""
     from bee_sim.robot_family import true_margins
     truth = Plant(s.robot, s.wall, s.floor, DT_S).true_offsets(s.track_p.mass_kg)
     tt = np.asarray(truth.torque_offset_nm[:2]) * 1e6
@@ -279,18 +351,17 @@ def trim_study(s: Setup, seed: int, open_loop_flights: int, trim_flights: int, t
     print(f"  open loop ({open_loop_flights} flights): tau_o_hat = ({e0[0]:+.3f}, {e0[1]:+.3f}) uNm, "
           f"error ({e0[0] - tt[0]:+.3f}, {e0[1] - tt[1]:+.3f}); T_o_hat {trim.t_o_mps2:+.2f} (true "
           f"{truth.thrust_offset_mps2:+.2f}) m/s^2", flush=True)
-    est_m = stack_margins(s.mapper_p, s.track_p.mass_kg, s.track_p.gravity_mps2, trim.t_o_mps2, trim.tau_o_nm)
-    ok, msg = authority_verdict(est_m, min_margin_nm, "after open-loop trimming")
+    ok, msg, est_margin = authority(s, trim, "after open-loop trimming")
     print("  " + msg, flush=True)
     out = dict(seed=seed, truth_nm=tt.tolist(), open_loop_nm=e0.tolist(), true_margin_nm=tm,
-               true_feasible=true_m.feasible, est_margin_nm=est_m.smallest()[0] if est_m.feasible else 0.0,
+               true_feasible=true_m.feasible, est_margin_nm=est_margin,
                verdict=ok, message=msg, trim=[], hover=None)
     if not ok and refuse:
         return out
     rows = out["trim"]
     for i in range(trim_flights):
         before = np.asarray(trim.tau_o_nm[:2]) * 1e6
-        trim, r = hover_flight(s, seed, trim, trim_s, rng_seed=1000 * seed + i)
+        trim, r = hover_flight(s, trim, trim_s, flight_seed(seed, "trim", i))
         after = np.asarray(trim.tau_o_nm[:2]) * 1e6
         rms = float(np.linalg.norm(r["rms_m"])) * 100
         rows.append(dict(flight=i, rms_cm=rms, outcome=r["outcome"], tau=after.tolist(),
@@ -299,7 +370,7 @@ def trim_study(s: Setup, seed: int, open_loop_flights: int, trim_flights: int, t
               f"moved {rows[-1]['moved']:.3f}", flush=True)
     hover = None
     if hover_s > 0:
-        _, h = hover_flight(s, seed, trim, hover_s, rng_seed=1000 * seed + 777, rms_from_s=2.0)
+        _, h = hover_flight(s, trim, hover_s, flight_seed(seed, "flight", 0), rms_from_s=2.0)
         hover = dict(rms_cm=float(np.linalg.norm(h["rms_m"])) * 100, axes_mm=(h["rms_m"] * 1e3).tolist(),
                      outcome=h["outcome"])
         print(f"  hover {hover_s:.0f} s: {h['outcome']} RMS {hover['rms_cm']:.2f} cm "
@@ -313,7 +384,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--iterations", type=int, default=8, help="attempts per seed (stops at the first perch)")
     ap.add_argument("--attempt-s", type=float, default=3.0, help="simulated time cap per attempt [s]")
-    ap.add_argument("--trim-s", type=float, default=4.0, help="trimming hover before the campaign [s] (0: none)")
+    ap.add_argument("--trim-s", type=float, default=1.0, help="0: no trimming; else ./bee perch's trimming "
+                    "(open-loop flights, authority check, closed-loop flights; config/campaign.yaml)")
     ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE",
                     help="override an ILC parameter of config/ilc.yaml (repeatable), e.g. cg_iterations=3")
     ap.add_argument("--robot", default=None, help="robot preset file (default config/robot.yaml)")
@@ -324,7 +396,8 @@ def main() -> None:
     ap.add_argument("--trim-flights", type=int, default=9, help="--study trim: closed-loop flights (figure 16: 9)")
     ap.add_argument("--trim-flight-s", type=float, default=3.4, help="--study trim: one trimming flight [s]")
     ap.add_argument("--hover-s", type=float, default=10.0, help="--study trim: final hover [s] (0: none)")
-    ap.add_argument("--min-margin-nm", type=float, default=0.2e-6, help="refusal threshold (campaign.yaml's)")
+    ap.add_argument("--min-margin-nm", type=float, default=None,
+                    help="refusal threshold [N m] (default: campaign.yaml's min_torque_margin_nm)")
     ap.add_argument("--fly-refused", action="store_true", help="--study trim: fly refused robots too (to measure "
                     "the threshold)")
     ap.add_argument("--no-thrust-trim", action="store_true", help="--study trim: keep T_o_hat of controller.yaml "
@@ -351,11 +424,13 @@ def run_one(args, preset: RobotPreset) -> None:
             raise SystemExit(f"--ilc expects KEY=VALUE, got {item!r}")
         overrides[key] = yaml.safe_load(value)
     s = Setup(overrides, preset)
+    if args.min_margin_nm is not None:
+        s.campaign_p = dataclasses.replace(s.campaign_p, min_torque_margin_nm=args.min_margin_nm)
     if args.study == "trim":
         import json
         for seed in args.seeds:
             r = trim_study(s, seed, args.open_loop_flights, args.trim_flights, args.trim_flight_s, args.hover_s,
-                           args.min_margin_nm, not args.fly_refused, not args.no_thrust_trim)
+                           not args.fly_refused, not args.no_thrust_trim)
             if args.json:
                 with open(args.json, "a") as fh:
                     fh.write(json.dumps({"robot": getattr(args, "_robot_label", ""), **r}, default=float) + "\n")

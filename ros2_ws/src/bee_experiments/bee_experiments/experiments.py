@@ -82,6 +82,12 @@ class CampaignParams:
     controllers: str = param("single_loop,cascaded", doc="hover/track: controllers to compare")
 
 
+def trimming_settled(p: CampaignParams, flights_in_phase: int, moved_nm: float, held: bool) -> bool:
+    """Closed-loop trimming stops (sec. 5.2, figure 16): at least ``trim_flights_min`` flights in this phase,
+    and the last one held the hover to its end and moved roll/pitch tau_o_hat less than ``trim_settled_nm``."""
+    return flights_in_phase >= p.trim_flights_min and held and moved_nm < p.trim_settled_nm
+
+
 def _load_campaign_params(sets: dict) -> CampaignParams:
     doc = yaml.safe_load((config.config_dir() / "campaign.yaml").read_text())
     values = dict(doc["campaign"]["ros__parameters"]["campaign"])
@@ -359,8 +365,7 @@ class PerchCampaign(Experiment):
                      f"tau_o_hat (roll, pitch) = ({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm, "
                      f"moved {moved * 1e6:.3f} uNm")
             self._save_progress()
-            if (i + 1 - self.state.trim_phase_start >= p.trim_flights_min and moved < p.trim_settled_nm
-                    and o.outcome == "timeout"):
+            if trimming_settled(p, i + 1 - self.state.trim_phase_start, moved, o.outcome == "timeout"):
                 break
         if outcomes and "timeout" not in outcomes:   # no flight held the hover to its end
             self.stop_reason = (f"trimming failed: none of {len(outcomes)} trimming flights held the hover "
