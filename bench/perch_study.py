@@ -77,6 +77,7 @@ class Setup:
         self.origin = tuple(nd["perch_origin_m"])
         self.setpoint = (0.0, 0.0, self.origin[2])
         self.mapper_p = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
+        self.trim_yaw = True                    # open-loop trimming corrects tau_o_hat yaw too (bee_ilc.open_loop_trim)
         self.campaign_p = from_mapping(CampaignParams, _group("campaign.yaml", "campaign", "campaign"),
                                        prefix="campaign.")
         self.ilc_p = from_mapping(IlcParams, {**_group("ilc.yaml", "ilc_server", "ilc"), **(ilc_overrides or {})})
@@ -122,7 +123,8 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
     offset it measures (./bee perch hands both to the first closed-loop flight); flights ``first`` ..
     (noise as the campaign's open-loop flight n); (estimates, per-flight results)."""
     from bee_ilc.open_loop_trim import OpenLoopTrimError, OpenLoopTrimParams, residual_torque
-    olp = OpenLoopTrimParams(inertia_kgm2=tuple(s.track_p.inertia_kgm2[:2]))
+    olp = OpenLoopTrimParams(inertia_kgm2=tuple(s.track_p.inertia_kgm2[:2]),
+                             inertia_yaw_kgm2=s.track_p.inertia_kgm2[2] if s.trim_yaw else 0.0)
     results = []
     for k in range(first, first + flights):
         plant, emu, loop = _flight_parts(s, flight_seed(seed, "open_loop", k), trim)

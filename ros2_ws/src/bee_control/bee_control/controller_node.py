@@ -105,7 +105,7 @@ class ControllerNode(Node):
                                               self.p.initial_eps[1], tuple(self.p.initial_tau_o_nm))
         self.controller_type = self.p.controller_type
         self.next_controller_type = self.p.controller_type
-        self._trim_override: tuple | None = None   # SetMode.trim_tau_o_nm for the next flight
+        self._trim_override: dict = {}   # SetMode.trim_tau_o_nm / trim_t_o_mps2 for the next flight
         self.loop = WindowLoop(lambda: self._new_manager(self.controller_type),
                                self.track_p.mass_kg, self.track_p.gravity_mps2)
         self.flight_id = None
@@ -145,9 +145,9 @@ class ControllerNode(Node):
                 est = load_trim(self.p.trim_file)
             except TrimStoreError as exc:
                 self.get_logger().error(f"trim file refused, using the configured trim: {exc}")
-        if self._trim_override is not None:   # SetMode.trim_tau_o_nm: for the next flight, then saved
-            est = dataclasses.replace(est, tau_o_nm=self._trim_override)
-            self._trim_override = None
+        if self._trim_override:   # SetMode.trim_tau_o_nm / trim_t_o_mps2: for the next flight, then saved
+            est = dataclasses.replace(est, **self._trim_override)
+            self._trim_override = {}
         return est
 
     def _new_manager(self, controller_type: str) -> FlightManager:
@@ -207,8 +207,14 @@ class ControllerNode(Node):
             resp.accepted = False
             resp.reason = f"trim_tau_o_nm must be empty or 3 finite values [N m], got {list(req.trim_tau_o_nm)}"
             return resp
+        if len(req.trim_t_o_mps2) not in (0, 1) or not all(math.isfinite(v) for v in req.trim_t_o_mps2):
+            resp.accepted = False
+            resp.reason = f"trim_t_o_mps2 must be empty or 1 finite value [m/s^2], got {list(req.trim_t_o_mps2)}"
+            return resp
         if len(req.trim_tau_o_nm) == 3:
-            self._trim_override = tuple(float(v) for v in req.trim_tau_o_nm)
+            self._trim_override["tau_o_nm"] = tuple(float(v) for v in req.trim_tau_o_nm)
+        if len(req.trim_t_o_mps2) == 1:
+            self._trim_override["t_o_mps2"] = float(req.trim_t_o_mps2[0])
         self.next_controller_type = ctype
         mreq = ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
                            max(0.0, float(req.start_delay_s)))

@@ -349,7 +349,7 @@ class PerchCampaign(Experiment):
                 o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
                              start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s,
                              seed=flight_seed(self.seed, "trim", i),
-                             scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.state.trim_tau_next_nm)
+                             scatter_m=p.start_scatter_m, linger_s=0.0, **self._trim_next())
             except FlightSkipped:
                 self.say(f"  trim flight {i}: skipped by the operator")
                 self._save_progress()
@@ -395,7 +395,7 @@ class PerchCampaign(Experiment):
                 o = s.flight(f"trim/open_loop{k:02d}", "open_loop", setpoint=p.hover_setpoint_m,
                              start_m=p.hover_setpoint_m, duration_s=p.open_loop_flight_s,
                              seed=flight_seed(self.seed, "open_loop", k), scatter_m=0.0, linger_s=0.0,
-                             trim_tau_o_nm=self.state.trim_tau_next_nm)
+                             **self._trim_next())
             except FlightSkipped:
                 self.say(f"  open-loop flight {k}: skipped by the operator")
                 self._save_progress()
@@ -415,9 +415,10 @@ class PerchCampaign(Experiment):
                 "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm),
                 "thrust_offset_mps2": r.thrust_offset_mps2})
             self.state.trim_tau_next_nm = list(r.tau_o_hat_new_nm)
-            self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_nm[0] * 1e6:+.3f}, "
-                     f"{r.residual_nm[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
-                     f"({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}) uNm")
+            self.say(f"  open-loop flight {k}: residual (roll, pitch, yaw) = ({r.residual_nm[0] * 1e6:+.3f}, "
+                     f"{r.residual_nm[1] * 1e6:+.3f}, {r.yaw_residual_nm * 1e6:+.3f}) uNm over {r.samples} samples -> "
+                     f"tau_o_hat = ({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}, "
+                     f"{r.tau_o_hat_new_nm[2] * 1e6:+.3f}) uNm, T_o_hat {r.thrust_offset_mps2:+.2f} m/s^2")
             self._save_progress()
 
     @functools.cached_property
@@ -426,6 +427,15 @@ class PerchCampaign(Experiment):
         c = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())["controller"]["ros__parameters"]
         g = float(c["tracking"]["gravity_mps2"])
         return float(c["modes"]["open_loop_thrust_factor"]) * g, g
+
+    def _trim_next(self) -> dict:
+        """What the next flight starts from when open-loop trimming measured it (SetMode trim_tau_o_nm,
+        trim_t_o_mps2): tau_o_hat, and T_o_hat from the same (last usable) open-loop flight; empty: the controller
+        keeps its own estimates."""
+        if not self.state.trim_tau_next_nm:
+            return {}
+        t_o = self._measured_t_o()
+        return dict(trim_tau_o_nm=self.state.trim_tau_next_nm, trim_t_o_mps2=[t_o] if math.isfinite(t_o) else [])
 
     def _measured_t_o(self) -> float:
         """T_o from the last usable open-loop flight (nan: none)."""
@@ -436,10 +446,11 @@ class PerchCampaign(Experiment):
 
     @functools.cached_property
     def ol_params(self) -> OpenLoopTrimParams:
-        """The fit's inertia is the controller's (config/controller.yaml tracking.inertia_kgm2)."""
+        """The fit's inertia is the controller's (config/controller.yaml tracking.inertia_kgm2); yaw is trimmed too."""
         doc = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())
         inertia = doc["controller"]["ros__parameters"]["tracking"]["inertia_kgm2"]
-        return OpenLoopTrimParams(inertia_kgm2=(float(inertia[0]), float(inertia[1])))
+        return OpenLoopTrimParams(inertia_kgm2=(float(inertia[0]), float(inertia[1])),
+                                  inertia_yaw_kgm2=float(inertia[2]))
 
     def _attempt(self, s: Session) -> None:
         p = self.p
@@ -454,7 +465,7 @@ class PerchCampaign(Experiment):
             o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                          duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
                          linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
-                         trim_tau_o_nm=self.state.trim_tau_next_nm)
+                         **self._trim_next())
         except FlightSkipped:   # not flown: the same attempt is asked for again (or quit)
             self.state.attempt_in_iteration -= 1
             self.say(f"  {flight_id}: skipped by the operator")

@@ -7,8 +7,10 @@ The flight is open loop from its first sample: until the controller arms (a few 
 valid estimate) its window loop already commands thrust m (g + T_o_hat) and tau_o_hat
 (:mod:`bee_control.window_loop`). w_dot comes from the mocap attitude: the rotation vector phi of
 R0^T R (R0 the first pose used) is fitted by a quadratic in time per body axis from the start until
-the robot has tipped by ``max_tilt_rad`` (at most ``max_fit_s``); w_dot ~ phi_ddot = 2 c2. Roll and pitch only
-(yaw is weak and noisy on this robot). The lab repeats such flights, each with the corrected
+the robot has rotated by ``max_tilt_rad`` (at most ``max_fit_s``); w_dot ~ phi_ddot = 2 c2. Roll and pitch, and
+yaw when ``inertia_yaw_kgm2`` is given: the yaw offset is small (~0.1 uNm) but so is J_k (a third of J_i), and a
+yaw error of 0.3 uNm spins the robot by 0.2 rad in ~30 ms, which ends the fit window of every flight after ~15
+samples and leaves roll and pitch to a noisy fit; corrected, the next flights fit the full window. The lab repeats such flights, each with the corrected
 estimate, until the robot lifts off without tipping (sec. 5.2: 'short, unstable open-loop flights
 that last less than 0.4 s each').
 """
@@ -32,6 +34,7 @@ class OpenLoopTrimParams:
                              "it causes dominate the rotation)")
     min_samples: int = param(8, 4, 1000, "", "mocap samples needed for the fit")
     inertia_kgm2: tuple = param((2.0e-9, 2.0e-9), 1e-12, 1e-6, "kg m^2", "J_i, J_j (the controller's)")
+    inertia_yaw_kgm2: float = param(0.0, 0.0, 1e-6, "kg m^2", "J_k (the controller's); 0: yaw not trimmed")
     gain: float = param(1.0, 0.0, 1.5, "", "fraction of the measured residual applied to tau_o_hat")
 
 
@@ -44,6 +47,8 @@ class OpenLoopTrimResult:
     samples: int
     window_s: tuple             # (start, end) of the fitted samples, sim time
     thrust_offset_mps2: float = math.nan   # T_o from the vertical acceleration (nan without positions)
+    yaw_residual_nm: float = math.nan      # tau_o - tau_o_hat about body k (nan: yaw not trimmed)
+    yaw_alpha_radps2: float = math.nan
 
 
 class OpenLoopTrimError(ValueError):
@@ -86,14 +91,20 @@ def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau
     t = mt[use[:n]] - mt[use[0]]
     alpha = tuple(float(2.0 * np.polyfit(t, phi[:n, k], 2)[0]) for k in (0, 1))
     res = tuple(-j * a for j, a in zip(params.inertia_kgm2, alpha))     # tau_o - tau_o_hat = -J w_dot
-    new = (flown[0] + params.gain * res[0], flown[1] + params.gain * res[1], flown[2])
+    yaw_alpha, yaw_res, yaw_new = math.nan, math.nan, flown[2]
+    if params.inertia_yaw_kgm2 > 0.0:
+        yaw_alpha = float(2.0 * np.polyfit(t, phi[:n, 2], 2)[0])
+        yaw_res = -params.inertia_yaw_kgm2 * yaw_alpha
+        yaw_new = flown[2] + params.gain * yaw_res
+    new = (flown[0] + params.gain * res[0], flown[1] + params.gain * res[1], yaw_new)
     t_o = math.nan
     if mocap_pos_m is not None and math.isfinite(thrust_mps2):
         z = np.asarray(mocap_pos_m, dtype=float)[use[:n], 2]
         zdd = float(2.0 * np.polyfit(t, z, 2)[0])
         cos_tilt = float(np.mean(rot[:n].as_matrix()[:, 2, 2]))
         t_o = float(thrust_mps2 - (zdd + gravity_mps2) / max(cos_tilt, 0.5))
-    return OpenLoopTrimResult(flown, res, new, alpha, n, (float(mt[use[0]]), float(mt[use[n - 1]])), t_o)
+    return OpenLoopTrimResult(flown, res, new, alpha, n, (float(mt[use[0]]), float(mt[use[n - 1]])), t_o,
+                              yaw_res, yaw_alpha)
 
 
 def residual_torque_from_record(rec, params: OpenLoopTrimParams = OpenLoopTrimParams(),
