@@ -190,7 +190,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     ap.add_argument("--max-iterations", type=int, default=12)
     ap.add_argument("--attempts-per-iteration", type=int, default=3)
-    ap.add_argument("--attempt-s", type=float, default=3.0)
+    ap.add_argument("--attempt-s", type=float, default=None, help="longest attempt [s] (default: campaign.yaml's "
+                    "attempt_timeout_s, hover gate wait + trajectory + fall)")
     ap.add_argument("--no-trim", action="store_true", help="no trimming: the attempts start from controller.yaml's "
                     "initial estimates")
     ap.add_argument("--trim-s", type=float, default=None, help="one closed-loop trimming flight [s] (default: "
@@ -232,7 +233,8 @@ def main() -> None:
         print(f"spectral radius of I - S F_model^T kappa F_closed-loop: {iteration_radius(s.problem, plant):.4f}")
     print("seed att  it maxX_cm outcome  |delta| pred  action    reason")
     w0 = time.perf_counter()
-    results = [campaign(s, seed, args.max_iterations, args.attempts_per_iteration, args.attempt_s, not args.no_trim,
+    attempt_s = s.campaign_p.attempt_timeout_s if args.attempt_s is None else args.attempt_s
+    results = [campaign(s, seed, args.max_iterations, args.attempts_per_iteration, attempt_s, not args.no_trim,
                         args.repair_after, args.repair_shrink, args.quiet, args.hover_s) for seed in args.seeds]
     label = args.label or " ".join(args.ilc) or "default"
     sm = summary(results, label, args.repair_after)

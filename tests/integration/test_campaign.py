@@ -9,6 +9,7 @@ import pytest
 
 from conftest import ROOT, true_offsets
 
+from bee_ilc import flight_data
 from bee_record.bag_read import open_bag
 
 pytestmark = pytest.mark.graph   # every test here starts node processes over DDS
@@ -64,6 +65,11 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     assert [o["usable"] for o in ol] == [True, True, True], ol
     tau_o = true_offsets().torque_offset_nm
     assert all(abs(ol[-1]["tau_o_hat_new_nm"][k] - tau_o[k]) < 0.1e-6 for k in (0, 1)), (ol[-1], tau_o)
+    # ... and reached the first closed-loop flight whole (SetMode.trim_tau_o_nm and trim_t_o_mps2): its first
+    # controller state carries the last open-loop flight's tau_o_hat and T_o_hat (not controller.yaml's initial)
+    first = flight_data.read_flight(progress["trim_records"][0])
+    assert [first.state_est[f"tau_o_{a}"][0] for a in "xyz"] == ol[-1]["tau_o_hat_new_nm"]
+    assert first.state_est["t_o"][0] == ol[-1]["thrust_offset_mps2"] != 0.0
     assert all(a["delta_rms"] for a in attempts if a["ilc_accepted"])
     for name in ("report.md", "perch_xz_paths.png", "perch_time_series.png", "trim_estimates.png"):
         assert (out / name).stat().st_size > 1000, name

@@ -48,6 +48,18 @@ def test_residual_is_minus_inertia_times_angular_acceleration():
     assert 20 <= r.samples <= 35 and r.window_s[1] < 0.07
 
 
+def test_yaw_residual_only_with_the_yaw_inertia():
+    t, _, st, mode, tau = _synthetic((-100.0, 60.0))
+    phi = np.stack([0.5 * -100.0 * t ** 2, 0.5 * 60.0 * t ** 2, 0.5 * 150.0 * t ** 2], axis=1)
+    quat = (Rotation.from_euler("z", 0.7) * Rotation.from_rotvec(phi)).as_quat()
+    r = residual_torque(t, quat, st, mode, tau, OpenLoopTrimParams(inertia_yaw_kgm2=6e-10))
+    assert r.yaw_alpha_radps2 == pytest.approx(150.0, rel=0.05)
+    assert r.yaw_residual_nm == pytest.approx(-6e-10 * 150.0, rel=0.05)
+    assert r.tau_o_hat_new_nm[2] == pytest.approx(FLOWN[2] - 6e-10 * 150.0, rel=0.05)
+    off = residual_torque(t, quat, st, mode, tau)                  # default: yaw not trimmed
+    assert off.tau_o_hat_new_nm[2] == FLOWN[2] and math.isnan(off.yaw_residual_nm)
+
+
 def test_unusable_flights_are_refused_by_name():
     t, q, st, mode, tau = _synthetic((-100.0, 60.0))
     with pytest.raises(OpenLoopTrimError, match="no open-loop segment"):
@@ -62,11 +74,7 @@ def _group(name, node, group):
     return yaml.safe_load((CFG / name).read_text())[node]["ros__parameters"][group]
 
 
-def test_three_open_loop_flights_find_a_repaired_robots_offsets():
-    """Through the true plant (actuators, drag, mocap noise), from the configured initial trim: a
-    repair that moved the offsets by ~1 uNm (closed-loop trimming alone tips over, sec. 6.1) is found
-    to within 0.2 uNm (what closed-loop trimming needs, sec. 6.1: 0.2-0.3 uNm) after three flights,
-    each starting from the previous estimate (over 5 repairs x 2 noise seeds: 0.014-0.17 uNm)."""
+def _parts():
     robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))
     wall = from_mapping(WallParams, _group("robot.yaml", "plant_simulator", "wall"))
     floor = from_mapping(FloorParams, _group("robot.yaml", "plant_simulator", "floor"))
@@ -78,31 +86,70 @@ def test_three_open_loop_flights_find_a_repaired_robots_offsets():
     mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
     nd = ctrl["node"]
     trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+    return robot, wall, floor, mocap, track, modes, est_p, mapper, trim
+
+
+def _open_loop_flight(robot, trim, params, plant_seed, mocap_seed, repair_seed=None):
+    """One open-loop flight of 0.2 s through the true plant: (result, the plant's true offsets)."""
+    _, wall, floor, mocap, track, modes, est_p, mapper, _ = _parts()
     setpoint = (0.0, 0.0, 0.08)
+    plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(plant_seed))
+    if repair_seed is not None:
+        plant.apply_repair(np.random.default_rng(repair_seed))
+    true = plant.true_offsets(track.mass_kg).torque_offset_nm
+    plant.reset(setpoint)
+    spin_up_hover(plant, 0.0, 1e-4)
+    emu = MocapEmulator(mocap, np.random.default_rng(0))
+    emu.reseed(mocap_seed)
+    loop = WindowLoop(lambda t=trim: FlightManager(modes, lambda i: AdaptiveTrackingController(track, i),
+                                                    StateEstimator(est_p), t), track.mass_kg, track.gravity_mps2)
+    loop.request(ModeRequest("open_loop", setpoint))
+    tr = run_flight(plant, emu, loop, DriveMapper(mapper), duration_s=0.2, window_steps=20, wall_x_m=wall.x_m)
+    mt = np.array([m.capture_time_s for m in tr.mocap])
+    mq = np.array([m.quat_xyzw for m in tr.mocap])
+    st = np.asarray(tr.t_s) + 19e-4
+    mode = np.array([MODE_OPEN_LOOP if m == "open_loop" else 0 for m in tr.mode])
+    return residual_torque(mt, mq, st, mode, np.asarray(tr.tau_o_nm), params), true
+
+
+def test_three_open_loop_flights_find_a_repaired_robots_offsets():
+    """Through the true plant (actuators, drag, mocap noise), from the configured initial trim: a
+    repair that moved the offsets by ~1 uNm (closed-loop trimming alone tips over, sec. 6.1) is found
+    to within 0.2 uNm (what closed-loop trimming needs, sec. 6.1: 0.2-0.3 uNm) after three flights,
+    each starting from the previous estimate (over 5 repairs x 2 noise seeds: 0.014-0.17 uNm)."""
+    robot, *_, track, _, _, _, trim = _parts()
     params = OpenLoopTrimParams(inertia_kgm2=tuple(track.inertia_kgm2[:2]))
     errors = []
     for flight in range(3):
-        plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(10 + flight))
-        plant.apply_repair(np.random.default_rng(3))
-        true = plant.true_offsets(track.mass_kg).torque_offset_nm
-        plant.reset(setpoint)
-        spin_up_hover(plant, 0.0, 1e-4)
-        emu = MocapEmulator(mocap, np.random.default_rng(0))
-        emu.reseed(20 + flight)
-        loop = WindowLoop(lambda t=trim: FlightManager(modes, lambda i: AdaptiveTrackingController(track, i),
-                                                        StateEstimator(est_p), t), track.mass_kg, track.gravity_mps2)
-        loop.request(ModeRequest("open_loop", setpoint))
-        tr = run_flight(plant, emu, loop, DriveMapper(mapper), duration_s=0.2, window_steps=20, wall_x_m=wall.x_m)
-        mt = np.array([m.capture_time_s for m in tr.mocap])
-        mq = np.array([m.quat_xyzw for m in tr.mocap])
-        st = np.asarray(tr.t_s) + 19e-4
-        mode = np.array([MODE_OPEN_LOOP if m == "open_loop" else 0 for m in tr.mode])
-        r = residual_torque(mt, mq, st, mode, np.asarray(tr.tau_o_nm), params)
+        r, true = _open_loop_flight(robot, trim, params, 10 + flight, 20 + flight, repair_seed=3)
         errors.append(np.abs(np.subtract(r.tau_o_hat_flown_nm[:2], true[:2])).max())
         trim = dataclasses.replace(trim, tau_o_nm=r.tau_o_hat_new_nm)
     errors.append(np.abs(np.subtract(trim.tau_o_nm[:2], true[:2])).max())
     assert errors[0] > 0.7e-6, errors                  # the repair moved the offsets far
     assert errors[-1] < 0.2e-6, errors
+
+
+def test_yaw_trimming_lets_the_next_flights_fit_roll_and_pitch_over_a_longer_window():
+    """A build whose yaw offset (+0.22 uNm, from its half-stroke drag asymmetry) is 0.33 uNm from the
+    configured initial estimate spins 0.2 rad in ~28 ms (J_k = 6e-10 kg m^2): every fit ends after ~14
+    samples. With yaw trimmed, the first flight's yaw residual (large, so well measured) corrects it, and
+    flights 2 and 3 fit 23-51 samples (without: 14-16). Measured over these noise seeds 1-3: errors after three
+    flights yaw 0.007-0.039 uNm (untrimmed: 0.333), roll/pitch <= 0.058 uNm (without yaw trimming 0.089-0.182);
+    bounds 0.1 uNm for yaw and roll/pitch (closed-loop trimming needs 0.2-0.3, sec. 6.1)."""
+    robot, *_, track, _, _, _, trim0 = _parts()
+    robot = dataclasses.replace(robot, drag_asymmetry_error=(-0.03, 0.015))
+    params = OpenLoopTrimParams(inertia_kgm2=tuple(track.inertia_kgm2[:2]), inertia_yaw_kgm2=track.inertia_kgm2[2])
+    for seed in (1, 2, 3):
+        trim, samples = trim0, []
+        for flight in range(3):
+            r, true = _open_loop_flight(robot, trim, params, 100 * seed + flight, 100 * seed + 50 + flight)
+            samples.append(r.samples)
+            assert r.yaw_residual_nm == pytest.approx(-track.inertia_kgm2[2] * r.yaw_alpha_radps2)
+            trim = dataclasses.replace(trim, tau_o_nm=r.tau_o_hat_new_nm)
+        assert abs(true[2] - trim0.tau_o_nm[2]) > 0.3e-6                 # the build's yaw is far from the start
+        assert samples[0] < 16 and min(samples[1:]) >= 20, samples
+        assert abs(trim.tau_o_nm[2] - true[2]) < 0.1e-6, (seed, trim.tau_o_nm, true)
+        assert np.abs(np.subtract(trim.tau_o_nm[:2], true[:2])).max() < 0.1e-6, (seed, trim.tau_o_nm, true)
 
 
 def test_thrust_offset_from_the_vertical_acceleration_of_a_level_flight():
