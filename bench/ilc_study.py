@@ -194,6 +194,8 @@ def main() -> None:
                     "attempt_timeout_s, hover gate wait + trajectory + fall)")
     ap.add_argument("--no-trim", action="store_true", help="no trimming: the attempts start from controller.yaml's "
                     "initial estimates")
+    ap.add_argument("--no-thrust-trim", action="store_true", help="the first closed-loop flight starts from "
+                    "controller.yaml's T_o_hat, not the open-loop flights' (as ./bee perch before SetMode.trim_t_o_mps2)")
     ap.add_argument("--trim-s", type=float, default=None, help="one closed-loop trimming flight [s] (default: "
                     "campaign.yaml's trim_flight_s)")
     ap.add_argument("--hover-s", type=float, default=0.0, help="a hover of this length after trimming, its RMS "
@@ -224,6 +226,7 @@ def main() -> None:
     else:
         preset = load_preset(base)
     s = ps.Setup(overrides, preset)
+    s.trim_thrust = not args.no_thrust_trim
     if args.trim_s is not None:
         s.campaign_p = dataclasses.replace(s.campaign_p, trim_flight_s=args.trim_s)
     bound = s.problem.convergence_bound()

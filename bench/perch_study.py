@@ -78,6 +78,7 @@ class Setup:
         self.setpoint = (0.0, 0.0, self.origin[2])
         self.mapper_p = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
         self.trim_yaw = True                    # open-loop trimming corrects tau_o_hat yaw too (bee_ilc.open_loop_trim)
+        self.trim_thrust = True                 # ... and hands its T_o_hat to the first closed-loop flight
         self.campaign_p = from_mapping(CampaignParams, _group("campaign.yaml", "campaign", "campaign"),
                                        prefix="campaign.")
         self.ilc_p = from_mapping(IlcParams, {**_group("ilc.yaml", "ilc_server", "ilc"), **(ilc_overrides or {})})
@@ -208,7 +209,7 @@ def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     if p.open_loop_trim_flights > 0:
         trim, ph.open_loop = open_loop_trim(s, seed, p.open_loop_trim_flights, trim, p.open_loop_flight_s,
-                                            first=ph.open_loop_flown)
+                                            use_thrust=s.trim_thrust, first=ph.open_loop_flown)
         ph.open_loop_flown += p.open_loop_trim_flights
         ok, ph.authority, ph.margin_nm = authority(s, trim, "after open-loop trimming (measured offsets)")
         say(f"  open loop: tau_o_hat ({trim.tau_o_nm[0] * 1e6:+.3f}, {trim.tau_o_nm[1] * 1e6:+.3f}) uNm, "
