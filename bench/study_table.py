@@ -2,7 +2,8 @@
 
     python bench/study_table.py RUN1.json RUN2.json ... [--label TEXT]
 
-Per campaign (robot x seed): the robot's true offsets and TRUE torque margin (bee_sim.robot_family.true_margins),
+Per campaign (robot x seed): the robot's true offsets and TRUE torque margin (bee_sim.robot_family.true_margins; in brackets the
+margin towards +pitch, which the perch needs),
 the stack's margin after open-loop trimming, the true thrust-to-weight ratio at the rail (T/W,
 bee_sim.actuation.max_thrust_n), whether trimming held a hover (closed-loop trimming flights: RMS per
 flight, x = crashed), the hover RMS (``--hover-s``), the iteration it perched at, else the best |delta| and the
@@ -42,7 +43,7 @@ def _why(row: dict) -> str:
     return "pads"
 
 
-def _truth(args: dict) -> tuple[str, np.ndarray, float, float]:
+def _truth(args: dict) -> tuple[str, np.ndarray, float, float, float]:
     from bee_sim.actuation import max_thrust_n
     from bee_sim.plant import Plant
     from bee_sim.robot_family import family_preset, true_margins
@@ -56,12 +57,12 @@ def _truth(args: dict) -> tuple[str, np.ndarray, float, float]:
     tm = true_margins(s.robot, s.mapper_p)
     name = f"r{rs}" if rs not in (None, "None") else {"robot": "default"}.get(Path(base).stem, Path(base).stem)
     tw = max_thrust_n(s.robot.true_calibration()) / (s.robot.mass_kg * s.robot.gravity_mps2)
-    return name, off, (tm.smallest()[0] * 1e6 if tm.feasible else 0.0), tw
+    return name, off, (tm.smallest()[0] * 1e6 if tm.feasible else 0.0), (tm.plus[1] * 1e6 if tm.feasible else 0.0), tw
 
 
 def rows_of(path: str) -> list[dict]:
     d = json.loads(Path(path).read_text())
-    name, off, true_m, tw = _truth(d["args"])
+    name, off, true_m, plus_pitch, tw = _truth(d["args"])
     out = []
     for r in d["results"]:
         trims = r.get("trims") or [{}]
@@ -71,18 +72,18 @@ def rows_of(path: str) -> list[dict]:
         best = min(deltas) if deltas else (math.nan, -1)
         why = collections.Counter(_why(row) for row in r["rows"] if row["outcome"] != "perched")
         hover = r.get("hover") or {}
-        out.append(dict(robot=name, seed=r["seed"], off=off, true_margin=true_m, tw=tw,
+        out.append(dict(robot=name, seed=r["seed"], off=off, true_margin=true_m, plus_pitch=plus_pitch, tw=tw,
                         stack_margin=(t0.get("margin_nm") or math.nan) * 1e6, trimmed=bool(t0.get("trimmed")),
                         stop=r.get("stop", ""), flights=flights,
-                        hover=(f"{hover['rms_cm']:.2f}" + ("" if hover["outcome"] == "hovered" else " crashed"))
-                        if hover else "-",
+                        hover=(f"{hover['rms_cm']:.2f}" if hover["outcome"] == "hovered" else
+                               f"crashed at {hover['sim_s']:.1f} s") if hover else "-",
                         perched_at=r["perched_at"], attempts=r["attempts"], best=best,
                         closest_cm=max((row["max_x"] for row in r["rows"]), default=math.nan) * 100, why=why))
     return out
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| robot | seed | true offsets roll / pitch / yaw [uNm] | true margin | stack margin | T/W | trimming "
+    lines = ["| robot | seed | true offsets roll / pitch / yaw [uNm] | true margin (+pitch) | stack margin | T/W | trimming "
              "flights RMS [cm] | hover RMS [cm] | perched at | best abs(delta) (it.) | X max [cm] | attempts ended |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -94,7 +95,7 @@ def table(rows: list[dict]) -> str:
         res = str(r["perched_at"]) if r["perched_at"] is not None else ("-" if not r["trimmed"] else "no")
         best = f"{r['best'][0]:.1f} ({r['best'][1]})" if math.isfinite(r["best"][0]) else "-"
         why = ", ".join(f"{k} {v}" for k, v in sorted(r["why"].items(), key=lambda kv: -kv[1])) or "-"
-        lines.append(f"| {r['robot']} | {r['seed']} | {o[0]:+.2f} / {o[1]:+.2f} / {o[2]:+.2f} | {r['true_margin']:.2f} | "
+        lines.append(f"| {r['robot']} | {r['seed']} | {o[0]:+.2f} / {o[1]:+.2f} / {o[2]:+.2f} | {r['true_margin']:.2f} ({r['plus_pitch']:.2f}) | "
                      f"{r['stack_margin']:.2f} | {r['tw']:.2f} | {trim} | {r['hover']} | {res} | {best} | "
                      f"{r['closest_cm']:.1f} | {why} |")
     return "\n".join(lines)
@@ -113,8 +114,8 @@ def spread(rows: list[dict], label: str) -> str:
     return (f"**{label}**: {n} campaigns; refused {refused}, trimming failed {failed}, trimmed {len(trimmed)}; "
             f"of the trimmed: perched within 8 iterations {sum(i <= 8 for i in its)}/{len(trimmed)}, within 12 "
             f"{sum(i <= 12 for i in its)}/{len(trimmed)} ({100 * len(its) / max(1, len(trimmed)):.0f} %); iterations "
-            f"to perch median {med(inf):g} (of the trimmed, no perch = inf), range "
-            f"{min(its) if its else '-'}-{max(its) if its else '-'}; hover RMS median {med(hov):.2f} cm "
+            f"to perch median {med(inf):g} (of the trimmed, no perch = inf), {med(its):g} of those that perched, "
+            f"range {min(its) if its else '-'}-{max(its) if its else '-'}; hover RMS median {med(hov):.2f} cm "
             f"(range {min(hov, default=math.nan):.2f}-{max(hov, default=math.nan):.2f}), {hov_crashed} hover(s) crashed")
 
 
