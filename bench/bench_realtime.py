@@ -1,15 +1,16 @@
 """Real-time hover with the whole graph on this machine: played rate, underruns, latency, jitter.
 
 Usage (from the repo root, workspace environment sourced: ``source tools/env.sh``):
-    python bench/bench_realtime.py [--seconds 60] [--without flight_recorder,ilc_server]
-                                   [--set controller.node.rt_block_samples=20 ...] [--no-record]
+    python bench/bench_realtime.py [--seconds 60] [--without flight_recorder,ilc_server] [--no-fifo]
+                                   [--set controller.node.rt_lead_s=0.002 ...] [--no-record]
 
 Brings up ``config/graphs/sim_realtime.yaml`` (every node its own process, real DDS, an isolated
 domain), flies one hover of ``--seconds`` of wall time with the flight recorder writing the record
 (unless ``--no-record``) and prints, from the nodes' own /diagnostics (per-flight statistics):
 
-* controller: blocks of B samples computed ``lead`` ahead; wake-up rate, misses (wake-up periods
-  > 1.5 blocks), blocks skipped (a wake-up so late that the block was already due), compute per block;
+* controller: a block per pose (B samples, ``lead`` after the pose's arrival); wake-up rate, misses
+  (wake-up periods > 1.5 mocap periods), samples skipped (a wake-up so late that they were nearly due),
+  compute per block;
 * latency: pose arrival -> due time of the first drive sample computed with it (the pipeline
   latency), capture -> that sample (includes the emulated VICON latency), how far ahead of due
   the drive leaves the mapper and reaches the simulator;
@@ -53,9 +54,9 @@ def main() -> int:
     ap.add_argument("--without", default="", help="comma-separated nodes of the graph not to start")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                     help="parameter override, e.g. controller.rt.spin_s=0 (repeatable)")
-    ap.add_argument("--fifo", action="store_true",
-                    help="SCHED_FIFO for the graph (controller 50/49, mapper 48, emulator 47, simulator 46/45): "
-                         "the graph then preempts every other process of the machine")
+    ap.add_argument("--no-fifo", action="store_true",
+                    help="normal scheduling for the whole graph (the graph file gives the chain SCHED_FIFO: "
+                         "controller 50/49, mapper 48, emulator 47, simulator 46/45)")
     ap.add_argument("--graph", default="config/graphs/sim_realtime.yaml")
     ap.add_argument("--out", default="", help="new directory for the node logs and the record "
                     "(default: a fresh temporary one)")
@@ -87,9 +88,9 @@ def main() -> int:
         import tempfile
         out = Path(tempfile.mkdtemp(prefix="bench_realtime-"))
     sets = [f"flight_recorder.recorder.root={out / 'flights'}"] + list(args.set)
-    if args.fifo:
-        sets = ["controller.rt.fifo_priority=50", "drive_mapper.node.rt_fifo_priority=48",
-                "mocap_emulator.emulator.rt_fifo_priority=47", "plant_simulator.rt.fifo_priority=46"] + sets
+    if args.no_fifo:
+        sets = ["controller.rt.fifo_priority=0", "drive_mapper.node.rt_fifo_priority=0",
+                "mocap_emulator.emulator.rt_fifo_priority=0", "plant_simulator.rt.fifo_priority=0"] + sets
     graph = Graph(specs, ROOT, overrides=parse_sets(sets), out=open(out / "graph.log", "w"),
                   log_dir=out / "logs")
     print(f"graph: {', '.join(s.name for s in specs)} (logs in {out}); domain {os.environ['ROS_DOMAIN_ID']}; "
@@ -173,7 +174,7 @@ def main() -> int:
           f"{n:.0f} wake-ups over the flight:")
     print(f"  wake-up rate         {f(c, 'flight_rate_hz'):10.0f} Hz   (= {f(c, 'flight_rate_hz') * bs:.0f} samples/s)")
     print(f"  misses               {100 * f(c, 'flight_deadline_miss_share'):10.3f} %    of wake-up periods > 1.5 blocks; "
-          f"blocks skipped (already due) {f(c, 'flight_skipped_blocks'):.0f}")
+          f"samples skipped (already due) {f(c, 'flight_skipped_samples'):.0f}")
     print(f"  wake-up period       p50 {f(c, 'flight_period_p50_us'):7.1f}  p99 {f(c, 'flight_period_p99_us'):7.1f}  "
           f"max {f(c, 'flight_period_max_us'):9.1f} us")
     print(f"  wake-up lateness     p50 {f(c, 'flight_late_p50_us'):7.1f}  p99 {f(c, 'flight_late_p99_us'):7.1f}  "

@@ -12,12 +12,14 @@ nodes:
     package: bee_control
     executable: controller_node
     params: [config/controller.yaml]
-    set: {node.realtime: true}
+    # SCHED_FIFO for the chain to the amplifier (needs CAP_SYS_NICE or an rtprio limit for the user,
+    # e.g. /etc/security/limits.conf; refused: the node says so in its log and runs normally)
+    set: {node.realtime: true, rt.fifo_priority: 50}
   - name: drive_mapper
     package: bee_control
     executable: drive_mapper_node
     params: [config/mapper.yaml]
-    set: {node.realtime: true}
+    set: {node.realtime: true, node.rt_fifo_priority: 48}
   - name: flight_recorder
     package: bee_record
     executable: flight_recorder_node

@@ -14,24 +14,26 @@ nodes:
     # busy-waiting buys no physics); hold_until_drive: each flight starts with the robot on its stand
     # until the drive comes on, as on the bench (without it the robot falls while the controller's
     # first poses and blocks are still on their way: 8 cm of free fall take 0.13 s)
-    set: {sim.realtime: true, sim.hold_until_drive: true}
+    # SCHED_FIFO (all four chain nodes; refused without CAP_SYS_NICE / an rtprio limit: the node says so
+    # in its log and runs normally): on 2 shared cores only FIFO keeps the chain's wake-ups on time
+    # (docs/performance.md); the simulator lowest, since it plays the drive by arrival stamps and its own
+    # lateness delays only the truth and the mocap
+    set: {sim.realtime: true, sim.hold_until_drive: true, rt.fifo_priority: 46}
   - name: mocap_emulator
     package: bee_sim
     executable: mocap_emulator_node
     params: [config/mocap.yaml]
-    set: {emulator.realtime: true}
+    set: {emulator.realtime: true, emulator.rt_fifo_priority: 47}
   - name: controller
     package: bee_control
     executable: controller_node
     params: [config/controller.yaml]
-    set: {node.realtime: true}
+    set: {node.realtime: true, rt.fifo_priority: 50}
   - name: drive_mapper
     package: bee_control
     executable: drive_mapper_node
     params: [config/mapper.yaml]
-    # watchdog check every 1 ms (not 0.5): each timer wake-up costs the executor ~0.2 ms of CPU, and the
-    # commands come in 1 ms blocks; the ramp still starts within timeout + check = 6 ms
-    set: {node.realtime: true, node.watchdog_check_s: 0.001}
+    set: {node.realtime: true, node.rt_fifo_priority: 48}
   - name: flight_recorder
     package: bee_record
     executable: flight_recorder_node

@@ -113,9 +113,10 @@ def test_preflight_table_and_exit_status_on_a_live_graph(launch, ros_env, tmp_pa
            "-p", "node.realtime:=true", name="controller")
     launch("bee_control", "drive_mapper_node", "--ros-args", "--params-file", str(ROOT / "config" / "mapper.yaml"),
            "-p", "node.realtime:=true", name="drive_mapper")
-    # thresholds for the mock (100 Hz) on a shared 2-core machine, the records root in tmp
+    # thresholds for the mock (100 Hz) on a shared 2-core machine, the records root in tmp; the controller
+    # computes its 10 kHz samples whatever the pose rate (blocks at the deadline between poses): 10 % slack
     relaxed = ["--set", "mocap_rate_min_hz=50", "--set", "mocap_rate_max_hz=150", "--set", "mocap_stale_max_s=0.1",
-               "--set", "controller_rate_min_hz=100", "--set", f"records_root={tmp_path / 'records'}"]
+               "--set", "controller_rate_min_hz=9000", "--set", f"records_root={tmp_path / 'records'}"]
 
     # every row but "commands reach the mapper" can pass here: on 2 shared cores the Python 10 kHz loop misses
     # the 5 ms watchdog now and then (the row that says so); retried because a starved process can miss a window

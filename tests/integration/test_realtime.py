@@ -192,9 +192,11 @@ def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_no
     node_p = dict(mapper_node.get("node", {}))
     node_p.update({k[len("node."):]: v for s in load_graph(GRAPH)[1] if s.name == "drive_mapper"
                    for k, v in s.set.items() if k.startswith("node.")})     # the graph's settings win
-    timeout_s = node_p.get("watchdog_timeout_s", 5e-3)
-    check_s = node_p.get("watchdog_check_s", 5e-4)
-    # the 1 kHz stream of command blocks has gaps longer than the 5 ms watchdog timeout on a loaded machine
+    from bee_common.schema import from_mapping
+    from bee_control.drive_mapper_node import MapperNodeParams
+    wd = from_mapping(MapperNodeParams, node_p)        # schema defaults for what the files leave out
+    timeout_s, check_s = wd.watchdog_timeout_s, wd.watchdog_check_s
+    # the stream of command blocks has gaps longer than the 5 ms watchdog timeout on a loaded machine
     # (spurious trips, each cleared by the next command): kill during 10 ms of commanded flapping
     wait_for(lambda: probe.commanded_flapping(mid), 30, "a commanded, flapping drive right before the kill",
              spin=probe.spin)
@@ -278,8 +280,8 @@ def test_hover_10s_at_10khz_stays_up_unless_the_drive_output_reports_it_was_star
     print(f"outcome {ended.reason}; crashed {crashed}; sample clock {g['flight_step_rate_hz']:.0f} Hz, played on "
           f"time {g['flight_played_rate_hz']:.0f} samples/s; underruns {g['rt_underruns']:.0f} of "
           f"{g['rt_blocks_in']:.0f} blocks ({100 * g['flight_underrun_share']:.2f} %); pipeline latency p50 "
-          f"{c['flight_pipeline_latency_p50_us']} p99 {c['flight_pipeline_latency_p99_us']} us; skipped blocks "
-          f"{c['flight_skipped_blocks']}; controller aborts {aborted}")
+          f"{c['flight_pipeline_latency_p50_us']} p99 {c['flight_pipeline_latency_p99_us']} us; skipped samples "
+          f"{c['flight_skipped_samples']}; controller aborts {aborted}")
     assert all(p.proc.poll() is None for p in procs.values()), {n: p.proc.poll() for n, p in procs.items()}
     # the drive output's sample clock covered every 100 us step of the 10 s (linger = duration: the flight
     # ends at its duration even if the robot came down); a starved integrator skips ahead (counted)

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from bee_common.realtime import BlockSchedule, DeadlineScheduler, Histogram, LoopStats, Wake, sleep_until_ns
+from bee_common.realtime import BlockPlanner, DeadlineScheduler, Histogram, LoopStats, Wake, sleep_until_ns
 
 P = 100_000   # 100 us in ns
 
@@ -148,35 +148,51 @@ def test_loop_stats_count_misses_over_the_threshold_and_the_rate():
         LoopStats(2e-4, 150e-6)
 
 
-def test_block_schedule_due_times_lie_on_the_sample_grid_a_lead_ahead_of_the_wake_ups():
-    b = BlockSchedule(P, 10, 1_500_000)          # 10 samples (1 ms), lead 1.5 ms
-    t_start = b.start(1_000_000_000_123)         # not on the 100 us grid
-    assert b.first_due_ns % P == 0
-    assert 1_500_000 <= b.first_due_ns - 1_000_000_000_123 < 1_500_000 + P
-    ft = FakeTime(t0_ns=1_000_000_000_123)
-    s = DeadlineScheduler(1e-3, spin_s=0.0, clock_ns=ft.clock, sleep=ft.sleep)
-    s.start(t_start)
-    for k in range(3):                           # the scheduler wakes exactly lead before each due time
-        w = s.wait()
-        assert b.pick(w.now_ns) == k
-        assert b.due(k) - w.deadline_ns == 1_500_000
-        assert b.due(k + 1) - b.due(k) == 10 * P  # contiguous blocks
-    assert b.skipped_blocks == 0
+def test_block_planner_gives_one_block_per_regular_pose_due_a_lead_after_its_arrival():
+    b = BlockPlanner(P, 20, 1_500_000, 1_000_000)     # B = 20 samples (2 ms), lead 1.5 ms, at least 1 ms
+    b.start(1_000_000_000_123)                        # not on the 100 us grid
+    assert b.cursor_ns % P == 0 and 1_500_000 <= b.cursor_ns - 1_000_000_000_123 < 1_500_000 + P
+    first = b.plan(1_000_000_000_123)                 # computed at start: up to lead + B ahead
+    assert first[1] == 20
+    arrival = 1_000_000_000_123 + 2_000_000 - 37_000   # poses every 2 ms, any phase of the grid
+    for k in range(5):
+        due, n = b.plan(arrival + k * 2_000_000)
+        assert n == (19 if k == 0 else 20)             # the first re-phases to the poses, then blocks of B
+        if k:   # latency = the lead, to the grid (the first pose still meets the start's block end)
+            assert 1_500_000 - P < due - (arrival + k * 2_000_000) <= 1_500_000 + P
+    assert b.skipped_samples == 0 and b.blocks == 6
 
 
-def test_block_schedule_never_computes_a_block_already_due_and_counts_the_jump():
-    b = BlockSchedule(P, 10, 500_000)            # lead 0.5 ms < one block (1 ms)
+def test_block_planner_jitter_and_a_missing_pose_change_block_lengths_not_the_contiguity():
+    b = BlockPlanner(P, 20, 1_500_000, 1_000_000)
     b.start(0)
-    assert b.pick(0) == 0
-    # a late wake-up: block 1 (due 1.5 ms) is still ahead at 1.2 ms -> computed, contiguous
-    assert b.pick(1_200_000) == 1 and b.skipped_blocks == 0
-    # stalled until 4.6 ms: blocks 2 (2.5), 3 (3.5), 4 (4.5 ms) are due; the next ahead is 5 (5.5 ms)
-    assert b.pick(4_600_000) == 5 and b.skipped_blocks == 3
-    assert b.due(5) > 4_600_000
-    assert b.pick(4_700_000) == 6                # then contiguous again (computed early: more headroom)
+    assert b.plan(0) == (1_500_000, 20)                # samples up to 3.5 ms
+    assert b.plan(2_300_000) == (3_500_000, 23)        # a pose 0.3 ms late: a longer block, to 5.8 ms
+    assert b.plan(4_000_000) == (5_800_000, 17)        # the next on time: shorter, latency back to the lead
+    # no pose: the loop wakes at the deadline, 1 ms before the next sample is due
+    assert b.deadline_ns() == 7_500_000 - 1_000_000
+    assert b.plan(b.deadline_ns()) == (7_500_000, 25)  # up to deadline + lead + B
+    # a pose that arrives right after: samples are computed to 10 ms, 3.4 ms ahead (> lead + B / 2): no
+    # block now, the pose waits for the next deadline (its first sample is 10 ms either way)
+    assert b.plan(6_600_000) == (10_000_000, 0)
+    assert b.plan(b.deadline_ns()) == (10_000_000, 25)
+    assert b.skipped_samples == 0
 
 
-def test_block_schedule_rejects_bad_arguments():
-    for args in ((0, 10, 0), (P, 0, 0), (P, 10, -1)):
+def test_block_planner_never_computes_a_sample_due_sooner_than_the_minimum_lead_and_counts_the_jump():
+    b = BlockPlanner(P, 20, 1_500_000, 1_000_000)
+    b.start(0)
+    b.plan(0)                                          # to 3.5 ms
+    # stalled until 4.0 ms: 3.5 ms is past: jump to 4.0 + 1 ms (the minimum lead), up to 4.0 + 3.5 ms
+    assert b.plan(4_000_000) == (5_000_000, 25)
+    assert b.skipped_samples == 15                     # 3.5 .. 5.0 ms never computed
+    # a wake-up 0.1 ms past the deadline (0.9 ms before the next sample is due): computed as planned
+    assert b.plan(6_600_000) == (7_500_000, 26) and b.skipped_samples == 15
+    # 0.6 ms past it (due in 0.4 ms, less than half the minimum lead): jump
+    assert b.plan(b.deadline_ns() + 600_000) == (10_700_000, 25) and b.skipped_samples == 15 + 6
+
+
+def test_block_planner_rejects_bad_arguments():
+    for args in ((0, 10, 0, 0), (P, 0, 0, 0), (P, 10, 1, 2), (P, 10, 0, -1)):
         with pytest.raises(ValueError):
-            BlockSchedule(*args)
+            BlockPlanner(*args)

@@ -37,6 +37,18 @@ def test_trips_exactly_at_the_timeout_and_not_before_a_command():
     assert not again.tripped and w.trips == 1                           # one trip per silence
 
 
+def test_next_check_is_the_trip_time_while_commanded_then_every_check_period():
+    """The node's watchdog thread sleeps until next_check_s: a check then trips exactly at the timeout."""
+    m, w, _, end_ns = _flying()
+    assert Watchdog(TIMEOUT, CHECK, 0.05).next_check_s(3.0) == 3.0 + CHECK          # never commanded: poll
+    assert w.next_check_s(10.001) == 10.0 + TIMEOUT                                  # the trip time
+    assert w.check(w.next_check_s(10.001), end_ns + 5_000_000, m.ramp_down_block).tripped
+    assert w.next_check_s(10.0 + TIMEOUT) == pytest.approx(10.0 + TIMEOUT + CHECK)  # ramp blocks
+    w.command(10.02, end_ns + 20_000_000, 20, DT)                                    # re-armed
+    assert w.next_check_s(10.021) == pytest.approx(10.02 + TIMEOUT)
+    assert w.next_check_s(10.03) == 10.03                                            # overdue: now
+
+
 def test_ramp_blocks_never_start_in_the_consumers_past():
     m, w, _, end_ns = _flying()
     step = w.check(10.0 + TIMEOUT, end_ns - 3_000_000, m.ramp_down_block)   # now before the last block's end

@@ -29,6 +29,7 @@ from typing import Callable, Iterable
 KERNEL_MODULES: list[str] = []   # each kernel module appends its name here in its own package's list below
 KERNEL_MODULES += ["bee_control.mapper"]
 KERNEL_MODULES += ["bee_sim.plant"]   # with bee_sim.actuation, .contact, .disturbance
+KERNEL_MODULES += ["bee_sim.drive_playout"]   # the real-time drive output buffer
 # the controller's 10 kHz path: estimator, reference tables, both control laws, flight-manager blocks
 KERNEL_MODULES += ["bee_control.estimator", "bee_control.reference", "bee_control.adaptive_tracking",
                    "bee_control.cascaded", "bee_control.flight_manager"]
@@ -100,13 +101,19 @@ def on_warm_up(name: str) -> Callable[[Callable[[], None]], Callable[[], None]]:
     return reg
 
 
-def warm_up(names: tuple[str, ...] | None = None) -> list[tuple[str, float]]:
-    """Run the registered warm-ups (all, or those in ``names``); returns (name, seconds) each."""
+_warmed: set[str] = set()
+
+
+def warm_up(names: tuple[str, ...] | None = None, again: bool = True) -> list[tuple[str, float]]:
+    """Run the registered warm-ups (all, or those in ``names``); returns (name, seconds) each.
+    ``again=False`` skips the groups already warmed in this process (e.g. a node's second call after
+    it imported more modules while it was built)."""
     done = []
     for name, f in _warm_ups:
-        if names is None or name in names:
+        if (names is None or name in names) and (again or name not in _warmed):
             t0 = time.perf_counter()
             f()
+            _warmed.add(name)
             done.append((name, time.perf_counter() - t0))
     return done
 

@@ -182,6 +182,7 @@ def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Grou
     code = 0
     try:
         node = factory()
+        warmed += jit.warm_up(again=False)   # the kernels of modules the node imported while it was built
         if warmed:
             node.get_logger().info("compiled kernels ready: " + ", ".join(f"{n} {s:.2f} s" for n, s in warmed))
         executor = executor_factory()

@@ -8,9 +8,9 @@ Shared by the controller's 10 kHz loop and the plant simulator's real-time integ
   1 ns by :func:`tune_thread` it wakes within tens of microseconds on an idle core), then
   busy-wait to the deadline. Deadlines never drift (absolute, not ``sleep(period)``); a wake-up
   more than one period late skips to the latest passed deadline and counts the skipped ones.
-* :class:`BlockSchedule` - due times of the controller's blocks of B samples on the 10 kHz grid of
-  the system clock, computed ``lead`` ahead of their first sample (docs/interfaces.md, real-time
-  block protocol).
+* :class:`BlockPlanner` - which samples of the 10 kHz grid of the system clock the controller's next
+  block holds: computed when a pose arrives, ``lead`` ahead of its first sample (docs/interfaces.md,
+  real-time block protocol).
 * :func:`sleep_until_ns` - the same two-phase wait for a single deadline (the mocap emulator's
   delivery times).
 * :func:`tune_thread` - timer slack, the process's GIL switch interval, optional CPU pinning and
@@ -115,47 +115,64 @@ class DeadlineScheduler:
         return Wake(k, deadline, clock(), skipped)
 
 
-class BlockSchedule:
-    """Due times of the real-time blocks on the sample grid of the system clock (plain integers).
+class BlockPlanner:
+    """Which samples the controller's next real-time block holds (plain integers, ns of the system clock;
+    docs/interfaces.md, real-time block protocol).
 
-    Block ``k`` holds samples ``k0 + k B .. k0 + (k + 1) B - 1`` of the ``dt_ns`` grid; its first
-    sample is due at ``due(k) = first_due_ns + k B dt``; its producer wakes ``lead_ns`` earlier,
-    at ``wake(k) = due(k) - lead_ns`` (a :class:`DeadlineScheduler` with period ``B dt`` started at
-    ``wake(0) - B dt`` wakes at exactly these instants). :meth:`pick` chooses the block to compute at
-    a wake-up: normally the next one (blocks stay contiguous), but never one whose first sample is
-    already due (it could only arrive late) - then the earliest block still ahead, and the blocks
-    jumped over are counted (``skipped_blocks``; the consumer holds, see the simulator's playout)."""
+    Samples lie on the grid ``k dt``; blocks are contiguous (``cursor``: due time of the next sample not yet
+    computed). The controller computes a block when a pose arrives, or at the latest at
+    :meth:`deadline_ns` = cursor - ``min_lead`` if none comes. A block computed at ``now`` ends at the first
+    grid time >= ``now + lead + B dt``: with poses arriving every ``B dt`` each block holds B samples and
+    the first sample computed with a pose is due ``lead`` after the pose arrived (the pipeline latency),
+    whatever the phase of the capture grid; a late pose makes the block computed at the deadline a little
+    longer and the next one shorter. A block whose first sample would be due in less than half the
+    minimum lead (the loop woke that late past its deadline) is never computed: the cursor jumps to the
+    first grid time >= ``now + min_lead`` and the samples jumped over are counted (``skipped_samples``;
+    the drive output holds meanwhile). A wake-up a little late (less than half the minimum lead) computes
+    the block as planned: samples that then arrive after their step began are dropped one by one by the
+    drive output, the rest still play.
+    """
 
-    def __init__(self, dt_ns: int, samples: int, lead_ns: int) -> None:
-        if dt_ns <= 0 or samples < 1 or lead_ns < 0:
-            raise ValueError(f"need dt_ns > 0, samples >= 1, lead_ns >= 0; got {dt_ns!r}, {samples!r}, {lead_ns!r}")
-        self.dt_ns, self.samples, self.lead_ns = int(dt_ns), int(samples), int(lead_ns)
-        self.period_ns = self.dt_ns * self.samples
-        self.first_due_ns = 0
-        self.last = -1
-        self.skipped_blocks = 0
+    def __init__(self, dt_ns: int, samples: int, lead_ns: int, min_lead_ns: int) -> None:
+        if dt_ns <= 0 or samples < 1 or not 0 <= min_lead_ns <= lead_ns:
+            raise ValueError(f"need dt_ns > 0, samples >= 1, 0 <= min_lead_ns <= lead_ns; got {dt_ns!r}, "
+                             f"{samples!r}, {lead_ns!r}, {min_lead_ns!r}")
+        self.dt_ns, self.samples = int(dt_ns), int(samples)
+        self.lead_ns, self.min_lead_ns = int(lead_ns), int(min_lead_ns)
+        self.cursor_ns = 0
+        self.skipped_samples = 0
+        self.blocks = 0
 
-    def start(self, now_ns: int) -> int:
-        """Block 0 is the first whose first sample, on the grid, lies at least ``lead_ns`` after
-        ``now_ns``; returns the scheduler's start (``wake(0) - B dt``)."""
-        dt = self.dt_ns
-        self.first_due_ns = -(-(int(now_ns) + self.lead_ns) // dt) * dt
-        self.last = -1
-        self.skipped_blocks = 0
-        return self.first_due_ns - self.lead_ns - self.period_ns
+    def _ceil(self, t_ns: int) -> int:
+        return -(-int(t_ns) // self.dt_ns) * self.dt_ns
 
-    def due(self, k: int) -> int:
-        return self.first_due_ns + k * self.period_ns
+    def start(self, now_ns: int) -> None:
+        """The first block starts at the first grid time >= ``now + lead``."""
+        self.cursor_ns = self._ceil(now_ns + self.lead_ns)
 
-    def pick(self, now_ns: int) -> int:
-        """Index of the block to compute now (see the class docstring); call once per wake-up."""
-        k = self.last + 1
-        if self.due(k) <= now_ns:
-            k_ahead = (now_ns - self.first_due_ns) // self.period_ns + 1   # first block due after now
-            self.skipped_blocks += k_ahead - k
-            k = k_ahead
-        self.last = k
-        return k
+    def deadline_ns(self) -> int:
+        """The latest time the next block may be computed."""
+        return self.cursor_ns - self.min_lead_ns
+
+    def plan(self, now_ns: int) -> tuple[int, int]:
+        """(due time of the block's first sample, number of samples) for a block computed at ``now_ns``;
+        advances the cursor past the block. The count is 0 when the samples computed already reach more
+        than half a block beyond ``now + lead`` (a pose that came early or right after a deadline block:
+        its first sample is the cursor whenever the block is computed, so the loop waits for the deadline
+        or the next pose instead of sending a short block)."""
+        if self.cursor_ns - now_ns < self.min_lead_ns // 2:
+            ahead = self._ceil(now_ns + self.min_lead_ns)
+            self.skipped_samples += (ahead - self.cursor_ns) // self.dt_ns
+            self.cursor_ns = ahead
+        first = self.cursor_ns
+        if first - now_ns >= self.lead_ns + self.samples * self.dt_ns // 2:
+            return first, 0     # more than half a block ahead of the lead: a pose now changes no earlier sample
+        end = self._ceil(now_ns + self.lead_ns + self.samples * self.dt_ns)
+        n = max(0, (end - first) // self.dt_ns)
+        self.cursor_ns = first + n * self.dt_ns
+        if n:
+            self.blocks += 1
+        return first, n
 
 
 def sleep_until_ns(deadline_ns: int, spin_ns: int, clock_ns: Callable[[], int] = time.perf_counter_ns,
@@ -259,6 +276,12 @@ class Histogram:
         self.count += 1
         if d_ns > self.max_ns:
             self.max_ns = d_ns
+
+    def add_many_ns(self, d_ns) -> None:
+        """:meth:`add_ns` for each value of a sequence or integer array."""
+        add = self.add_ns
+        for d in (d_ns.tolist() if hasattr(d_ns, "tolist") else d_ns):
+            add(d)
 
     def _centre_us(self, i: int) -> float:
         if i < self._fine:

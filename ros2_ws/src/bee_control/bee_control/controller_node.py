@@ -10,11 +10,12 @@ window and answers with one WrenchBlock, plus one ControllerState (the window's 
 window's flight events. Nothing depends on arrival timing, so flights are reproducible.
 
 Real time (``node.realtime: true``): the loop runs on the wall clock in its own thread and wakes
-once per block of ``node.rt_block_samples`` 100 us samples, computing the block whose first sample
-is due ``node.rt_lead_s`` later (poses applied on arrival, the estimator predicting to each sample's
-due time); one WrenchBlock per block and a ControllerState every ``node.state_every_steps`` samples
-(see :mod:`bee_control.controller_realtime`; scheduler settings in the ``rt.`` group). /diagnostics
-then carries the wake-up rate, deadline misses, skipped blocks and the pipeline latency.
+when a pose arrives (at the latest ``node.rt_min_lead_s`` before the next sample is due), computing
+the samples up to ``node.rt_lead_s`` plus one block of ``node.rt_block_samples`` 100 us samples ahead
+(the estimator predicting to each sample's due time): one WrenchBlock per pose and a ControllerState
+every ``node.state_every_steps`` samples (see :mod:`bee_control.controller_realtime`; scheduler
+settings in the ``rt.`` group). /diagnostics then carries the wake-up rate, misses, skipped samples
+and the pipeline latency.
 
 Modes come from ``/bee/control/set_mode``; a request made before a flight is armed when the
 estimator first has a valid estimate (until then the robot gets the open-loop trim command:
@@ -73,11 +74,13 @@ class ControllerNodeParams:
     realtime: bool = param(False, doc="true: 10 kHz loop on the wall clock in its own thread, poses on "
                            "arrival (mocap bridge or real-time emulator); false: lockstep with the simulator")
     rt_period_s: float = param(1e-4, 2e-5, 1e-2, "s", "real time: control period (10 kHz, sec. 5.1)")
-    rt_block_samples: int = param(10, 1, 1000, "", "real time: samples per WrenchBlock; the loop wakes once "
-                                  "per block (10 = 1 ms at 10 kHz; docs/interfaces.md, real-time block protocol)")
-    rt_lead_s: float = param(1e-3, 0.0, 0.1, "s", "real time: a block is computed this long before its first "
-                             "sample is due (covers compute, mapping and both DDS hops; the estimator "
-                             "predicts to each sample's due time)")
+    rt_block_samples: int = param(20, 1, 1000, "", "real time: samples per WrenchBlock, B (20 = 2 ms = one mocap "
+                                  "period: one block per pose; docs/interfaces.md, real-time block protocol)")
+    rt_lead_s: float = param(1.5e-3, 0.0, 0.1, "s", "real time: a block computed on a pose's arrival starts this "
+                             "long after it (the pipeline latency; covers compute, mapping and both DDS hops; "
+                             "the estimator predicts to each sample's due time)")
+    rt_min_lead_s: float = param(1e-3, 0.0, 0.1, "s", "real time: without a pose the next block is computed at "
+                                 "the latest this long before its first sample is due (<= rt_lead_s)")
     state_every_steps: int = param(20, 1, 10000, "", "one ControllerState every this many "
                                    "steps (20 = 500 Hz)")
 
@@ -124,8 +127,13 @@ class ControllerNode(Node):
         self.rt = None
         if self.p.realtime:
             from bee_control.controller_realtime import RealtimeRunner
+            if self.p.rt_min_lead_s > self.p.rt_lead_s:
+                from bee_common.node_support import ParameterError
+                raise ParameterError(f"{self.get_name()}: parameter 'node.rt_min_lead_s' ({self.p.rt_min_lead_s}) "
+                                     f"must not exceed 'node.rt_lead_s' ({self.p.rt_lead_s})")
             self.rt = RealtimeRunner(self, self.rt_p, self.p.rt_period_s, self.p.state_every_steps,
-                                     self.modes_p.abort_stale_s, self.p.rt_block_samples, self.p.rt_lead_s)
+                                     self.modes_p.abort_stale_s, self.p.rt_block_samples, self.p.rt_lead_s,
+                                     self.p.rt_min_lead_s)
             self._rt_wrench = WrenchBlock()
             self._rt_wrench.header.frame_id = "bee/base_link"
         else:

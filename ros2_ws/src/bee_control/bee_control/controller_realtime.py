@@ -1,28 +1,28 @@
 """Real-time mode of the controller node: the 10 kHz control law on the wall clock, in blocks.
 
 Used by :class:`bee_control.controller_node.ControllerNode` when ``node.realtime`` is true (no
-rclpy timer: :class:`bee_common.realtime.DeadlineScheduler` on the system clock, absolute
-deadlines). The control law still runs every 100 us sample, but the loop wakes once per block of
-``B = node.rt_block_samples`` samples and computes the block whose first sample is due
-``node.rt_lead_s`` later (:class:`bee_common.realtime.BlockSchedule`; docs/interfaces.md, real-time
-block protocol). Per wake-up:
+rclpy timer: a loop thread on the system clock). The control law still runs every 100 us sample, but
+the samples go out in blocks (:class:`bee_common.realtime.BlockPlanner`; docs/interfaces.md, real-time
+block protocol): the loop wakes when a pose arrives, or at the latest ``node.rt_min_lead_s`` before the
+next sample is due if none comes, and computes the samples up to ``node.rt_lead_s`` plus one block of
+``B = node.rt_block_samples`` (one mocap period) after the wake-up. With poses every B samples that is one
+block of B samples per pose, its first sample due ``rt_lead_s`` after the pose arrived. Per block:
 
 1. run what the executor thread handed over (mode requests, flight end) - the loop thread is the
    only one that touches the :class:`~bee_control.window_loop.WindowLoop`;
-2. deliver the poses that arrived since the last wake-up (capture stamps) before sample 0;
-3. ``WindowLoop.run(t_due, B, dt, deliveries)`` - the same control law as lockstep; the estimator
+2. deliver the poses that arrived since the last block (capture stamps) before sample 0;
+3. ``WindowLoop.run(t_due, n, dt, deliveries)`` - the same control law as lockstep; the estimator
    predicts to each sample's due time, which compensates the lead;
-4. publish one WrenchBlock of B samples stamped with the due time of its first sample, a
+4. publish one WrenchBlock of the n samples stamped with the due time of its first sample, a
    ControllerState at every ``state_every``-th sample of the 10 kHz grid (500 Hz), and the block's
    flight events.
 
-A block is never computed for a first sample that is already due: after a late wake-up the loop
-jumps to the earliest block still ahead (counted: ``skipped_blocks``); the drive output holds
-meanwhile (bee_sim.sim_realtime). Figures on /diagnostics (``flight_*``: since the flight began):
-wake-up rate and misses (a wake-up period longer than 1.5 blocks), compute time per block, the
-pipeline latency pose arrival -> due time of the first sample computed with it
-(``pipeline_latency``), capture stamp -> that due time (``pose_age``, the capture -> drive
-latency) and capture -> arrival (``pose_transport``).
+A block is never computed for a first sample due in less than the minimum lead: after a late wake-up the
+loop jumps ahead (counted: ``skipped_samples``); the drive output holds meanwhile (bee_sim.sim_realtime).
+Figures on /diagnostics (``flight_*``: since the flight began): wake-up rate and misses (a wake-up period
+longer than 1.5 mocap periods), lateness behind the deadline, compute time per block, the pipeline latency
+pose arrival -> due time of the first sample computed with it (``pipeline_latency``), capture stamp -> that
+due time (``pose_age``, the capture -> drive latency) and capture -> arrival (``pose_transport``).
 
 Flights: a SetMode (other than idle) made while no flight runs is held until poses arrive; the
 first pose after it starts a flight (fresh estimator and controller, trim from the trim file) and
@@ -43,8 +43,8 @@ import time
 from typing import Callable
 
 from bee_common.node_support import RateStats
-from bee_common.realtime import (BlockSchedule, DeadlineScheduler, Histogram, LoopStats, SchedulerParams,
-                                  start_loop_thread, tune_thread)
+from bee_common.realtime import (BlockPlanner, Histogram, LoopStats, SchedulerParams, Wake, start_loop_thread,
+                                  tune_thread)
 from bee_control.trim_store import save_trim
 from bee_control.window_loop import ModeRequest
 
@@ -56,13 +56,16 @@ class RealtimeRunner:
     """The wall-clock loop of a controller node (see the module docstring)."""
 
     def __init__(self, node, sched: SchedulerParams, period_s: float, state_every: int,
-                 abort_stale_s: float, block_samples: int = 1, lead_s: float = 0.0) -> None:
+                 abort_stale_s: float, block_samples: int = 1, lead_s: float = 0.0,
+                 min_lead_s: float = 0.0) -> None:
         self.node = node
         self.sched = sched
         self.period_s = period_s
         self.dt_ns = int(round(period_s * 1e9))
-        self.blocks = BlockSchedule(self.dt_ns, block_samples, int(round(lead_s * 1e9)))
+        self.blocks = BlockPlanner(self.dt_ns, block_samples, int(round(lead_s * 1e9)),
+                                   int(round(min_lead_s * 1e9)))
         self.block_s = period_s * block_samples
+        self._pose_event = threading.Event()
         self.state_every = state_every
         self.abort_stale_ns = int(abort_stale_s * 1e9)
         self._inbox: collections.deque[Callable[[], None]] = collections.deque()
@@ -73,12 +76,13 @@ class RealtimeRunner:
         self._generated_id = False   # the flight id was made up (no ARMED event named it before it began)
         self._last_cap_ns = 0
         self.window = RateStats(self.block_s, 1.5 * self.block_s)
-        self.flight_stats = LoopStats(self.block_s, 1.5 * self.block_s)   # miss: wake-up period > 1.5 blocks
+        self.flight_stats = LoopStats(self.block_s, 1.5 * self.block_s)   # miss: wake-up period > 1.5 blocks (mocap periods)
         self.pose_age = Histogram()        # due time of the first sample using a pose - capture stamp
         self.pose_transport = Histogram()  # arrival in this process - capture stamp
         self.pipeline = Histogram()        # due time of the first sample using a pose - its arrival here
-        self._skipped0 = 0                 # skipped_blocks when the flight began
+        self._skipped0 = 0                 # skipped_samples when the flight began
         self._prev_totals = (0.0, 0.0)
+        self._prev_samples: tuple[float | None, int] = (None, 0)
         self.tuning: list[str] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._main, name="control_10khz", daemon=True)
@@ -95,6 +99,7 @@ class RealtimeRunner:
 
     def on_pose(self, cap_ns: int, pos: tuple, quat: tuple) -> None:
         self._poses.append((cap_ns, pos, quat, time.time_ns()))
+        self._pose_event.set()             # the loop computes the next block now
 
     def request(self, req: ModeRequest) -> None:
         self._inbox.append(lambda: self._request(req))
@@ -106,7 +111,12 @@ class RealtimeRunner:
         self._inbox.append(lambda: self._ended(flight_id))
 
     def diag(self) -> dict:
-        d = self.window.drain()
+        d = self.window.drain()      # rate_hz: blocks (wake-ups) per second
+        now, steps = time.monotonic(), self.node.stats["steps"]
+        t_prev, s_prev = self._prev_samples
+        if t_prev is not None and now > t_prev:
+            d["sample_rate_hz"] = (steps - s_prev) / (now - t_prev)   # samples computed per second (10 kHz)
+        self._prev_samples = (now, steps)
         ticks, misses = d["ticks_total"], d["deadline_misses_total"]
         dt, dm = ticks - self._prev_totals[0], misses - self._prev_totals[1]
         self._prev_totals = (ticks, misses)
@@ -115,10 +125,12 @@ class RealtimeRunner:
         d.update({"flight_" + k: v for k, v in self.pose_age.summary("pose_age").items()})
         d.update({"flight_" + k: v for k, v in self.pose_transport.summary("pose_transport").items()})
         d.update({"flight_" + k: v for k, v in self.pipeline.summary("pipeline_latency").items()})
-        d["block_samples"] = self.blocks.samples
-        d["lead_us"] = self.blocks.lead_ns * 1e-3
-        d["skipped_blocks_total"] = self.blocks.skipped_blocks
-        d["flight_skipped_blocks"] = self.blocks.skipped_blocks - self._skipped0
+        b = self.blocks
+        d["block_samples"] = b.samples
+        d["lead_us"] = b.lead_ns * 1e-3
+        d["min_lead_us"] = b.min_lead_ns * 1e-3
+        d["skipped_samples_total"] = b.skipped_samples
+        d["flight_skipped_samples"] = b.skipped_samples - self._skipped0
         d["in_flight"] = self._in_flight
         d["scheduler"] = "; ".join(self.tuning)
         return d
@@ -129,20 +141,26 @@ class RealtimeRunner:
             self.tuning += tune_thread(self.sched)
             b = self.blocks
             self.node.get_logger().info(
-                f"real-time loop at {1.0 / self.period_s:.0f} Hz on the wall clock in blocks of {b.samples} "
-                f"samples ({self.block_s * 1e3:.2f} ms), lead {b.lead_ns * 1e-6:.2f} ms "
-                f"(spin {self.sched.spin_s * 1e6:.0f} us; {'; '.join(self.tuning)})")
-            # deadlines on the system clock, the clock of the stamps (wake(k) = due(k) - lead)
-            sched = DeadlineScheduler(self.block_s, self.sched.spin_s, clock_ns=time.time_ns)
-            sched.start(b.start(time.time_ns()))
-            stats, window = self.flight_stats, self.window
-            while not self._stop.is_set():
-                wake = sched.wait()
-                window.tick(wake.now_ns * 1e-9)
+                f"real-time loop at {1.0 / self.period_s:.0f} Hz on the wall clock: a block per pose "
+                f"({b.samples} samples = {self.block_s * 1e3:.2f} ms at the mocap rate), lead "
+                f"{b.lead_ns * 1e-6:.2f} ms, at least {b.min_lead_ns * 1e-6:.2f} ms ({'; '.join(self.tuning)})")
+            b.start(time.time_ns())
+            stats, window, event, stop = self.flight_stats, self.window, self._pose_event, self._stop
+            k = 0
+            while not stop.is_set():
+                deadline = b.deadline_ns()
+                wait_ns = deadline - time.time_ns()
+                if wait_ns > 0:
+                    event.wait(wait_ns * 1e-9)
+                event.clear()
+                now = time.time_ns()
+                k += 1
+                wake = Wake(k, min(deadline, now), now, 0)
+                window.tick(now * 1e-9)
                 flying = self._in_flight          # flight_* statistics: from flight start to ENDED
                 if flying:
                     stats.woke(wake)
-                self._step()
+                self._step(now)
                 if flying:
                     stats.done(wake, time.time_ns())
         except Exception as exc:  # noqa: BLE001 - a dead loop must take the process down
@@ -152,14 +170,14 @@ class RealtimeRunner:
                                          f"ramps the drive down)")
             os._exit(EXIT_LOOP_DIED)
 
-    def _step(self) -> None:
+    def _step(self, now_ns: int) -> None:
         inbox = self._inbox
         while inbox:
             inbox.popleft()()
         node, loop = self.node, self.node.loop
-        now_ns = time.time_ns()
-        b = self.blocks
-        due_ns = b.due(b.pick(now_ns))
+        due_ns, n = self.blocks.plan(now_ns)
+        if n == 0:
+            return                            # computed up to a block ahead already: the poses wait
         deliveries = []
         poses = self._poses
         if poses:
@@ -179,7 +197,7 @@ class RealtimeRunner:
             loop.pending = None
             node._publish_event("aborted", f"mocap lost before arming ({(now_ns - self._last_cap_ns) * 1e-6:.0f} ms "
                                 f"without a pose); flight start cancelled", now_ns * 1e-9, None)
-        n, every = b.samples, self.state_every
+        every = self.state_every
         first = (every - 1 - due_ns // self.dt_ns) % every    # ControllerState on the 10 kHz grid (500 Hz)
         r = loop.run(due_ns * 1e-9, n, self.period_s, deliveries, keep=range(first, n, every))
         node.publish_wrench_block(due_ns, self.period_s, r)
@@ -231,7 +249,7 @@ class RealtimeRunner:
         self.pose_age.reset()
         self.pose_transport.reset()
         self.pipeline.reset()
-        self._skipped0 = self.blocks.skipped_blocks
+        self._skipped0 = self.blocks.skipped_samples
 
     def _ended(self, flight_id: str) -> None:
         node, loop = self.node, self.node.loop

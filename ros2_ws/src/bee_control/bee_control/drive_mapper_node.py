@@ -7,7 +7,8 @@ limits) and answered with one DriveSignal block of the same length and stamp.
 Watchdog (real-time mode, :class:`bee_control.watchdog.Watchdog`): when no command arrives for
 ``node.watchdog_timeout_s`` of wall time the drive ramps to zero and an ``aborted`` FlightEvent says why.
 The ramp goes out in blocks of ``watchdog_check_s`` samples flagged ``DriveSignal.WATCHDOG`` until a
-command arrives again. In lockstep the simulator cannot advance without a command, so the watchdog is
+command arrives again. A thread of its own sleeps until the trip time of the last command (then every
+``watchdog_check_s`` while tripped), so the node wakes ~once per timeout, not once per check period. In lockstep the simulator cannot advance without a command, so the watchdog is
 the simulator's stall detection instead.
 
 Bad input never stops this node (it owns the watchdog): a WrenchBlock that cannot be mapped (arrays of
@@ -28,9 +29,9 @@ clock) and how many went out already due (``flight_late_blocks``: the output wil
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from bee_control import mapper as core_bits
@@ -62,7 +63,8 @@ def msg_limit_flags(core_flags: int) -> int:
 class MapperNodeParams:
     realtime: bool = param(False, doc="true: wall-clock operation with the watchdog; false: lockstep")
     watchdog_timeout_s: float = param(5e-3, 1e-4, 1.0, "s", "no command for this long -> ramp the drive to zero (real time)")
-    watchdog_check_s: float = param(5e-4, 1e-4, 0.1, "s", "watchdog check period (real time)")
+    watchdog_check_s: float = param(1e-3, 1e-4, 0.1, "s", "real time: ramp block length and check period "
+                                    "while tripped (the trip itself is detected at the timeout)")
     rt_fifo_priority: int = param(0, 0, 99, "", "real time: SCHED_FIFO priority of the node's threads "
                                   "(0 = normal scheduling; needs CAP_SYS_NICE)")
 
@@ -95,10 +97,13 @@ class DriveMapperNode(Node):
         # time a full ramp takes: the largest amplitude or bias at ramp_down_rate_vps
         full_ramp_s = max(self.mp.max_amplitude_v, self.mp.max_bias_v) / self.mp.ramp_down_rate_vps
         self.watchdog = Watchdog(self.p.watchdog_timeout_s, self.p.watchdog_check_s, full_ramp_s)
+        self._lock = threading.Lock()      # real time: the watchdog thread vs. the executor's callbacks
+        self._stop = threading.Event()
+        self._wd_thread = None
         if self.p.realtime:
-            self.create_timer(self.p.watchdog_check_s, self._watchdog,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
             notes = tune_thread(SchedulerParams()) + [tune_process(self.p.rt_fifo_priority)]
+            self._wd_thread = threading.Thread(target=self._watchdog_loop, name="watchdog", daemon=True)
+            self._wd_thread.start()        # after tune_process: it inherits the scheduling
             self.get_logger().info(f"real time: watchdog {self.p.watchdog_timeout_s * 1e3:.1f} ms; {'; '.join(notes)}")
         self.diag = Diagnostics(self, "drive_mapper", self._diag)
 
@@ -112,6 +117,10 @@ class DriveMapperNode(Node):
         return d
 
     def on_wrench(self, msg: WrenchBlock) -> None:
+        with self._lock:
+            self._on_wrench(msg)
+
+    def _on_wrench(self, msg: WrenchBlock) -> None:
         self.stats["blocks_in"] += 1
         if msg.flight_id != self._flight_id:
             # a new flight: the slew limiter and ramp start from rest (decided by the block itself,
@@ -186,6 +195,21 @@ class DriveMapperNode(Node):
         self.stats["blocks_out"] += 1
         self.stats["samples_out"] += len(out.voltage_left_v)
         self.stats["limit_hits_total"] = self.limit_hits
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._wd_thread is not None:
+            self._wd_thread.join(timeout=2.0)
+
+    def _watchdog_loop(self) -> None:
+        """Real time: sleep until the watchdog can act, check, repeat (until the node closes)."""
+        while not self._stop.is_set():
+            with self._lock:
+                wait_s = self.watchdog.next_check_s(time.monotonic()) - time.monotonic()
+            if wait_s > 0 and self._stop.wait(wait_s):
+                return
+            with self._lock:
+                self._watchdog()
 
     def _watchdog(self) -> None:
         step = self.watchdog.check(time.monotonic(), time.time_ns(), self.core.ramp_down_block)

@@ -59,6 +59,13 @@ class Watchdog:
     def silent_s(self, now_s: float) -> float:
         return float("inf") if self.last_command_s is None else now_s - self.last_command_s
 
+    def next_check_s(self, now_s: float) -> float:
+        """When the next :meth:`check` can act (monotonic): the trip time while commands are fresh, one
+        check period from now while tripped or before the first command."""
+        if self.last_command_s is None or self.tripped:
+            return now_s + self.check_s
+        return max(now_s, self.last_command_s + self.timeout_s)
+
     def check(self, now_s: float, now_ns: int, ramp: Callable[[float, float, int], Any]) -> RampStep | None:
         """Run one watchdog check; None while commands are fresh (or before the first command)."""
         if self.last_command_s is None:

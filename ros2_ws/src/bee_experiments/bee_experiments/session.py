@@ -61,7 +61,7 @@ REALTIME_FIGURES = {
     "capture_to_drive_p50_us": ("controller", "flight_pose_age_p50_us"),
     "capture_to_drive_p99_us": ("controller", "flight_pose_age_p99_us"),
     "deadline_miss_share": ("controller", "flight_deadline_miss_share"),
-    "skipped_blocks": ("controller", "flight_skipped_blocks"),
+    "skipped_samples": ("controller", "flight_skipped_samples"),
     "block_samples": ("controller", "block_samples"),
     "lead_us": ("controller", "lead_us"),
     "compute_p99_us": ("controller", "flight_compute_p99_us"),

@@ -71,8 +71,6 @@ class SimParams:
     world_frame: str = param("world", doc="frame id of poses")
     realtime: bool = param(False, doc="true: integrate on the wall clock in a thread (no /clock, no lockstep); "
                            "false: lockstep, the simulator is the clock")
-    rt_wake_steps: int = param(5, 1, 1000, "", "real time: the integrator wakes every this many steps and "
-                               "integrates the steps that have passed (5 = 0.5 ms)")
     rt_underrun_hold_s: float = param(5e-3, 0.0, 1.0, "s", "real time: without drive samples, hold the last "
                                       "voltages this long, then ramp them to the zero-drive level")
     rt_underrun_ramp_vps: float = param(3000.0, 1.0, 1e6, "V/s", "real time: that ramp's rate (the mapper "
@@ -157,7 +155,7 @@ class PlantSimulatorNode(Node):
         self.rt = None
         if self.p.realtime:
             from bee_sim.sim_realtime import RealtimePlantRunner
-            self.rt = RealtimePlantRunner(self, self.rt_p, self.p.rt_late_after_s, self.p.rt_wake_steps,
+            self.rt = RealtimePlantRunner(self, self.rt_p, self.p.rt_late_after_s,
                                           self.p.rt_underrun_hold_s, self.p.rt_underrun_ramp_vps)
         if self.rt is not None:   # real-time drive blocks: take every queued one per dispatch
             from bee_common.realtime_ros import REALTIME_INPUT_QOS, drain_subscription

@@ -2,25 +2,26 @@
 
 Used by :class:`bee_sim.plant_simulator_node.PlantSimulatorNode` when ``sim.realtime`` is true, with the same
 scheduler as the controller (:class:`bee_common.realtime.DeadlineScheduler`, here on the system
-clock). During a flight, step ``i`` covers ``[t0 + i dt, t0 + (i + 1) dt)`` of the system clock and is
-integrated once that interval has passed (the state never runs ahead of the wall clock); the
-integrator wakes every ``sim.rt_wake_steps`` steps and integrates the steps that have passed.
+clock). During a flight, step ``i`` covers ``[t0 + i dt, t0 + (i + 1) dt)`` of the system clock. The
+integrator thread wakes at every truth instant (every ``sim.truth_period_steps`` steps: the mocap capture
+grid), plays the steps of the truth periods that have passed and publishes the truth and a SimTick for each
+(the state never runs ahead of the wall clock).
 
-The drive plays like a buffered DAQ output (:class:`DriveHold`): every sample of a DriveSignal block
-(any length) goes into a buffer keyed by its stamp and is played at the step its stamp falls in
-(rounded to the nearest step). A block whose first sample arrives after it was due (arrival in this
-process later than its stamp) is an underrun (counted: ``rt_underruns`` of ``rt_blocks_in``,
-``flight_underrun_share``; ``flight_arrival_headroom``: stamp - arrival of first samples); samples
-that arrive after their step was played are dropped in favour of newer ones (``rt_late_samples``,
-``rt_late_blocks``), the rest of a late block plays at its own steps. Steps without a sample of their own hold the last voltages
-for ``sim.rt_underrun_hold_s``, then ramp them to the zero-drive level at ``sim.rt_underrun_ramp_vps``
-(the mapper watchdog's rate) until samples arrive again. /diagnostics: the sample clock's rate
-(``flight_step_rate_hz``), samples played at their own step per second (``flight_played_rate_hz``),
-held / late / superseded / ramped counts and the drive age (step time - sample stamp when a sample
-takes effect: 0 when on time).
+The drive plays like a buffered DAQ output (:class:`bee_sim.drive_playout.DriveHold`): every DriveSignal
+block (any length) is stamped with its arrival time in this process when its callback runs; a sample plays
+at the step its stamp falls in if it had arrived by the start of that step, else it is dropped
+(``rt_late_samples``; ``rt_late_blocks``: blocks whose first sample came too late). Playing by arrival
+stamps makes the physics independent of when this thread gets to run: a late wake-up delays the truth and
+the mocap, not the drive. A block whose first sample arrives after it was due is an underrun (counted:
+``rt_underruns`` of ``rt_blocks_in``, ``flight_underrun_share``; ``flight_arrival_headroom``: stamp - arrival
+of first samples). Steps without a sample of their own hold the last voltages for ``sim.rt_underrun_hold_s``,
+then ramp them to the zero-drive level at ``sim.rt_underrun_ramp_vps`` (the mapper watchdog's rate) until
+samples arrive again. /diagnostics: the sample clock's rate (``flight_step_rate_hz``), samples played at their
+own step per second (``flight_played_rate_hz``), held / late / superseded / ramped counts and the drive age
+(step start - stamp of the voltages in force: 0 when on time).
 
-Every ``sim.truth_period_steps`` steps (500 Hz) the state is published on ``/bee/truth/odom`` and in a
-``SimTick`` (the mocap emulator captures it); flights end as in lockstep. No ``/clock``.
+Every truth period (500 Hz) the state is published on ``/bee/truth/odom`` and in a ``SimTick`` (the mocap
+emulator captures it); flights end as in lockstep. No ``/clock``.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ import time
 
 from bee_common.realtime import (DeadlineScheduler, Histogram, LoopStats, SchedulerParams, start_loop_thread,
                                   tune_thread)
+from bee_sim.drive_playout import DriveHold
 
 EXIT_LOOP_DIED = 70
 MAX_CATCHUP_STEPS = 10000     # a wake-up later than 1 s of sim time: skip ahead (counted), do not replay
@@ -39,23 +41,25 @@ MAX_CATCHUP_STEPS = 10000     # a wake-up later than 1 s of sim time: skip ahead
 class RealtimePlantRunner:
     """The wall-clock integrator of a plant simulator node (see the module docstring)."""
 
-    def __init__(self, node, sched: SchedulerParams, late_after_s: float, wake_steps: int = 1,
-                 hold_s: float = 5e-3, ramp_vps: float = 3000.0) -> None:
+    def __init__(self, node, sched: SchedulerParams, late_after_s: float, hold_s: float = 5e-3,
+                 ramp_vps: float = 3000.0) -> None:
         self.node = node
         self.sched = sched
         self.dt_ns = int(round(node.p.dt_s * 1e9))
-        self.wake_steps = int(wake_steps)
         self.hold_steps = int(round(hold_s / node.p.dt_s))
         self.ramp_v_per_step = ramp_vps * node.p.dt_s
         self._flight_wall_s = 0.0
         self.window_steps = node.p.truth_period_steps   # one tick per mocap capture
         self.late_after_ns = int(round(late_after_s * 1e9))
-        self._drive: collections.deque[tuple] = collections.deque()
+        self._lock = threading.Lock()                   # arrival stamp + queueing vs. the integrator's drain
+        self._blocks: collections.deque[tuple] = collections.deque()
         self._go = threading.Event()
         self._stop = threading.Event()
-        self.loop_stats = LoopStats(node.p.dt_s * self.wake_steps, 1.5 * node.p.dt_s * self.wake_steps)
+        period_s = node.p.dt_s * self.window_steps
+        self.loop_stats = LoopStats(period_s, 1.5 * period_s)
         self.drive_age = Histogram()
         self.counts: dict[str, int] = {}
+        self._hold: DriveHold | None = None
         self.arrival = {"blocks_in": 0, "underruns": 0}   # executor thread: blocks of this flight on arrival
         self.headroom = Histogram()                       # first sample's stamp - arrival (late: the 0 bin)
         self.tuning: list[str] = []
@@ -73,16 +77,15 @@ class RealtimePlantRunner:
             self._thread.join(timeout=2.0)
 
     def on_drive(self, msg) -> None:
-        """Queue every sample of a DriveSignal block: (stamp ns, v_left, v_right, first of block)."""
+        """Queue a DriveSignal block with its arrival time (one queue entry per block)."""
         t = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         d = int(round(msg.dt_s * 1e9))
-        first = True
-        for k, (vl, vr) in enumerate(zip(msg.voltage_left_v, msg.voltage_right_v)):
-            self._drive.append((t + k * d, vl, vr, first))
-            first = False
+        with self._lock:
+            arrival = time.time_ns()
+            self._blocks.append((t, d, arrival, msg.voltage_left_v, msg.voltage_right_v))
         f = self.node.flight
         if f is not None and t >= f.t0_ns:
-            ahead = t - time.time_ns()          # first sample due - its arrival here
+            ahead = t - arrival                 # first sample due - its arrival here
             a = self.arrival
             a["blocks_in"] += 1
             if ahead < 0:
@@ -97,7 +100,8 @@ class RealtimePlantRunner:
         self._go.set()
 
     def diag(self) -> dict:
-        c = self.counts
+        h = self._hold
+        c = h.counts if h is not None else self.counts
         d = {"rt_" + k: v for k, v in c.items()}
         d.update(self.loop_stats.summary("flight_"))
         wall = self._flight_wall_s
@@ -108,7 +112,7 @@ class RealtimePlantRunner:
         d.update({"rt_" + k: v for k, v in a.items()})
         d["flight_underrun_share"] = a["underruns"] / a["blocks_in"] if a["blocks_in"] else 0.0
         d.update({"flight_" + k: v for k, v in self.headroom.summary("arrival_headroom").items()})
-        d["wake_steps"] = self.wake_steps
+        d["wake_steps"] = self.window_steps
         d.update({"flight_" + k: v for k, v in self.drive_age.summary("drive_age").items()})
         d["scheduler"] = "; ".join(self.tuning)
         return d
@@ -132,125 +136,47 @@ class RealtimePlantRunner:
             self.node.get_logger().fatal(f"real-time integrator died: {exc!r}")
             os._exit(EXIT_LOOP_DIED)
 
+    def _drain(self, hold: DriveHold) -> int:
+        """Move the queued blocks into the playout buffer; returns the time of the drain (every block
+        that arrived by then is in the buffer)."""
+        with self._lock:
+            now = time.time_ns()
+            blocks, self._blocks = self._blocks, collections.deque()
+        for t, d, arrival, vl, vr in blocks:
+            hold.put(t, d, arrival, vl, vr)
+        return now
+
     def _fly(self) -> None:
         node = self.node
         f = node.flight
-        t0, dt = f.t0_ns, self.dt_ns
-        w = self.wake_steps
-        sched = DeadlineScheduler(node.p.dt_s * w, self.sched.spin_s, clock_ns=time.time_ns)
-        sched.start(t0)                         # deadline k: the end of step k w
+        t0, dt, m = f.t0_ns, self.dt_ns, self.window_steps
+        sched = DeadlineScheduler(node.p.dt_s * m, self.sched.spin_s, clock_ns=time.time_ns)
+        sched.start(t0)                         # deadline k: the end of truth period k
         self.loop_stats.reset()
         self.drive_age.reset()
         mid = node.plant.true_calibration().v_mid_v
-        hold = DriveHold(self._drive, t0, dt, (mid, mid), self.late_after_ns, self.drive_age,
-                         self.hold_steps, self.ramp_v_per_step)
-        self.counts = hold.counts
+        hold = DriveHold(t0, dt, (mid, mid), self.late_after_ns, self.drive_age, self.hold_steps,
+                         self.ramp_v_per_step)
+        self._hold = hold
         self._flight_wall_s = 0.0
-        i = 0                                   # steps integrated so far
         while not self._stop.is_set() and node.flight is f:
             wake = sched.wait()
             self.loop_stats.woke(wake)
-            self._flight_wall_s = (time.time_ns() - t0) * 1e-9
-            target = (time.time_ns() - t0) // dt   # every step that has passed (>= wake.index * w)
+            now = self._drain(hold)
+            self._flight_wall_s = (now - t0) * 1e-9
+            # every step whose start has passed is decided (its samples had to arrive by then); play whole
+            # truth periods of them
+            i = hold.next_step
+            target = ((now - t0) // dt + 1) // m * m
             if target - i > MAX_CATCHUP_STEPS:
-                hold.counts["slipped_steps"] += target - i - MAX_CATCHUP_STEPS
-                i = target - MAX_CATCHUP_STEPS
-            vls, vrs = [], []
+                hold.skip(target - MAX_CATCHUP_STEPS - i)
+                i = hold.next_step
             while i < target:
-                vl, vr = hold.sample(i)
-                vls.append(vl)
-                vrs.append(vr)
-                i += 1
-                if i % self.window_steps == 0 or i == target:
-                    hold.counts["steps"] += len(vls)
-                    if not node.rt_integrate(vls, vrs, t0 + i * dt, i % self.window_steps == 0):
-                        self.loop_stats.done(wake, time.time_ns())
-                        return          # the flight ended
-                    vls, vrs = [], []
+                vls, vrs = hold.play(m)
+                i += m
+                if not node.rt_integrate(vls, vrs, t0 + i * dt, True):
+                    self.counts = hold.counts
+                    self.loop_stats.done(wake, time.time_ns())
+                    return          # the flight ended
             self.loop_stats.done(wake, time.time_ns())
-
-
-class DriveHold:
-    """Playout of drive samples on the step grid ``[t0 + i dt, t0 + (i + 1) dt)`` (plain Python): the
-    output buffer of a DAQ's sample clock, keyed by stamp.
-
-    ``queue`` holds ``(stamp_ns, v_left_v, v_right_v, first_of_block)`` in arrival order (another
-    thread may append). :meth:`sample` gives the voltages in force during step ``i``: the newest
-    queued sample whose stamp rounds to a step <= i, else the previous one (``initial`` before any).
-    Samples stamped before the flight are dropped.
-
-    A sample whose step was already played when it is taken is late (``late_samples``); a block
-    whose first sample is late is counted in ``late_blocks`` (``blocks``: blocks whose first sample
-    was taken). The rest of a late block plays at its own steps. Steps
-    without a sample of their own hold the last voltages (``held_steps``); after ``hold_steps``
-    such steps in a row the held voltages ramp towards ``initial`` (the zero-drive level) at
-    ``ramp_v_per_step`` per step (``ramp_steps``) - a bounded hold, then the ramp the mapper's
-    watchdog makes, so a silent upstream never leaves the actuators at a stale voltage.
-
-    Other counts: ``on_time`` (steps played with their own sample), ``late_samples``,
-    ``superseded`` (replaced before taking effect), ``applied``, ``late`` (taking effect more than
-    ``late_after_ns`` after the stamp); ``age`` (a Histogram) gets step time - stamp."""
-
-    def __init__(self, queue: collections.deque, t0_ns: int, dt_ns: int, initial: tuple[float, float],
-                 late_after_ns: int, age: Histogram | None = None, hold_steps: int = 50,
-                 ramp_v_per_step: float = 0.3) -> None:
-        if dt_ns <= 0:
-            raise ValueError(f"dt_ns must be > 0, got {dt_ns!r}")
-        if hold_steps < 0 or not ramp_v_per_step > 0.0:
-            raise ValueError(f"need hold_steps >= 0 and ramp_v_per_step > 0, got {hold_steps!r}, {ramp_v_per_step!r}")
-        self.queue = queue
-        self.t0_ns, self.dt_ns = int(t0_ns), int(dt_ns)
-        self.zero = (float(initial[0]), float(initial[1]))
-        self.hold = self.zero
-        self.late_after_ns = late_after_ns
-        self.age = age
-        self.hold_steps = int(hold_steps)
-        self.ramp_v = float(ramp_v_per_step)
-        self._starved = 0
-        self.counts = {"steps": 0, "held_steps": 0, "superseded": 0, "late": 0, "applied": 0,
-                       "slipped_steps": 0, "on_time": 0, "late_samples": 0, "blocks": 0, "late_blocks": 0,
-                       "ramp_steps": 0}
-
-    def sample(self, i: int) -> tuple[float, float]:
-        """(v_left, v_right) [V] in force during step ``i`` (call with increasing ``i``)."""
-        q, t0, dt, c = self.queue, self.t0_ns, self.dt_ns, self.counts
-        half = dt // 2
-        fresh, stamp_in, own = False, 0, False
-        while q:
-            stamp, vl, vr, first = q[0]
-            k = stamp - t0 + half
-            if k >= (i + 1) * dt:
-                break                           # belongs to a later step
-            q.popleft()
-            if stamp < t0 - half:
-                continue                        # from before this flight
-            late = k < i * dt                   # its step was played without it
-            if first:
-                c["blocks"] += 1
-                if late:
-                    c["late_blocks"] += 1
-            if late:
-                c["late_samples"] += 1
-            if fresh:
-                c["superseded"] += 1
-            fresh, stamp_in, own = True, stamp, not late
-            self.hold = (vl, vr)
-        if fresh:
-            self._starved = 0
-            age = t0 + i * dt - stamp_in
-            if self.age is not None:
-                self.age.add_ns(age if age > 0 else 0)
-            c["applied"] += 1
-            if own:
-                c["on_time"] += 1
-            if age > self.late_after_ns:
-                c["late"] += 1
-        else:
-            c["held_steps"] += 1
-            self._starved += 1
-            if self._starved > self.hold_steps and self.hold != self.zero:
-                c["ramp_steps"] += 1
-                r = self.ramp_v
-                self.hold = tuple(z if abs(v - z) <= r else (v - r if v > z else v + r)
-                                  for v, z in zip(self.hold, self.zero))
-        return self.hold
+        self.counts = hold.counts

@@ -64,7 +64,7 @@ class Measurements:
     mocap_count: int = 0
     mocap_rate: RateStats | None = None
     mocap_stale_s: float | None = None          # wall now - capture stamp of the latest pose
-    controller_rate_hz: float | None = None     # latest 'rate_hz' in the controller's /diagnostics
+    controller_rate_hz: float | None = None     # latest sample_rate_hz (samples computed per second) in the controller's /diagnostics
     controller_seen: bool = False               # any /diagnostics status from the controller
     mapper_realtime: bool | None = None         # drive_mapper node.realtime (the watchdog runs only then)
     mapper_watchdog_timeout_s: float | None = None
@@ -101,7 +101,7 @@ def verdicts(m: Measurements, p: PreflightParams) -> list[Row]:
                     f"<= {p.mocap_stale_max_s * 1e3:g} ms",
                     m.mocap_stale_s is not None and m.mocap_stale_s <= p.mocap_stale_max_s))
     if m.controller_rate_hz is None:
-        value = "no rate_hz in its /diagnostics (not real time?)" if m.controller_seen else "no /diagnostics"
+        value = "no sample_rate_hz in its /diagnostics (not real time?)" if m.controller_seen else "no /diagnostics"
     else:
         value = _fmt(m.controller_rate_hz, "Hz")
     rows.append(Row(f"controller loop rate ({p.controller_node})", value, f">= {p.controller_rate_min_hz:g} Hz",

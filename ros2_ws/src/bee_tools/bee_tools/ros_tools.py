@@ -274,9 +274,9 @@ def measure(probe: Probe, p: preflight.PreflightParams, root: Path) -> preflight
             if st.name == p.controller_node:
                 m.controller_seen = True
                 values = {kv.key: kv.value for kv in st.values}
-                if "rate_hz" in values:
+                if "sample_rate_hz" in values:      # samples of the 10 kHz law computed per second
                     try:
-                        m.controller_rate_hz = float(values["rate_hz"])
+                        m.controller_rate_hz = float(values["sample_rate_hz"])
                     except ValueError:
                         pass
 

@@ -155,11 +155,11 @@ def realtime_loop_md(loop: Sequence[Mapping[str, Any]]) -> list[str]:
              f"{num(x.get('underruns'))} / {num(x.get('blocks'))}", num(x.get("pipeline_latency_p50_us")),
              num(x.get("pipeline_latency_p99_us")), num(x.get("capture_to_drive_p50_us")),
              num(x.get("capture_to_drive_p99_us")), num(x.get("deadline_miss_share"), 100, ".2f"),
-             num(x.get("skipped_blocks"))) for x in loop]
+             num(x.get("skipped_samples"))) for x in loop]
     return ["## Real-time loop (wall clock; goals: 10 kHz played, < 0.1 % underruns, pipeline p99 <= 2 ms)", "",
             _md_table(("flight", "played [samples/s]", "underruns [%]", "underruns / blocks",
                        "pipeline p50 [us]", "pipeline p99 [us]", "capture->drive p50 [us]",
-                       "capture->drive p99 [us]", "controller misses [%]", "skipped blocks"), rows), ""]
+                       "capture->drive p99 [us]", "controller misses [%]", "skipped samples"), rows), ""]
 
 
 def series_markdown(summary: ExperimentSummary, flights: Sequence[FlightSeries]) -> list[str]:
