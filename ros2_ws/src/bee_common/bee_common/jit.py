@@ -118,6 +118,26 @@ def warm_up(names: tuple[str, ...] | None = None, again: bool = True) -> list[tu
     return done
 
 
+def report_late_compiles(log: Callable[[str], None]) -> None:
+    """From now on, call ``log`` with a line for every kernel compiled (or loaded from the cache) in this
+    process: after :func:`warm_up` that means a call with argument types no warm-up covered, which
+    stalls whatever loop made it for tens to hundreds of ms. A no-op when the kernels run interpreted."""
+    if not ENABLED:
+        return
+    from numba.core import event
+
+    class _Late(event.Listener):
+        def on_start(self, ev) -> None:
+            pass
+
+        def on_end(self, ev) -> None:
+            d = ev.data or {}
+            log(f"kernel {getattr(d.get('dispatcher'), '__qualname__', d.get('dispatcher'))} compiled after the "
+                f"warm-up for {d.get('args')} (a stall of the caller; add these types to its warm-up)")
+
+    event.register("numba:compile", _Late())
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m bee_common.jit``: compile (or load from cache) every kernel, print the times."""
     for mod in KERNEL_MODULES:

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import sys
 import time
@@ -183,6 +184,12 @@ def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Grou
     try:
         node = factory()
         warmed += jit.warm_up(again=False)   # the kernels of modules the node imported while it was built
+        # everything built so far (modules, numba, rclpy, the node) lives as long as the process: move it out
+        # of the cyclic collector's reach, so a full collection during a flight scans only what the flight
+        # allocated (with ~10^6 start-up objects one took 10-30 ms of a real-time loop's time)
+        gc.collect()
+        gc.freeze()
+        jit.report_late_compiles(node.get_logger().warning)
         if warmed:
             node.get_logger().info("compiled kernels ready: " + ", ".join(f"{n} {s:.2f} s" for n, s in warmed))
         executor = executor_factory()
