@@ -86,6 +86,23 @@ def test_a_newer_block_replaces_unplayed_samples_and_pre_flight_samples_are_drop
     assert (c["superseded"], c["pre_flight"], c["on_time"]) == (2, 1, 3)
 
 
+def test_look_ahead_samples_fill_in_for_a_late_block_and_never_replace_a_blocks_own():
+    h = _hold()
+    # block 1: steps 0..3 its own, 4..7 holding its last command (look-ahead)
+    h.put(T0, DT, T0 - DT, [160.0, 161.0, 162.0, 163.0, 163.5, 163.6, 163.7, 163.8], [140.0] * 8, lookahead=4)
+    # block 2 (steps 4..7 own, 8..9 look-ahead) arrives during step 5: its steps 4, 5 are late
+    h.put(T0 + 4 * DT, DT, T0 + 5 * DT + 1, [170.0, 171.0, 172.0, 173.0, 174.0, 175.0], [130.0] * 6, lookahead=2)
+    # a look-ahead sample for step 7 (block 2's own) arriving later: ignored
+    h.put(T0 + 7 * DT, DT, T0 + DT, [199.0], [199.0], lookahead=1)
+    assert [h.sample(i)[0] for i in range(10)] == [160.0, 161.0, 162.0, 163.0, 163.5, 163.6, 172.0, 173.0,
+                                                    174.0, 175.0]
+    c = h.counts
+    assert (c["on_time"], c["lookahead_steps"], c["held_steps"], c["applied"]) == (6, 4, 0, 10)
+    assert c["late_samples"] == 2 and c["late_blocks"] == 1
+    with pytest.raises(ValueError, match="lookahead"):
+        h.put(T0, DT, T0, [1.0], [1.0], lookahead=2)
+
+
 def test_starved_output_holds_for_the_bounded_time_then_ramps_to_the_zero_level_and_stays():
     h = _hold(hold_steps=3, ramp_v_per_step=1.0)
     _block(h, 0, [152.5])
@@ -117,9 +134,10 @@ def test_compiled_and_interpreted_kernels_play_a_random_stream_identically():
         ring_step = np.full(64, -1, dtype=np.int64)
         ring_stamp = np.zeros(64, dtype=np.int64)
         ring_v = np.zeros((64, 2))
+        ring_ahead = np.zeros(64, dtype=np.int64)
         ist = np.array([0, 0, T0], dtype=np.int64)
         fst = np.array([*MID, *MID])
-        counts = np.zeros(11, dtype=np.int64)
+        counts = np.zeros(12, dtype=np.int64)
         outs = []
         r = np.random.default_rng(7)
         for k in range(200):
@@ -127,9 +145,11 @@ def test_compiled_and_interpreted_kernels_play_a_random_stream_identically():
             n = int(r.integers(1, 12))
             arrival = T0 + (first + int(r.integers(-4, 3))) * DT
             vl = 150.0 + r.standard_normal(n)
-            put(ring_step, ring_stamp, ring_v, ist, counts, T0, DT, T0 + first * DT, DT, arrival, vl, 300.0 - vl)
+            put(ring_step, ring_stamp, ring_v, ring_ahead, ist, counts, T0, DT, T0 + first * DT, DT, arrival, vl,
+                300.0 - vl, int(r.integers(0, n + 1)))
             ol, orr, age = np.empty(5), np.empty(5), np.empty(5, dtype=np.int64)
-            play(ring_step, ring_stamp, ring_v, ist, fst, counts, T0, DT, 4, 0.5, 250_000, 5, ol, orr, age)
+            play(ring_step, ring_stamp, ring_v, ring_ahead, ist, fst, counts, T0, DT, 4, 0.5, 250_000, 5, ol, orr,
+                 age)
             outs.append((ol.copy(), orr.copy(), age.copy()))
         return outs, counts
 

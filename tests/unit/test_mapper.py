@@ -204,3 +204,30 @@ def test_seeded_sweep_never_drives_outside_the_rail_or_the_slew_limit():
                     if prev is not None:
                         assert abs(v - prev[side]) <= p.slew_limit_v_per_sample * (1 + 1e-12) + 1e-9, (case, blk)
                 prev = (vl, vr)
+
+
+def test_hold_ahead_appends_the_last_command_held_without_touching_the_mappers_state():
+    """Real time: the look-ahead samples are what the next block would give if it repeated the last
+    command, and the block and everything after it are exactly as without them."""
+    n, m, dt = 20, 15, 1e-4
+    rng = np.random.default_rng(5)
+    cmds = [(1e-3 + 1e-4 * rng.standard_normal(n), 1e-7 * rng.standard_normal(n),
+             1e-7 * rng.standard_normal(n), 1e-8 * rng.standard_normal(n)) for _ in range(3)]
+    plain, ahead = DriveMapper(), DriveMapper()
+    for b, c in enumerate(cmds):
+        t0 = b * n * dt
+        p = plain.map_block(t0, dt, *c)
+        a = ahead.map_block(t0, dt, *c, hold_ahead=m)
+        assert len(a.v_left_v) == n + m and a.v_left_v[:n] == p.v_left_v and a.v_right_v[:n] == p.v_right_v
+        assert (a.limit_flags, a.limit_hits) == (p.limit_flags, p.limit_hits)
+        assert ahead.total_limit_hits == plain.total_limit_hits and ahead._drive == plain._drive
+        # the look-ahead = the next m samples of a copy that is given the last command m times
+        held = DriveMapper()
+        for bb in range(b):
+            held.map_block(bb * n * dt, dt, *cmds[bb])
+        held.map_block(t0, dt, *c)
+        h = held.map_block(t0 + n * dt, dt, *([float(x[-1])] * m for x in c))
+        assert a.v_left_v[n:] == h.v_left_v and a.v_right_v[n:] == h.v_right_v
+        assert a.carrier_phase_rad[n:] == h.carrier_phase_rad
+    with pytest.raises(ValueError, match="hold_ahead"):
+        DriveMapper().map_block(0.0, dt, [], [], [], [], hold_ahead=3)

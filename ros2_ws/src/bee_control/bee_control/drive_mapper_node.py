@@ -21,8 +21,10 @@ are mapped and counted (``stamps_back_total``, ``stamps_repeated_total``).
 ``DriveSignal.limit_flags`` carries the message's own bits (rail, amplitude, bias, slew, thrust,
 watchdog), translated from the core's; the core's split, torque and non-finite limits have no bit
 in the message and show only in ``limit_hits_total``. Real time: a WrenchBlock of B samples is
-mapped as a whole into one DriveSignal of B samples with the same stamp (the due time of its first
-sample: the controller computes blocks ``rt_lead_s`` ahead); /diagnostics adds how far ahead of
+mapped as a whole into one DriveSignal with the same stamp (the due time of its first sample: the
+controller computes blocks ``rt_lead_s`` ahead) and ``node.rt_hold_ahead_s`` of look-ahead samples after
+them that hold the block's last command (``DriveSignal.lookahead_samples``; the drive output plays them
+only if the next block is late); /diagnostics adds how far ahead of
 that due time each drive block goes out (``flight_drive_headroom``: stamp - publish time, system
 clock) and how many went out already due (``flight_late_blocks``: the output will underrun).
 """
@@ -65,6 +67,9 @@ class MapperNodeParams:
     watchdog_timeout_s: float = param(5e-3, 1e-4, 1.0, "s", "no command for this long -> ramp the drive to zero (real time)")
     watchdog_check_s: float = param(1e-3, 1e-4, 0.1, "s", "real time: ramp block length and check period "
                                     "while tripped (the trip itself is detected at the timeout)")
+    rt_hold_ahead_s: float = param(2e-3, 0.0, 0.05, "s", "real time: each drive block carries this much more, "
+                                   "holding the block's last command (DriveSignal.lookahead_samples), so a next "
+                                   "block that comes late finds the output still running the carrier (0 = none)")
     rt_fifo_priority: int = param(0, 0, 99, "", "real time: SCHED_FIFO priority of the node's threads "
                                   "(0 = normal scheduling; needs CAP_SYS_NICE)")
 
@@ -142,10 +147,13 @@ class DriveMapperNode(Node):
         self._last_stamp_ns = stamp_ns
         self.watchdog.command(time.monotonic(), stamp_ns, n, msg.dt_s)
         t0_s = stamp_ns * 1e-9
+        ahead = 0
         if msg.armed and self._refused_flight != msg.flight_id:
+            if self.p.realtime and n:
+                ahead = int(round(self.p.rt_hold_ahead_s / msg.dt_s))
             try:
                 block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_nm,
-                                            msg.torque_y_nm, msg.torque_z_nm)
+                                            msg.torque_y_nm, msg.torque_z_nm, hold_ahead=ahead)
             except (ValueError, ArithmeticError) as exc:     # never die on input: refuse it instead
                 self._refuse(msg, f"not mappable ({exc})")
                 return
@@ -153,7 +161,7 @@ class DriveMapperNode(Node):
         else:
             block = self.core.ramp_down_block(t0_s, msg.dt_s, n)
             flags = DriveSignal.WATCHDOG if self._refused_flight == msg.flight_id else 0
-        self._publish(msg.header.stamp, msg.dt_s, block, flags)
+        self._publish(msg.header.stamp, msg.dt_s, block, flags, ahead)
         if self.p.realtime:
             ahead = stamp_ns - time.time_ns()
             self.headroom.add_ns(ahead)    # a late block counts in the 0 bin and in late_blocks
@@ -179,7 +187,7 @@ class DriveMapperNode(Node):
             ev.flight_id = msg.flight_id
             self.pub_event.publish(ev)
 
-    def _publish(self, stamp, dt_s: float, block, extra_flags: int = 0) -> None:
+    def _publish(self, stamp, dt_s: float, block, extra_flags: int = 0, lookahead: int = 0) -> None:
         out = DriveSignal()
         out.header.stamp = stamp
         out.sequence = self.seq
@@ -191,9 +199,10 @@ class DriveMapperNode(Node):
         out.limit_flags = msg_limit_flags(int(block.limit_flags)) | extra_flags
         self.limit_hits += int(block.limit_hits)
         out.limit_hits_total = self.limit_hits
+        out.lookahead_samples = lookahead
         self.pub_drive.publish(out)
         self.stats["blocks_out"] += 1
-        self.stats["samples_out"] += len(out.voltage_left_v)
+        self.stats["samples_out"] += len(out.voltage_left_v) - lookahead
         self.stats["limit_hits_total"] = self.limit_hits
 
     def close(self) -> None:

@@ -652,6 +652,7 @@ def _warm_up() -> None:
     fm = FlightManager(None, AdaptiveTrackingController(), est)
     fm.set_mode("hover", 0.058, setpoint_m=(0.0, 0.0, 0.0))
     fm.step(0.0581)
+    fm._safety(est.estimate(0.0581))    # the abort checks made from Python (tilt, stale, invalid)
     rows = np.empty((4, R_N))
     fm.run_block(581, 0.0, 1e-4, 1, 4, rows)
     fm = FlightManager(None, CascadedController(), est)

@@ -538,17 +538,29 @@ class DriveMapper:
     # ------------------------------------------------------------------------------------
     def map_block(self, t0_s: float, dt_s: float, thrust_n: Sequence[float],
                   torque_x_nm: Sequence[float], torque_y_nm: Sequence[float],
-                  torque_z_nm: Sequence[float]) -> DriveBlock:
-        """Map N commands (thrust [N], body torques [N m]) at t0_s + k dt_s to N samples."""
+                  torque_z_nm: Sequence[float], hold_ahead: int = 0) -> DriveBlock:
+        """Map N commands (thrust [N], body torques [N m]) at t0_s + k dt_s to N samples.
+
+        ``hold_ahead`` > 0 (real time): append that many samples that hold the last command (the
+        carrier, slew and rail limits running on), mapped from a copy of the state: the mapper's
+        state and limit counts are those after the N commands, as without them."""
         n = len(thrust_n)
         if not (len(torque_x_nm) == len(torque_y_nm) == len(torque_z_nm) == n):
             raise ValueError(f"thrust_n and torque_*_nm must be equally long, got {n}, "
                              f"{len(torque_x_nm)}, {len(torque_y_nm)}, {len(torque_z_nm)}")
+        if hold_ahead < 0 or (hold_ahead and n == 0):
+            raise ValueError(f"hold_ahead must be >= 0 and needs a command to hold, got {hold_ahead!r} after {n}")
         _check_time(t0_s, dt_s)
         k0, r0 = block_grid(t0_s, dt_s)
         cmd = np.array((thrust_n, torque_x_nm, torque_y_nm, torque_z_nm), dtype=np.float64).reshape(4, n)
         out = np.empty((7, n))
         flags, hits = _map_block(self._pk, self._st, out, cmd, k0, float(r0), float(dt_s))
+        if hold_ahead:
+            m = int(hold_ahead)
+            held = np.repeat(cmd[:, n - 1:n], m, axis=1)
+            ahead = np.empty((7, m))
+            _map_block(self._pk, self._st.copy(), ahead, held, k0 + n, float(r0), float(dt_s))
+            out = np.concatenate((out, ahead), axis=1)
         return self._block(out, flags, hits)
 
     def ramp_down_block(self, t0_s: float, dt_s: float, n: int) -> DriveBlock:
@@ -577,6 +589,7 @@ def _warm_up() -> None:
     m = DriveMapper()
     n = 20
     m.map_block(0.0, 1e-4, [1e-3] * n, [1e-7] * n, [1e-7] * n, [1e-8] * n)
+    m.map_block(n * 1e-4, 1e-4, [1e-3] * n, [1e-7] * n, [1e-7] * n, [1e-8] * n, hold_ahead=n)
     m.ramp_down_block(n * 1e-4, 1e-4, n)
     sol, _ = m.solve(1e-3, 0.0, 0.0, 0.0, sweeps=2)
     m._limit(*sol)

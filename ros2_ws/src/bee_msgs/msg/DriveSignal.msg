@@ -18,3 +18,6 @@ float64[] voltage_right_v      # right actuator drive voltage per sample [V], wi
 float64[] carrier_phase_rad    # carrier phase per sample [rad], 2*pi*f*t wrapped to [0, 2*pi)
 uint32 limit_flags             # OR of the LIMIT_* / WATCHDOG bits hit within this block
 uint64 limit_hits_total        # samples with any limit hit since start
+uint32 lookahead_samples       # real time: the last N samples hold the block's last command (zero-order hold of
+                               # the command, the carrier running on), played only where no newer block's samples
+                               # arrive before their step begins; 0 in lockstep

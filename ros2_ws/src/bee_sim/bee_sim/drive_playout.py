@@ -15,9 +15,14 @@ the zero-drive level at ``ramp_v_per_step`` (the mapper watchdog's ramp): a sile
 the actuators at a stale voltage. Samples stamped before the flight (before ``t0`` less half a step) are
 dropped.
 
-Counts (``counts``): ``steps`` played, ``on_time`` / ``applied`` (with their own sample), ``held_steps``,
+Look-ahead samples (real time: the mapper appends samples that hold the block's last command,
+``DriveSignal.lookahead_samples``) play only where no sample of a block's own arrived in time; a sample
+of a block's own replaces one, never the other way round.
+
+Counts (``counts``): ``steps`` played, ``on_time`` (with a sample of a block's own), ``lookahead_steps``
+(with a look-ahead sample), ``applied`` (either), ``held_steps``,
 ``ramp_steps``, ``late`` (steps whose voltages in force are older than ``late_after_ns``), ``late_samples``,
-``superseded`` (a sample replaced by a newer one for the same step before it played), ``blocks`` /
+``superseded`` (a block's own sample replaced by a newer one for the same step before it played), ``blocks`` /
 ``late_blocks`` (blocks put; those whose first sample came after its step began), ``pre_flight`` and
 ``beyond_ring`` (dropped), ``slipped_steps`` (the caller's: steps skipped without playing). ``age`` (a
 :class:`bee_common.realtime.Histogram`) gets, per step, the step start - the stamp of the voltages in
@@ -31,21 +36,24 @@ from bee_common import jit
 from bee_common.jit import kernel
 
 # counters (int64 array) shared by the kernels
-_STEPS, _ON_TIME, _HELD, _RAMP, _LATE, _LATE_SAMPLES, _SUPERSEDED, _BLOCKS, _LATE_BLOCKS, _PRE, _BEYOND = range(11)
+(_STEPS, _ON_TIME, _HELD, _RAMP, _LATE, _LATE_SAMPLES, _SUPERSEDED, _BLOCKS, _LATE_BLOCKS, _PRE, _BEYOND,
+ _LOOKAHEAD) = range(12)
 _COUNT_NAMES = ("steps", "on_time", "held_steps", "ramp_steps", "late", "late_samples", "superseded", "blocks",
-                "late_blocks", "pre_flight", "beyond_ring")
+                "late_blocks", "pre_flight", "beyond_ring", "lookahead_steps")
 # integer state: next step to play, steps held in a row, stamp of the voltages in force
 _NEXT, _STARVED, _STAMP = range(3)
 
 
 @kernel
-def put_block(ring_step, ring_stamp, ring_v, istate, counts, t0_ns, dt_ns, stamp_ns, sample_dt_ns, arrival_ns,
-              v_left, v_right):
-    """Write one block's samples into the ring (see the module docstring for the rule)."""
+def put_block(ring_step, ring_stamp, ring_v, ring_ahead, istate, counts, t0_ns, dt_ns, stamp_ns, sample_dt_ns,
+              arrival_ns, v_left, v_right, lookahead):
+    """Write one block's samples into the ring (see the module docstring for the rule); its last
+    ``lookahead`` samples are look-ahead ones (they never replace a sample of a block's own)."""
     n_ring = ring_step.shape[0]
     half = dt_ns // 2
     nxt = istate[_NEXT]
     counts[_BLOCKS] += 1
+    first_ahead = v_left.shape[0] - lookahead
     for j in range(v_left.shape[0]):
         s = stamp_ns + j * sample_dt_ns
         k = s - t0_ns + half
@@ -62,16 +70,21 @@ def put_block(ring_step, ring_stamp, ring_v, istate, counts, t0_ns, dt_ns, stamp
             counts[_BEYOND] += 1
             continue
         slot = step % n_ring
+        ahead = j >= first_ahead
         if ring_step[slot] == step:
-            counts[_SUPERSEDED] += 1
+            if ring_ahead[slot] == 0:
+                if ahead:
+                    continue                    # a look-ahead sample never replaces a block's own
+                counts[_SUPERSEDED] += 1
         ring_step[slot] = step
         ring_stamp[slot] = s
         ring_v[slot, 0] = v_left[j]
         ring_v[slot, 1] = v_right[j]
+        ring_ahead[slot] = 1 if ahead else 0
 
 
 @kernel
-def play_steps(ring_step, ring_stamp, ring_v, istate, fstate, counts, t0_ns, dt_ns, hold_steps, ramp_v,
+def play_steps(ring_step, ring_stamp, ring_v, ring_ahead, istate, fstate, counts, t0_ns, dt_ns, hold_steps, ramp_v,
                late_after_ns, n, out_left, out_right, out_age_ns):
     """Play the next ``n`` steps: voltages in force into ``out_left/out_right``, drive age into
     ``out_age_ns``. ``fstate`` = (held left, held right, zero left, zero right)."""
@@ -85,7 +98,10 @@ def play_steps(ring_step, ring_stamp, ring_v, istate, fstate, counts, t0_ns, dt_
             istate[_STAMP] = ring_stamp[slot]
             istate[_STARVED] = 0
             ring_step[slot] = -1
-            counts[_ON_TIME] += 1
+            if ring_ahead[slot]:
+                counts[_LOOKAHEAD] += 1
+            else:
+                counts[_ON_TIME] += 1
         else:
             counts[_HELD] += 1
             istate[_STARVED] += 1
@@ -134,6 +150,7 @@ class DriveHold:
         self._ring_step = np.full(int(ring_steps), -1, dtype=np.int64)
         self._ring_stamp = np.zeros(int(ring_steps), dtype=np.int64)
         self._ring_v = np.zeros((int(ring_steps), 2))
+        self._ring_ahead = np.zeros(int(ring_steps), dtype=np.int64)
         self._istate = np.array([0, 0, self.t0_ns], dtype=np.int64)   # stamp: the zero level counts from t0
         self._fstate = np.array([*self.zero, *self.zero])
         self._counts = np.zeros(len(_COUNT_NAMES), dtype=np.int64)
@@ -148,18 +165,22 @@ class DriveHold:
     @property
     def counts(self) -> dict[str, int]:
         c = {name: int(v) for name, v in zip(_COUNT_NAMES, self._counts)}
-        c["applied"] = c["on_time"]
+        c["applied"] = c["on_time"] + c["lookahead_steps"]
         c["slipped_steps"] = self.slipped_steps
         return c
 
-    def put(self, stamp_ns: int, sample_dt_ns: int, arrival_ns: int, v_left_v, v_right_v) -> None:
-        """One block: sample ``j`` stamped ``stamp_ns + j sample_dt_ns``, arrived at ``arrival_ns``."""
+    def put(self, stamp_ns: int, sample_dt_ns: int, arrival_ns: int, v_left_v, v_right_v,
+            lookahead: int = 0) -> None:
+        """One block: sample ``j`` stamped ``stamp_ns + j sample_dt_ns``, arrived at ``arrival_ns``; its
+        last ``lookahead`` samples are look-ahead ones (``DriveSignal.lookahead_samples``)."""
         vl = np.asarray(v_left_v, dtype=float)
         vr = np.asarray(v_right_v, dtype=float)
         if vl.shape != vr.shape or vl.ndim != 1:
             raise ValueError(f"v_left_v and v_right_v must be 1-D of one length, got {vl.shape} and {vr.shape}")
-        put_block(self._ring_step, self._ring_stamp, self._ring_v, self._istate, self._counts, self.t0_ns,
-                  self.dt_ns, int(stamp_ns), int(sample_dt_ns), int(arrival_ns), vl, vr)
+        if not 0 <= lookahead <= vl.shape[0]:
+            raise ValueError(f"lookahead must be within 0..{vl.shape[0]}, got {lookahead!r}")
+        put_block(self._ring_step, self._ring_stamp, self._ring_v, self._ring_ahead, self._istate, self._counts,
+                  self.t0_ns, self.dt_ns, int(stamp_ns), int(sample_dt_ns), int(arrival_ns), vl, vr, int(lookahead))
 
     def play(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Voltages (left, right) [V] in force during the next ``n`` steps (views valid until the next call)."""
@@ -167,7 +188,8 @@ class DriveHold:
         if out is None:
             out = self._out[n] = (np.empty(n), np.empty(n), np.empty(n, dtype=np.int64))
         vl, vr, age = out
-        play_steps(self._ring_step, self._ring_stamp, self._ring_v, self._istate, self._fstate, self._counts,
+        play_steps(self._ring_step, self._ring_stamp, self._ring_v, self._ring_ahead, self._istate, self._fstate,
+                   self._counts,
                    self.t0_ns, self.dt_ns, self.hold_steps, self.ramp_v, self.late_after_ns, int(n), vl, vr, age)
         if self.age is not None:
             self.age.add_many_ns(age)
@@ -189,5 +211,5 @@ class DriveHold:
 @jit.on_warm_up("bee_sim.drive_playout")
 def _warm_up() -> None:
     h = DriveHold(0, 100_000, (150.0, 150.0), 1_000_000, None, 2, 1.0, 64)
-    h.put(0, 100_000, 0, [151.0, 152.0], [149.0, 148.0])
+    h.put(0, 100_000, 0, [151.0, 152.0], [149.0, 148.0], 1)
     h.play(5)

@@ -9,7 +9,8 @@ grid), plays the steps of the truth periods that have passed and publishes the t
 
 The drive plays like a buffered DAQ output (:class:`bee_sim.drive_playout.DriveHold`): every DriveSignal
 block (any length) is stamped with its arrival time in this process when its callback runs; a sample plays
-at the step its stamp falls in if it had arrived by the start of that step, else it is dropped
+at the step its stamp falls in if it had arrived by the start of that step (its look-ahead samples,
+``DriveSignal.lookahead_samples``, only where no block's own sample did), else it is dropped
 (``rt_late_samples``; ``rt_late_blocks``: blocks whose first sample came too late). Playing by arrival
 stamps makes the physics independent of when this thread gets to run: a late wake-up delays the truth and
 the mocap, not the drive. A block whose first sample arrives after it was due is an underrun (counted:
@@ -82,7 +83,7 @@ class RealtimePlantRunner:
         d = int(round(msg.dt_s * 1e9))
         with self._lock:
             arrival = time.time_ns()
-            self._blocks.append((t, d, arrival, msg.voltage_left_v, msg.voltage_right_v))
+            self._blocks.append((t, d, arrival, msg.voltage_left_v, msg.voltage_right_v, msg.lookahead_samples))
         f = self.node.flight
         if f is not None and t >= f.t0_ns:
             ahead = t - arrival                 # first sample due - its arrival here
@@ -142,8 +143,8 @@ class RealtimePlantRunner:
         with self._lock:
             now = time.time_ns()
             blocks, self._blocks = self._blocks, collections.deque()
-        for t, d, arrival, vl, vr in blocks:
-            hold.put(t, d, arrival, vl, vr)
+        for t, d, arrival, vl, vr, ahead in blocks:
+            hold.put(t, d, arrival, vl, vr, min(ahead, len(vl)))
         return now
 
     def _fly(self) -> None:
