@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 import shutil
 import statistics
 
@@ -368,4 +370,39 @@ def test_graph_nodes_run_at_their_niceness_and_bad_values_are_refused(tmp_path, 
     for bad in ("-1", "20", "high", "true"):
         g.write_text(f"nodes:\n  - {{name: a, package: fakepkg, executable: sleeper, nice: {bad}}}\n")
         with pytest.raises(GraphError, match="'nice' must be an integer 0-19"):
+            load_graph(g)
+
+
+def test_graph_nodes_get_their_fifo_priority_or_run_normally_and_say_so(tmp_path, monkeypatch):
+    from bee_common.graph_runner import Graph, GraphError, load_graph
+    prefix = tmp_path / "prefix"
+    (prefix / "share" / "ament_index" / "resource_index" / "packages").mkdir(parents=True)
+    (prefix / "share" / "ament_index" / "resource_index" / "packages" / "fakepkg").write_text("")
+    exe = prefix / "lib" / "fakepkg" / "sleeper"
+    exe.parent.mkdir(parents=True)
+    exe.write_text("#!/bin/sh\nexec sleep 30\n")
+    exe.chmod(0o755)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    g = tmp_path / "g.yaml"
+    g.write_text("nodes:\n  - {name: chain, package: fakepkg, executable: sleeper, fifo: 3}\n"
+                 "  - {name: recorder, package: fakepkg, executable: sleeper}\n")
+    _, specs = load_graph(g)
+    graph = Graph(specs, tmp_path, out=open(tmp_path / "out.txt", "w"))
+    graph.start()
+    try:
+        chain, rec = graph.procs["chain"].pid, graph.procs["recorder"].pid
+        assert os.sched_getscheduler(rec) == os.sched_getscheduler(0)     # unchanged without 'fifo'
+        # may a child of this process use SCHED_FIFO at all? (root in CI; an rtprio limit elsewhere)
+        code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(3))"
+        allowed = subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+        if allowed:
+            assert os.sched_getscheduler(chain) == os.SCHED_FIFO and os.sched_getparam(chain).sched_priority == 3
+        else:
+            assert os.sched_getscheduler(chain) == os.sched_getscheduler(0)
+            assert "SCHED_FIFO 3 refused" in (tmp_path / "out.txt").read_text()
+    finally:
+        graph.stop(timeout_s=5.0)
+    for bad in ("-1", "100", "high", "true"):
+        g.write_text(f"nodes:\n  - {{name: a, package: fakepkg, executable: sleeper, fifo: {bad}}}\n")
+        with pytest.raises(GraphError, match="'fifo' must be an integer 0-99"):
             load_graph(g)

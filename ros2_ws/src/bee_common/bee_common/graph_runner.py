@@ -23,6 +23,9 @@ Graph description::
         enabled: false                 # optional node, started only when asked (--enable NAME)
         nice: 10                       # CPU niceness 0-19 (default 0): off-chain nodes (recorder, ILC
                                        # server, Foxglove) yield the cores to the flight chain under load
+        fifo: 10                       # SCHED_FIFO priority 1-99 of the whole process (default 0: normal
+                                       # scheduling); needs CAP_SYS_NICE or an rtprio limit, else the node
+                                       # runs normally and the graph log says so
 """
 from __future__ import annotations
 
@@ -73,6 +76,39 @@ def dies_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
             os._exit(126)
         accept_stop_signals()                  # the graph is stopped with SIGINT: never inherit it ignored
     return preexec
+
+
+def child_setup(sig: int = signal.SIGTERM, fifo: int = 0) -> Callable[[], None] | None:
+    """The ``preexec_fn`` of a graph node: :func:`dies_with_parent`, then SCHED_FIFO at priority ``fifo``
+    (> 0) for the process before it starts any thread (every thread inherits it; refused silently,
+    the caller checks with :func:`scheduler_of`)."""
+    base = dies_with_parent(sig)
+    if not fifo:
+        return base
+
+    def preexec() -> None:
+        if base is not None:
+            base()
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(fifo)))
+        except OSError:
+            pass
+    return preexec
+
+
+def fifo_of(spec: NodeSpec) -> int:
+    """The node's ``fifo`` priority, 0 when the environment sets ``BEE_FIFO=0`` (every node of the graph
+    at normal scheduling: for comparisons, a debugger, a machine where SCHED_FIFO misbehaves)."""
+    from bee_common.realtime import fifo_allowed
+    return spec.fifo if fifo_allowed() else 0
+
+
+def scheduler_of(pid: int) -> int | None:
+    """The scheduling policy of process ``pid`` (None if it is gone)."""
+    try:
+        return os.sched_getscheduler(pid)
+    except OSError:
+        return None
 
 
 def accept_stop_signals() -> None:
@@ -126,6 +162,7 @@ class NodeSpec:
     env: dict = dataclasses.field(default_factory=dict)
     enabled: bool = True
     nice: int = 0
+    fifo: int = 0
 
     def command(self, root: Path, extra_set: Mapping[str, object] | None = None) -> list[str]:
         exe = resolve_executable(self.package, self.executable)
@@ -176,6 +213,9 @@ def load_graph(path: str | Path, enable: Sequence[str] = ()) -> tuple[str, list[
         nice = entry.get("nice", 0)
         if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
             raise GraphError(f"graph {path}: node '{entry['name']}': 'nice' must be an integer 0-19, got {nice!r}")
+        fifo = entry.get("fifo", 0)
+        if isinstance(fifo, bool) or not isinstance(fifo, int) or not 0 <= fifo <= 99:
+            raise GraphError(f"graph {path}: node '{entry['name']}': 'fifo' must be an integer 0-99, got {fifo!r}")
         specs.append(NodeSpec(**entry))
     unknown = sorted(set(enable) - names)
     if unknown:
@@ -237,8 +277,11 @@ class Graph:
             env.setdefault("PYTHONUNBUFFERED", "1")
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                     env=env, cwd=self.root, start_new_session=True, text=True,
-                                    errors="replace", preexec_fn=dies_with_parent(signal.SIGTERM))
+                                    errors="replace", preexec_fn=child_setup(signal.SIGTERM, fifo_of(spec)))
             self.procs[spec.name] = proc
+            if fifo_of(spec) and scheduler_of(proc.pid) != os.SCHED_FIFO:
+                print(f"[graph] {spec.name}: SCHED_FIFO {spec.fifo} refused (needs CAP_SYS_NICE or an rtprio "
+                      f"limit); normal scheduling", file=self.out, flush=True)
             if spec.nice:
                 try:   # before the node's interpreter starts its threads: they inherit it
                     os.setpriority(os.PRIO_PROCESS, proc.pid, spec.nice)

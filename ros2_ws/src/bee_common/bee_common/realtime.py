@@ -189,6 +189,11 @@ def sleep_until_ns(deadline_ns: int, spin_ns: int, clock_ns: Callable[[], int] =
     return now
 
 
+def fifo_allowed() -> bool:
+    """False when the environment sets ``BEE_FIFO=0``: no SCHED_FIFO anywhere (graph runner and nodes)."""
+    return os.environ.get("BEE_FIFO", "1") != "0"
+
+
 def tune_thread(params: SchedulerParams) -> list[str]:
     """Apply ``params`` to the calling thread (and the process's switch interval).
 
@@ -210,7 +215,9 @@ def tune_thread(params: SchedulerParams) -> list[str]:
             notes.append(f"pinned to CPU {params.cpu}")
         except (OSError, ValueError) as exc:
             notes.append(f"not pinned to CPU {params.cpu} ({exc})")
-    if params.fifo_priority > 0:
+    if params.fifo_priority > 0 and not fifo_allowed():
+        notes.append("SCHED_FIFO off (BEE_FIFO=0); normal scheduling")
+    elif params.fifo_priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(params.fifo_priority))
             notes.append(f"SCHED_FIFO priority {params.fifo_priority}")
@@ -236,6 +243,8 @@ def tune_process(fifo_priority: int) -> str:
     inversion), so the whole process must run above the rest of the machine. Returns a note."""
     if fifo_priority <= 0:
         return "normal scheduling"
+    if not fifo_allowed():
+        return "normal scheduling (SCHED_FIFO off: BEE_FIFO=0)"
     done, failed = 0, ""
     for tid in os.listdir("/proc/self/task"):
         try:
