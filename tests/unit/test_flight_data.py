@@ -169,3 +169,98 @@ def test_start_s_tau_is_weighted_as_the_controllers_hover_gate():
     rec = dataclasses.replace(rec, state_s_tau=s_tau)
     assert start_conditions(rec, 0.0).s_tau_norm == pytest.approx(2.0 * np.sqrt(w_yaml[2]), rel=1e-12)
     assert start_conditions(rec, 0.0, (1.0, 1.0, 0.5)).s_tau_norm == pytest.approx(2.0 * np.sqrt(0.5), rel=1e-12)
+
+
+# ---- isolated mocap outliers (flight_data.mocap_outliers, applied by measured_2d) ----------------------
+MOCAP_NOISE_M = 1.5e-4     # config/mocap.yaml position_noise_m
+
+
+def _fast_perch(t):
+    """A perching-like flight more violent than the perch: X accelerates at up to 83 m/s^2 (the reference
+    config/perch_reference.npz peaks at 3.6 in X, 9.8 in Z), Y and Z swing at 30 Hz with 25-30 m/s^2, and
+    X's acceleration steps by 20 m/s^2 at t = 0.5 s (a jerk impulse: the hardest motion for a local cubic)."""
+    x = 0.1 * np.sin(2 * np.pi * 4 * t) + 10.0 * np.clip(t - 0.5, 0.0, None) ** 2
+    y = 7e-4 * np.sin(2 * np.pi * 30 * t)
+    z = 0.02 * np.cos(2 * np.pi * 3 * t) + 7e-4 * np.cos(2 * np.pi * 30 * t + 1.0)
+    return np.stack([x, y, z], axis=1)
+
+
+def _mocap(seed, n_s=1.2, dropout=0.01):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, n_s, GRID_S)
+    t = t[rng.random(t.size) > dropout]                     # dropped frames: uneven spacing
+    return t, _fast_perch(t) + rng.normal(0.0, MOCAP_NOISE_M, (t.size, 3)), rng
+
+
+def _jumps(rng, k):
+    """k outlier jumps of 4-10 mm (config/mocap.yaml outlier_size_m 10 mm; the real-time record: 4-10 mm)
+    in random directions."""
+    d = rng.normal(size=(k, 3))
+    return d * (rng.uniform(4e-3, 1e-2, k) / np.linalg.norm(d, axis=1))[:, None]
+
+
+def test_a_clean_record_loses_no_frame():
+    """Noise alone must practically never trip the test (6.7 sigma in 3D: 1e-9 per frame, so over these
+    200 x ~590 frames the chance of one false rejection is 1e-4), also with fast real motion."""
+    from bee_ilc.flight_data import mocap_outliers
+    rejected = sum(int(mocap_outliers(*_mocap(seed)[:2]).sum()) for seed in range(200))
+    assert rejected == 0
+
+
+def test_noise_free_fast_motion_is_not_an_outlier():
+    """Without noise the residuals are the local cubic's model error alone: spread over the record (the 30 Hz
+    swings: up to 0.23 mm) it sets the scale itself; local (the acceleration step: 0.05 mm at 20 m/s^2) it
+    stays below 6.7 x the scale's floor (0.34 mm). Neither is mistaken for an outlier, nor is the slow
+    manoeuvre of the other tests (there the floor is the scale)."""
+    from bee_ilc.flight_data import mocap_outliers
+    t = np.arange(0.0, 1.2, GRID_S)
+    for scale in (1.0, 3.0):                        # and a flight 3x as violent (up to 250 m/s^2)
+        assert not mocap_outliers(t, scale * _fast_perch(t)).any()
+        step = np.stack([scale * 10.0 * np.clip(t - 0.5, 0.0, None) ** 2, 0 * t, 0 * t], axis=1)
+        assert not mocap_outliers(t, step).any()
+    rec = _record(noise_m=0.0)
+    free = rec.mocap_t_s <= T_CONTACT_S             # what measured_2d judges: the free flight
+    assert not mocap_outliers(rec.mocap_t_s[free], rec.mocap_pos[free]).any()
+    # the bounce after the contact is a kink (a 200 m/s^2 impact): the frames at it may go, no others
+    bad = np.flatnonzero(mocap_outliers(rec.mocap_t_s, rec.mocap_pos))
+    assert bad.size <= 4 and np.all(np.abs(rec.mocap_t_s[bad] - T_CONTACT_S) <= 4 * GRID_S), rec.mocap_t_s[bad]
+
+
+@pytest.mark.parametrize("where", ["single", "adjacent", "ends"])
+def test_isolated_outliers_are_found_exactly(where):
+    """4-10 mm jumps against 0.15 mm noise are >= 20 sigma inside the record and still > 10 sigma at its
+    first and last frames (where the neighbours' cubic extrapolates): each is found, nothing else is."""
+    from bee_ilc.flight_data import mocap_outliers
+    for seed in range(40):
+        t, p, rng = _mocap(1000 + seed)
+        n = t.size
+        if where == "single":
+            idx = np.sort(rng.choice(np.arange(10, n - 10), 3, replace=False))
+        elif where == "adjacent":
+            k = int(rng.integers(10, n - 12))
+            idx = np.array([k, k + 1])                  # two adjacent frames (each pulls the other's fit)
+        else:
+            idx = np.array([0, 1, n - 2, n - 1][int(seed % 4)]).reshape(1)
+        p[idx] += _jumps(rng, idx.size)
+        np.testing.assert_array_equal(np.flatnonzero(mocap_outliers(t, p)), idx, err_msg=f"seed {seed}")
+
+
+def test_measured_2d_drops_outliers_of_the_perching_segment(monkeypatch):
+    """Three single-frame outliers inside the segment: without rejection they put ~100 m/s^2 spikes into
+    X_ddot (the ILC learnt from them); with it the measurement is that of the record without them (the
+    missing frames are interpolated like dropouts) and the count is reported."""
+    from bee_ilc import flight_data
+    clean = _record(noise_m=MOCAP_NOISE_M, seed=5)
+    pos = clean.mocap_pos.copy()
+    k = np.searchsorted(clean.mocap_t_s, [2.1, 2.2, 2.3])
+    pos[k] += _jumps(np.random.default_rng(5), 3)
+    dirty = dataclasses.replace(clean, mocap_pos=pos)
+
+    def err(m):
+        return float(np.sqrt(np.mean(np.square(m.xdot[:, 1] - _xddot(T_START_S + m.t_ref_s)))))
+    m_clean, m_dirty = _measure(clean), _measure(dirty)
+    assert (m_clean.mocap_outliers, m_dirty.mocap_outliers) == (0, 3)
+    assert err(m_dirty) < 1.1 * err(m_clean), (err(m_dirty), err(m_clean))
+    monkeypatch.setattr(flight_data, "mocap_outliers", lambda t, p, *a: np.zeros(len(t), bool))   # switched off
+    m_raw = _measure(dirty)
+    assert err(m_raw) > 3.0 * err(m_clean), (err(m_raw), err(m_clean))

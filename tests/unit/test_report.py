@@ -457,3 +457,17 @@ def test_a_run_without_usable_flights_still_reports_its_facts_and_loop_figures(t
     assert d["realtime_loop"][0]["underruns"] == 85 and d["realtime_loop"][0]["played_rate_hz"] is None
     md = (tmp_path / "report.md").read_text()
     assert "FAILED" in md and "85 / 85" in md and "100.000" in md
+
+
+def test_mocap_outliers_the_ilc_dropped_reach_summary_json(tmp_path):
+    """ComputeFeedforward.mocap_outliers_rejected per attempt: an integer when the ILC measured the record,
+    null when it did not (a perch is not sent to it); read back as written; nonsense refused."""
+    attempts = _attempts(_reference())[:2]
+    attempts[0] = dataclasses_replace(attempts[0], mocap_outliers_rejected=3)
+    report.write_campaign_report(tmp_path, SUMMARY, attempts, _reference(), (), WALL_X_M, HOVER, figures=False)
+    d = _strict_json(tmp_path / "summary.json")
+    assert [a["mocap_outliers_rejected"] for a in d["attempts"]] == [3, None]
+    assert [report.AttemptResult.from_json_dict(a).mocap_outliers_rejected for a in d["attempts"]] == [3, None]
+    for bad in (-1, 1.5):
+        with pytest.raises(ValueError, match="mocap_outliers_rejected"):
+            dataclasses_replace(attempts[0], mocap_outliers_rejected=bad)

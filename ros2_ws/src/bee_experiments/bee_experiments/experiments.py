@@ -469,7 +469,7 @@ class PerchCampaign(Experiment):
             self.say(f"  record {o.record_path} unreadable: {exc}")
         # A failed attempt feeds the ILC (a new iteration when accepted); a perched one keeps the
         # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
-        accepted, reason, delta, delta_rms = False, "", math.nan, ()
+        accepted, reason, delta, delta_rms, outliers = False, "", math.nan, (), None
         if o.perched:
             self.state.perches_this_iteration += 1
             reason = "perched: estimate kept"
@@ -477,6 +477,7 @@ class PerchCampaign(Experiment):
             r = s.compute_feedforward(o.record_path)
             accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
             delta_rms = tuple(r.delta_rms)
+            outliers = int(r.mocap_outliers_rejected) if r.mocap_outliers_rejected >= 0 else None
             if accepted:
                 self.state.iteration = int(r.iteration)
                 self.state.attempt_in_iteration = 0
@@ -490,7 +491,7 @@ class PerchCampaign(Experiment):
             closest_x_m=o.closest_x_m, contact_tilt_deg=math.degrees(o.contact_tilt_rad),
             contact_speed_mps=o.contact_speed_mps, delta_norm=delta, ilc_accepted=accepted,
             ilc_reason=reason or o.aborted_reason, start_x_m=start_x, duration_s=duration,
-            end_wall_clock_s=self.elapsed(), delta_rms=delta_rms, traj=traj,
+            end_wall_clock_s=self.elapsed(), delta_rms=delta_rms, mocap_outliers_rejected=outliers, traj=traj,
             outcome_source=o.outcome_source, mocap_outcome=o.mocap_outcome, mocap_evidence=o.mocap_evidence)
         self.state.attempts.append(res)
         self.say(report.attempt_line(res, p.wall_x_m))

@@ -5,7 +5,8 @@
 * :func:`measured_2d` turns the *motion-capture* poses (what the lab has; truth is never used for
   learning) into the 2D state of eq. 43 and its time derivative on the ILC grid, in reference
   time: uniform resampling, then Savitzky-Golay smoothing/differentiation (section 4.3: "states and
-  their derivatives, smoothed from the record").
+  their derivatives, smoothed from the record"). Isolated mocap outliers (marker swaps, ghost
+  reconstructions: single frames several mm off) are dropped first, :func:`mocap_outliers`.
 * :func:`start_conditions` gives the section 4.4 start state for the discard rule.
 
 Tilt convention: theta about -J (docs/conventions.md), theta = atan2(-k_x, k_z) with k the body
@@ -253,6 +254,78 @@ class Measured2D:
     x: np.ndarray         # (n, 7) [X, X_dot, Z, Z_dot, theta, theta_dot, Gamma], reference-relative X, Z
     xdot: np.ndarray      # (n, 7)
     origin_m: tuple       # world position of the reference's X = Z = 0
+    mocap_outliers: int = 0   # mocap frames dropped as outliers (mocap_outliers) among those used
+
+
+# Outlier test (mocap_outliers): a frame is an outlier when its standardised 3D residual exceeds OUTLIER_K.
+# For Gaussian noise the squared residual is chi^2 with 3 degrees of freedom, P(chi^2_3 > 6.7^2) = 1e-9
+# per frame: ~1e-6 per 1000-frame record, so noise alone practically never drops a frame (and a dropped
+# frame costs only an interpolated sample), while a 4 mm jump against 0.15 mm noise is ~20 sigma.
+OUTLIER_K = 6.7
+# The noise scale's floor (m), for records quieter than any motion capture (synthetic ones): there the test
+# would judge the local cubic's own model error (an acceleration step of 20 m/s^2 leaves 0.05 mm). With it a
+# frame must be >= 6.7 x 0.05 = 0.34 mm off to be dropped; a jump that small moves the 30 ms Savitzky-Golay
+# X_ddot by <= 1.25 m/s^2 (largest weight 3676 /s^2), the acceleration noise floor of a real record anyway.
+OUTLIER_SCALE_FLOOR_M = 5e-5
+
+
+def _loo_residuals(t: np.ndarray, p: np.ndarray, half_window: int, degree: int):
+    """Each sample against a ``degree`` polynomial fitted by least squares to its 2 ``half_window``
+    nearest neighbours in index (itself excluded; shifted inwards at the ends): the residual divided by
+    sqrt(1 + h), h the fit's variance factor at the sample, so that with white noise sigma every
+    standardised residual has variance sigma^2 (ends, where the fit extrapolates, included).
+    Returns (standardised residuals (n, 3), neighbour indices (n, 2 half_window + 1) incl. the sample)."""
+    n, w = t.size, 2 * half_window + 1
+    start = np.clip(np.arange(n) - half_window, 0, n - w)
+    idx = start[:, None] + np.arange(w)[None, :]
+    dt = t[idx] - t[:, None]
+    span = np.maximum(np.abs(dt).max(axis=1, keepdims=True), 1e-12)          # conditioning only
+    v = (dt / span)[:, :, None] ** np.arange(degree + 1)                        # (n, w, degree + 1)
+    v = v * (idx != np.arange(n)[:, None])[:, :, None]                          # leave the sample out
+    a_inv = np.linalg.inv(np.einsum("nwi,nwj->nij", v, v))
+    coef = a_inv @ np.einsum("nwi,nwk->nik", v, p[idx])
+    return (p - coef[:, 0, :]) / np.sqrt(1.0 + a_inv[:, 0, 0])[:, None], idx
+
+
+def mocap_outliers(t_s, pos_m, window_s: float = 0.03, degree: int = 3) -> np.ndarray:
+    """Boolean mask of the isolated outliers among mocap positions ``pos_m`` (n, 3) at stamps ``t_s``.
+
+    The same local model as the smoothing filter of :func:`measured_2d`: each frame is compared with a
+    ``degree`` polynomial fitted to its neighbours within about ``window_s`` (the frame left out), per
+    axis; the residuals are scaled by the noise the record itself implies (per axis 1.4826 x the median
+    absolute standardised residual, a MAD that a few outliers do not move; floor OUTLIER_SCALE_FLOOR_M),
+    and a frame whose 3D standardised residual exceeds OUTLIER_K is an outlier (two-sided: the record is
+    judged whole, afterwards, unlike the estimator's innovation gate). An outlier also pulls its
+    neighbours' fits, so only the largest residual among its neighbours is dropped per pass, and the
+    test is repeated on the frames left until none exceeds the threshold (two adjacent outliers go in
+    two passes); only frames beyond it in the first pass can be dropped at all."""
+    t = np.asarray(t_s, dtype=float)
+    p = np.asarray(pos_m, dtype=float).reshape(-1, 3)
+    n = t.size
+    bad = np.zeros(n, dtype=bool)
+    if n < 2:
+        return bad
+    period = float(np.median(np.diff(t)))
+    half = max(degree, int(round(0.5 * window_s / period))) if period > 0.0 else degree
+    kept = np.arange(n)
+    scale = candidate = None
+    while kept.size >= 2 * half + 1:
+        try:
+            z, idx = _loo_residuals(t[kept], p[kept], half, degree)
+        except np.linalg.LinAlgError:       # repeated stamps: no fit to judge against, nothing dropped
+            break
+        if scale is None:
+            scale = np.maximum(1.4826 * np.median(np.abs(z), axis=0), OUTLIER_SCALE_FLOOR_M)
+        d = np.sqrt(np.sum(np.square(z / scale), axis=1))
+        if candidate is None:                # only frames beyond the threshold in the first pass can go:
+            candidate = d > OUTLIER_K        # no peeling on into the frames beside a real kink (an impact)
+        out = candidate[kept] & (d > OUTLIER_K) & (d >= d[idx].max(axis=1))
+        if not out.any():
+            break
+        kept = kept[~out]
+    bad[:] = True
+    bad[kept] = False
+    return bad
 
 
 def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
@@ -285,8 +358,10 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
     mt = rec.mocap_t_s[inside]
     if mt.size < 8:
         return None
-    pos = rec.mocap_pos[inside]
-    theta = np.unwrap(pitch_theta(rec.mocap_quat[inside]))
+    outlier = mocap_outliers(mt, rec.mocap_pos[inside], window_s, polyorder)
+    mt = mt[~outlier]                       # dropped frames: np.interp bridges them like a dropout
+    pos = rec.mocap_pos[inside][~outlier]
+    theta = np.unwrap(pitch_theta(rec.mocap_quat[inside][~outlier]))
     x = np.interp(t, mt, pos[:, 0]) - origin[0]
     z = np.interp(t, mt, pos[:, 2]) - origin[2]
     y = np.interp(t, mt, pos[:, 1])
@@ -315,7 +390,7 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
     state = np.stack([xs, xd, zs, zd, ths, thd, gamma_s], axis=1)[keep]
     deriv = np.stack([xd, xdd, zd, zdd, thd, thdd, gamma_d], axis=1)[keep]
     t_ref = tau_start + (t[keep] - t_start)
-    return Measured2D(t_ref, state, deriv, origin)
+    return Measured2D(t_ref, state, deriv, origin, int(outlier.sum()))
 
 
 def controller_s_tau_weights(controller_sets: dict | None = None) -> tuple[float, float, float]:

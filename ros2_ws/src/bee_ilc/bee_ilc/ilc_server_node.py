@@ -130,6 +130,7 @@ class IlcServerNode(Node):
         resp.iteration = int(self.iteration)
         resp.delta_norm = math.nan
         resp.delta_norm_previous = float(self.last_norm)
+        resp.mocap_outliers_rejected = -1
         try:
             path = resolve_record(Path(self.p.flights_root), req.record_path)
             rec = flight_data.read_flight(path)
@@ -143,6 +144,7 @@ class IlcServerNode(Node):
         meas = flight_data.measured_2d(rec, self._ref_xz, self.problem.dt_s, self.p.smoothing_window_s)
         if meas is None:
             return self._refuse(resp, "record has no perching segment (no PERCH mode in the controller states)")
+        resp.mocap_outliers_rejected = int(meas.mocap_outliers)
         start = flight_data.start_conditions(rec, self.p.hover_setpoint_x_m, self.s_tau_weights)
         try:
             upd = self.problem.update(self.u_d, meas.t_ref_s, meas.x, meas.xdot, start)
@@ -183,7 +185,7 @@ class IlcServerNode(Node):
         resp.reason = reason
         resp.iteration = int(self.iteration)
         self.get_logger().info(f"{path.name}: {reason}; |delta| {upd.delta_norm:.4g}, "
-                               f"iteration {self.iteration}")
+                               f"iteration {self.iteration}; {meas.mocap_outliers} mocap outlier(s) dropped")
         return resp
 
     def _refuse(self, resp, reason: str):

@@ -80,7 +80,8 @@ class AttemptResult:
     outcome: 'perched' | 'crashed' | 'landed' | 'bounced' | 'timeout' | 'aborted' | ... (success = 'perched').
     closest_x_m: largest world X reached (m); contact_tilt_deg: theta at first wall contact (deg);
     contact_speed_mps: speed normal to the wall at contact; delta_norm: the ILC's dimensionless |delta| of this
-    record (delta_rms: its RMS per component, SI); ilc_accepted / ilc_reason: whether the record updated U_d_hat and why (not); start_x_m: X at the
+    record (delta_rms: its RMS per component, SI; mocap_outliers_rejected: frames of it the ILC dropped as outliers);
+    ilc_accepted / ilc_reason: whether the record updated U_d_hat and why (not); start_x_m: X at the
     perch start relative to the hover setpoint; duration_s: sim time from perch start to the end of the attempt;
     end_wall_clock_s: campaign wall-clock time at the attempt's end (caller's clock); traj: path for figures.
     """
@@ -100,6 +101,7 @@ class AttemptResult:
     duration_s: float = NAN
     end_wall_clock_s: float = NAN
     delta_rms: tuple = ()   # RMS per delta component (SI; ComputeFeedforward.delta_rms), () if not computed
+    mocap_outliers_rejected: int | None = None   # mocap frames the ILC dropped as outliers; None: not computed
     outcome_source: str = "simulator"   # who said the outcome: simulator | mocap | operator (an override)
     mocap_outcome: str = ""   # live: the mocap classifier's outcome (differs from outcome on an override)
     mocap_evidence: str = ""  # live: the classifier's evidence line
@@ -115,6 +117,10 @@ class AttemptResult:
         for name in _ATTEMPT_FLOATS:
             object.__setattr__(self, name, float(getattr(self, name)))
         object.__setattr__(self, "delta_rms", tuple(float(v) for v in self.delta_rms))
+        n_out = self.mocap_outliers_rejected
+        if n_out is not None and (int(n_out) != n_out or n_out < 0):
+            raise ValueError(f"mocap_outliers_rejected must be an integer >= 0 or None, got {n_out!r}")
+        object.__setattr__(self, "mocap_outliers_rejected", None if n_out is None else int(n_out))
         if self.delta_rms and len(self.delta_rms) != 7:
             raise ValueError(f"delta_rms must have 7 components or none, got {len(self.delta_rms)}")
 
