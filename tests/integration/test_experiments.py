@@ -109,7 +109,8 @@ ORIGIN_M = (0.0, 0.0, 0.08)
 
 
 def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool = False,
-                  abort_at_s: float | None = None, ended: bool = True, traj_end_s: float | None = None):
+                  abort_at_s: float | None = None, ended: bool = True, traj_end_s: float | None = None,
+                  outlier_at_s: float | None = None):
     """A perching attempt as the graph records it (mocap poses, controller states, events, the latched
     feedforward), flown along ``reference`` with a 2 mm Z error: learnable unless one defect is asked for."""
     import math
@@ -133,6 +134,8 @@ def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool
         p.pose.orientation.y, p.pose.orientation.w = math.sin(-th / 2), math.cos(-th / 2)   # theta about -J
         if nan_poses and 1.7 <= t < 1.72:
             p.pose.position.x = math.nan
+        if outlier_at_s is not None and abs(t - outlier_at_s) < 1e-3:
+            p.pose.position.x += 0.005                # one frame 5 mm off (a marker swap / ghost)
         s = ControllerState(mode=4 if t >= T_PERCH_S else 3)
         stamp(s, t)
         s.traj_time_s = (t - T_PERCH_S) if t >= T_PERCH_S else math.nan
@@ -183,6 +186,7 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
     for name, (kw, _) in cases.items():
         _write_record(root / name, reference, **{"sha": sha, "ff_samples": n, **kw})
     _write_record(root / "good", reference, sha=sha, ff_samples=n)
+    _write_record(root / "good_outlier", reference, sha=sha, ff_samples=n, outlier_at_s=T_PERCH_S + 0.3)
     state = tmp_path / "ilc_state"
     node = launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
                   "-p", f"server.flights_root:={root}", "-p", f"server.state_dir:={state}",
@@ -201,7 +205,11 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
         r = ask(name)
         assert not r.accepted and r.iteration == 0, (name, r.reason)
         assert r.reason.startswith("record refused: ") and expect in r.reason, (name, r.reason)
+        assert r.mocap_outliers_rejected == -1, name         # not measured
     assert index.read_bytes() == before
     r = ask("good")
     assert r.accepted and r.iteration == 1, r.reason
+    assert r.mocap_outliers_rejected == 0
+    r = ask("good_outlier")                                   # the same flight with one frame 5 mm off
+    assert r.accepted and r.mocap_outliers_rejected == 1, r.reason
     assert node.proc.poll() is None
