@@ -91,7 +91,7 @@ def cores() -> None:
         est, ref = model.estimate(), traj.sample(t)
         states.append((t, est, ref))
         out = ctrl.update(t, est, ref)
-        model.step(DT, out.thrust_norm_mps2, out.torque_nm)
+        model.step(DT, out.thrust_norm_mps2, out.torque_n_m)
 
     print("== controller cores (figure-9 flight, 16000 steps)")
     ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
@@ -163,9 +163,9 @@ def mapper() -> None:
         est, ref = model.estimate(), traj.sample(t)
         states.append((t, est, ref))
         out = ctrl.update(t, est, ref)
-        model.step(DT, out.thrust_norm_mps2, out.torque_nm)
+        model.step(DT, out.thrust_norm_mps2, out.torque_n_m)
     c = AdaptiveTrackingController(TrackingParams(), TRUTH)
-    _mapper_section([(o.thrust_n, *o.torque_nm) for o in (c.update(t, e, r) for t, e, r in states)])
+    _mapper_section([(o.thrust_n, *o.torque_n_m) for o in (c.update(t, e, r) for t, e, r in states)])
 
 
 MAPPER_BLOCKS = (1, 10, 20, 100)

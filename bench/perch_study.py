@@ -71,7 +71,7 @@ class Setup:
         self.track_p = from_mapping(TrackingParams, c["tracking"])
         self.modes_p = from_mapping(FlightManagerParams, c["modes"])
         nd = c["node"]
-        self.trim0 = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+        self.trim0 = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
         self.origin = tuple(nd["perch_origin_m"])
         self.setpoint = (0.0, 0.0, self.origin[2])
         self.mapper_p = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
@@ -136,7 +136,7 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
                         stop=lambda st: st in ("crashed", "on_floor"))
         rec = record_from_trace(tr, f"s{seed}-ol{k}")
         modes = np.where(np.asarray(tr.mode) == "open_loop", 6, rec.state_mode)
-        tau = np.asarray(tr.tau_o_nm)
+        tau = np.asarray(tr.tau_o_n_m)
         try:
             r = residual_torque(rec.mocap_t_s, rec.mocap_quat, rec.state_t_s, modes, tau, olp, rec.mocap_pos,
                                 s.modes_p.open_loop_thrust_factor * s.track_p.gravity_mps2, s.track_p.gravity_mps2)
@@ -145,7 +145,7 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
             print(f"  open-loop flight {k}: not usable ({exc})", flush=True)
             continue
         results.append(r)
-        trim = dataclasses.replace(trim, tau_o_nm=tuple(r.tau_o_hat_new_nm),
+        trim = dataclasses.replace(trim, tau_o_n_m=tuple(r.tau_o_hat_new_n_m),
                                    t_o_mps2=r.thrust_offset_mps2 if use_thrust and math.isfinite(r.thrust_offset_mps2)
                                    else trim.t_o_mps2)
     return trim, results
@@ -153,7 +153,7 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
 
 def hover_flight(s: Setup, seed: int, trim: AdaptiveEstimates, duration_s: float, rng_seed: int | None = None,
                  rms_from_s: float = 0.0) -> tuple[AdaptiveEstimates, dict]:
-    """One closed-loop hover from ``trim``: (final estimates, {rms_m (3,), outcome, tau_o_nm})."""
+    """One closed-loop hover from ``trim``: (final estimates, {rms_m (3,), outcome, tau_o_n_m})."""
     plant, emu, loop = _flight_parts(s, 1000 * seed + 999 if rng_seed is None else rng_seed, trim)
     loop.request(ModeRequest("hover", s.setpoint))
     tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s,
@@ -166,7 +166,7 @@ def hover_flight(s: Setup, seed: int, trim: AdaptiveEstimates, duration_s: float
     aborted = any(kind == "aborted" for kind, _, _ in tr.events)
     outcome = "crashed" if tr.status in ("crashed", "on_floor") or aborted else "hovered"
     est = loop.manager.trim_estimates
-    return est, dict(rms_m=rms, outcome=outcome, tau_o_nm=tuple(est.tau_o_nm), sim_s=float(t[-1] - t[0]))
+    return est, dict(rms_m=rms, outcome=outcome, tau_o_n_m=tuple(est.tau_o_n_m), sim_s=float(t[-1] - t[0]))
 
 
 def fly(s: Setup, trim: AdaptiveEstimates, u_d: np.ndarray | None, seed: int, attempt: int,
@@ -202,7 +202,7 @@ def record_from_trace(tr: Trace, flight_id: str) -> FlightRecord:
     order = np.argsort(mt, kind="stable")
     pos = a["position_m"]
     est = {k: np.full(len(modes), np.nan) for k in ("eps_i", "eps_j", "t_o")}
-    est.update({"tau_o_x": a["tau_o_nm"][:, 0], "tau_o_y": a["tau_o_nm"][:, 1], "tau_o_z": a["tau_o_nm"][:, 2],
+    est.update({"tau_o_x": a["tau_o_n_m"][:, 0], "tau_o_y": a["tau_o_n_m"][:, 1], "tau_o_z": a["tau_o_n_m"][:, 2],
                 "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2]})
     return FlightRecord(
         path="<in-process>", flight_id=flight_id, events=tuple(events),
@@ -263,35 +263,35 @@ def campaign(s: Setup, seed: int, iterations: int, attempt_s: float, trim_s: flo
 
 
 def trim_study(s: Setup, seed: int, open_loop_flights: int, trim_flights: int, trim_s: float,
-               hover_s: float, min_margin_nm: float = 0.2e-6, refuse: bool = True, use_thrust: bool = True) -> dict:
+               hover_s: float, min_margin_n_m: float = 0.2e-6, refuse: bool = True, use_thrust: bool = True) -> dict:
     """Open-loop trimming, the authority check, closed-loop trimming flights (figure 16), a hover (figure 8)."""
     from bee_control.authority import authority_verdict, stack_margins
     from bee_sim.robot_family import true_margins
     truth = Plant(s.robot, s.wall, s.floor, DT_S).true_offsets(s.track_p.mass_kg)
-    tt = np.asarray(truth.torque_offset_nm[:2]) * 1e6
+    tt = np.asarray(truth.torque_offset_n_m[:2]) * 1e6
     true_m = true_margins(s.robot, s.mapper_p)
     tm, ta, tsg = true_m.smallest()
     print(f"seed {seed}: true tau_o (roll, pitch) = ({tt[0]:+.3f}, {tt[1]:+.3f}) uNm; TRUE margin "
           f"{tm * 1e6:.3f} uNm ({tsg}{('roll', 'pitch')[ta]})" + ("" if true_m.feasible else " (hover beyond the drive)"),
           flush=True)
     trim, ol = open_loop_trim(s, seed, open_loop_flights, s.trim0, use_thrust=use_thrust)
-    e0 = np.asarray(trim.tau_o_nm[:2]) * 1e6
+    e0 = np.asarray(trim.tau_o_n_m[:2]) * 1e6
     print(f"  open loop ({open_loop_flights} flights): tau_o_hat = ({e0[0]:+.3f}, {e0[1]:+.3f}) uNm, "
           f"error ({e0[0] - tt[0]:+.3f}, {e0[1] - tt[1]:+.3f}); T_o_hat {trim.t_o_mps2:+.2f} (true "
           f"{truth.thrust_offset_mps2:+.2f}) m/s^2", flush=True)
-    est_m = stack_margins(s.mapper_p, s.track_p.mass_kg, s.track_p.gravity_mps2, trim.t_o_mps2, trim.tau_o_nm)
-    ok, msg = authority_verdict(est_m, min_margin_nm, "after open-loop trimming")
+    est_m = stack_margins(s.mapper_p, s.track_p.mass_kg, s.track_p.gravity_mps2, trim.t_o_mps2, trim.tau_o_n_m)
+    ok, msg = authority_verdict(est_m, min_margin_n_m, "after open-loop trimming")
     print("  " + msg, flush=True)
-    out = dict(seed=seed, truth_nm=tt.tolist(), open_loop_nm=e0.tolist(), true_margin_nm=tm,
-               true_feasible=true_m.feasible, est_margin_nm=est_m.smallest()[0] if est_m.feasible else 0.0,
+    out = dict(seed=seed, truth_n_m=tt.tolist(), open_loop_n_m=e0.tolist(), true_margin_n_m=tm,
+               true_feasible=true_m.feasible, est_margin_n_m=est_m.smallest()[0] if est_m.feasible else 0.0,
                verdict=ok, message=msg, trim=[], hover=None)
     if not ok and refuse:
         return out
     rows = out["trim"]
     for i in range(trim_flights):
-        before = np.asarray(trim.tau_o_nm[:2]) * 1e6
+        before = np.asarray(trim.tau_o_n_m[:2]) * 1e6
         trim, r = hover_flight(s, seed, trim, trim_s, rng_seed=1000 * seed + i)
-        after = np.asarray(trim.tau_o_nm[:2]) * 1e6
+        after = np.asarray(trim.tau_o_n_m[:2]) * 1e6
         rms = float(np.linalg.norm(r["rms_m"])) * 100
         rows.append(dict(flight=i, rms_cm=rms, outcome=r["outcome"], tau=after.tolist(),
                          moved=float(np.max(np.abs(after - before)))))
@@ -324,7 +324,7 @@ def main() -> None:
     ap.add_argument("--trim-flights", type=int, default=9, help="--study trim: closed-loop flights (figure 16: 9)")
     ap.add_argument("--trim-flight-s", type=float, default=3.4, help="--study trim: one trimming flight [s]")
     ap.add_argument("--hover-s", type=float, default=10.0, help="--study trim: final hover [s] (0: none)")
-    ap.add_argument("--min-margin-nm", type=float, default=0.2e-6, help="refusal threshold (campaign.yaml's)")
+    ap.add_argument("--min-margin-n-m", type=float, default=0.2e-6, help="refusal threshold (campaign.yaml's)")
     ap.add_argument("--fly-refused", action="store_true", help="--study trim: fly refused robots too (to measure "
                     "the threshold)")
     ap.add_argument("--no-thrust-trim", action="store_true", help="--study trim: keep T_o_hat of controller.yaml "
@@ -355,7 +355,7 @@ def run_one(args, preset: RobotPreset) -> None:
         import json
         for seed in args.seeds:
             r = trim_study(s, seed, args.open_loop_flights, args.trim_flights, args.trim_flight_s, args.hover_s,
-                           args.min_margin_nm, not args.fly_refused, not args.no_thrust_trim)
+                           args.min_margin_n_m, not args.fly_refused, not args.no_thrust_trim)
             if args.json:
                 with open(args.json, "a") as fh:
                     fh.write(json.dumps({"robot": getattr(args, "_robot_label", ""), **r}, default=float) + "\n")

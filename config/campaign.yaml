@@ -8,13 +8,13 @@ campaign:
       start_scatter_m: 0.003               # seeded start scatter (the hover gate then waits, sec. 4.4)
       open_loop_trim_flights: 3            # sec. 5.2: short open-loop flights first, each corrects tau_o_hat
       open_loop_flight_s: 0.4              # simulated time of one (0.15 s open loop, then it falls; < 0.4 s)
-      min_torque_margin_nm: 2.0e-7         # refuse before closed-loop trimming below this roll/pitch torque left at the
+      min_torque_margin_n_m: 2.0e-7        # refuse before closed-loop trimming below this roll/pitch torque left at the
                                            # hover amplitude with the open-loop offsets cancelled (bee_control.authority;
                                            # sec. 6.1: hover needs < +-0.3 uNm; measured: docs/robots.md)
       trim_flights_max: 4                  # figure 16 used 9 flights (> 30 s); the sim settles sooner
       trim_flights_min: 2
       trim_flight_s: 3.0
-      trim_settled_nm: 2.0e-8              # settled: roll/pitch tau_o_hat moved < 0.02 uNm in a flight
+      trim_settled_n_m: 2.0e-8             # settled: roll/pitch tau_o_hat moved < 0.02 uNm in a flight
       reference_path: config/perch_reference.npz
       attempt_timeout_s: 5.0
       linger_s: 0.3                        # a perch must still hold 0.3 s after attaching

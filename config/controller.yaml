@@ -39,11 +39,11 @@ controller:
       predictor_warmup_s: 0.25  # predictor term off until the f_alpha^2 filters, started from a steady-state guess, have settled (5/alpha) [s]
       t_o_bounds_mps2: [-4.0, 4.0]  # projection bounds of T_o_hat [m/s^2]
       eps_bound_rad: 0.3  # projection bound |eps_hat| (sec. 6.1 ~0.2) [rad]
-      tau_o_bound_nm: [2.0e-06, 2.0e-06, 1.0e-06]  # projection bound |tau_o_hat| (offsets ~1 uNm, sec. 6.1) [N m]
+      tau_o_bound_n_m: [2.0e-06, 2.0e-06, 1.0e-06]  # projection bound |tau_o_hat| (offsets ~1 uNm, sec. 6.1) [N m]
       gamma_min_mps2: 2.0  # floor of the measured Gamma [m/s^2]
       r33_min: 0.2  # floor of R33 (and of R33+eps terms) in eq. 23
       thrust_max_mps2: 18.0  # max commanded normalised thrust (~1.8 g, sec. 2.1 / C) [m/s^2]
-      torque_max_nm: [1.0e-06, 1.0e-06, 5.0e-07]  # per-axis torque limit (~1 uNm, sec. 6.1) [N m]
+      torque_max_n_m: [1.0e-06, 1.0e-06, 5.0e-07]  # per-axis torque limit (~1 uNm, sec. 6.1) [N m]
       exact_thrust_inverse: true  # eq. 23 with the exact inverse; False: eq. 24
       gamma_dot_terms: true  # keep the Gamma_dot terms of eq. 26-30
       gamma_measurement: "projection"  # 'projection' (r_ddot-g).k or 'norm'
@@ -70,10 +70,10 @@ controller:
       psi_torque: [7.0e-08, 7.0e-08, 2.0e-08]  # torque-offset adaptation (1 1/s, as the single loop) [N m s / rad]
       psi_thrust: 20.0  # thrust-offset adaptation (2 1/s) [1/s]
       t_o_bounds_mps2: [-4.0, 4.0]  # bounds of T_o_hat [m/s^2]
-      tau_o_bound_nm: [2.0e-06, 2.0e-06, 1.0e-06]  # bounds of |tau_o_hat| [N m]
+      tau_o_bound_n_m: [2.0e-06, 2.0e-06, 1.0e-06]  # bounds of |tau_o_hat| [N m]
       r33_min: 0.2  # floor of R33 in the altitude law
       thrust_max_mps2: 18.0  # max normalised thrust [m/s^2]
-      torque_max_nm: [1.0e-06, 1.0e-06, 5.0e-07]  # torque limits [N m]
+      torque_max_n_m: [1.0e-06, 1.0e-06, 5.0e-07]  # torque limits [N m]
       max_dt_s: 0.01  # longer steps are integrated as this long [s]
     # --- flight manager: modes, hover gate (sec. 4.4/5.6), aborts
     modes:
@@ -98,7 +98,7 @@ controller:
       # trimming flights take it the rest of the way (figure 16).
       initial_t_o_mps2: 0.0
       initial_eps: [0.0, 0.0]
-      initial_tau_o_nm: [-0.10e-6, -0.17e-6, -0.11e-6]
+      initial_tau_o_n_m: [-0.10e-6, -0.17e-6, -0.11e-6]
       perch_origin_m: [-0.010, 0.0, 0.08]   # sec. 5.6: the reference starts 1.0 cm behind the hover setpoint
       figure9_waypoints_m: [0.0, 0.0, 0.0, 0.03, 0.0, 0.02, 0.05, 0.0, 0.0]
       figure9_duration_s: 1.5

@@ -26,7 +26,7 @@ drive_mapper:
       max_split: 0.6  # largest |split| (yaw)
       slew_limit_v_per_sample: 30.0  # largest voltage step per sample; the 150 V carrier itself moves 11.3 V per 100 us sample [V]
       ramp_down_rate_vps: 3000.0  # watchdog ramp of amplitude and bias (150 V in 50 ms) [V/s]
-      trim_torque_nm: [0.0, 0.0, 0.0]  # open-loop trim added to the commanded torques [N m]
+      trim_torque_n_m: [0.0, 0.0, 0.0]  # open-loop trim added to the commanded torques [N m]
       trim_amp_diff_v: 0.0  # open-loop trim: + on A_left, - on A_right after the inverse [V]
       trim_bias_v: 0.0  # open-loop trim added to the bias [V]
       trim_split: 0.0  # open-loop trim added to the split

@@ -14,12 +14,12 @@ plant_simulator:
       inertia_kgm2: [2.0e-9, 1.9e-9, 0.5e-9]   # E: 80 mg values 1.42/1.34/0.45e-9 (C) + shims; 0.1 uNm -> 50 rad/s^2 (sec. 6.1)
       gravity_mps2: 9.81                  # P
       drag_coeff_nspm: 2.0e-4             # C: stroke-averaged wing drag b_w (dd292/Robofly, Fuller wind tunnel)
-      rot_damping_nms: [0.0, 0.0, 1.6e-8]  # E: extra damping; roll/pitch come from r_w x F, yaw ~ b_w r_cp^2
+      rot_damping_n_m_s: [0.0, 0.0, 1.6e-8]  # E: extra damping; roll/pitch come from r_w x F, yaw ~ b_w r_cp^2
       tether_stiffness_npm: 0.0           # E: wire tether spring, off by default
       tether_anchor_m: [0.0, 0.0, 0.08]   # E: tether rest point (world)
       tether_damping_nspm: 0.0            # E: tether damping, off by default
       tether_attach_m: [0.0, 0.0, 0.0]    # E: tether attachment (body frame)
-      torque_noise_nm: [2.0e-8, 2.0e-8, 5.0e-8]  # E: OU torque noise; yaw is the unreliable axis (sec. 3)
+      torque_noise_n_m: [2.0e-8, 2.0e-8, 5.0e-8]  # E: OU torque noise; yaw is the unreliable axis (sec. 3)
       torque_noise_tau_s: 0.02            # E: noise correlation time (torque and force noise)
       force_noise_n: [0.0, 0.0, 0.0]      # E: OU force noise (body frame), off by default
       # landing-gear pads (x, y, z) x 4, body frame: bottom of the 13 mm body (C), +-1.5 mm (E, sec. 5.5)

@@ -12,7 +12,7 @@ plant_simulator:
       mass_kg: 1.04e-4                    # E: 100 mg nominal (P sec. 5.5) + 4 % (glue, wire stubs); the controller assumes 100 mg
       inertia_kgm2: [2.3e-9, 2.2e-9, 0.55e-9]  # E: +15 % over the controller's 2.0/2.0/0.6e-9 (R: shim estimate is E, ~2e-9)
       drag_coeff_nspm: 2.6e-4             # E: b_w +30 % over R's 2.0e-4 -> true xi = 2.5 1/s vs the ILC model's 2.0 (R: xi 2.0-2.5)
-      rot_damping_nms: [0.0, 0.0, 1.6e-8] # R: as the default robot
+      rot_damping_n_m_s: [0.0, 0.0, 1.6e-8] # R: as the default robot
       # ---- wire tether (P sec. 2.1: four 51-gauge copper wires; sec. 5.1: "not taken into consideration")
       # 4 x 0.0254 mm copper = 1.8e-5 kg/m; a ~20 cm slack loop weighs ~3.6 mg: pendulum stiffness
       # m_w g / L ~ 2e-4 N/m (E); damping ~10 % of the wing drag (E); wires leave the top of the body
@@ -23,7 +23,7 @@ plant_simulator:
       tether_attach_m: [0.0, 0.0, 6.0e-3]
       # ---- unsteady aerodynamics (sec. 2.2 "treated as disturbances", 6.1): band-limited random wrench,
       # one-sided PSD 4 s^2 tau / (1 + (2 pi f tau)^2), corner 1/(2 pi tau) (bee_sim.disturbance)
-      torque_noise_nm: [6.0e-8, 6.0e-8, 8.0e-8]   # F: hover RMS just below 1 cm (sec. 4.4, 5.2, 5.3); 8e-8 gave 0.9 cm but crashed 2 of 3 10-s hovers, 1.2e-7 1.4 cm
+      torque_noise_n_m: [6.0e-8, 6.0e-8, 8.0e-8]   # F: hover RMS just below 1 cm (sec. 4.4, 5.2, 5.3); 8e-8 gave 0.9 cm but crashed 2 of 3 10-s hovers, 1.2e-7 1.4 cm
       torque_noise_tau_s: 0.1                     # F: corner 1.6 Hz (wake / tether wander: slow next to 120 Hz)
       force_noise_n: [2.0e-5, 2.0e-5, 2.0e-5]     # F: 2 % of the weight per axis
       # ---- actuation: the true calibration's errors (the stack's mapper keeps the nominal one)

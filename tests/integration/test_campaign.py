@@ -62,8 +62,8 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     # 4. open-loop trimming (sec. 5.2) found the default robot's roll/pitch offsets (Plant.true_offsets)
     ol = summary["open_loop_trim"]
     assert [o["usable"] for o in ol] == [True, True, True], ol
-    tau_o = true_offsets().torque_offset_nm
-    assert all(abs(ol[-1]["tau_o_hat_new_nm"][k] - tau_o[k]) < 0.1e-6 for k in (0, 1)), (ol[-1], tau_o)
+    tau_o = true_offsets().torque_offset_n_m
+    assert all(abs(ol[-1]["tau_o_hat_new_n_m"][k] - tau_o[k]) < 0.1e-6 for k in (0, 1)), (ol[-1], tau_o)
     assert all(a["delta_rms"] for a in attempts if a["ilc_accepted"])
     for name in ("report.md", "perch_xz_paths.png", "perch_time_series.png", "trim_estimates.png"):
         assert (out / name).stat().st_size > 1000, name

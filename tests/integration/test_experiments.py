@@ -30,7 +30,7 @@ def test_track_single_loop_beats_cascaded(ros_env, tmp_path):
     out = _bee(["track", "--out", str(tmp_path / "track"), "--set", "campaign.track_flights=1"], _env(ros_env))
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     d = json.loads((tmp_path / "track" / "summary.json").read_text())
-    single = np.array(d["controllers"]["single"]["rms_error_m"])
+    single = np.array(d["controllers"]["single_loop"]["rms_error_m"])
     cascaded = np.array(d["controllers"]["cascaded"]["rms_error_m"])
     print("track RMS single", single * 1e3, "mm; cascaded", cascaded * 1e3, "mm")
     # the trajectory moves in X and Z: there the single loop (jerk/snap feedforward) must be better;
@@ -52,9 +52,9 @@ def test_trimming_flights_converge_and_error_falls(ros_env, tmp_path):
     assert rms[-1] < rms[0]
     # the estimates move from the 0.2 uNm-off open-loop trim towards the robot's true offsets
     # (Plant.true_offsets of config/robot.yaml) and settle: the last flight moves them least
-    moves = [abs(f["tau_o_y_end_nm"] - f["tau_o_y_start_nm"]) for f in flights]
+    moves = [abs(f["tau_o_y_end_n_m"] - f["tau_o_y_start_n_m"]) for f in flights]
     assert moves[-1] < moves[0]
-    assert abs(flights[-1]["tau_o_y_end_nm"] - true_offsets().torque_offset_nm[1]) < 0.05e-6
+    assert abs(flights[-1]["tau_o_y_end_n_m"] - true_offsets().torque_offset_n_m[1]) < 0.05e-6
 
 
 def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, tmp_path):

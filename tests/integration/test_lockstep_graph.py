@@ -57,7 +57,7 @@ def test_same_seed_same_bytes_other_seed_differs_window_length_does_not_matter(r
     assert len(_payloads(w20.record_path, "/bee/sim/tick")) == 2 * len(_payloads(a.record_path, "/bee/sim/tick"))
     assert _payloads(w20.record_path, "/bee/mocap/pose") == _payloads(a.record_path, "/bee/mocap/pose")
     for topic, cls, field in (("/bee/control/wrench", WrenchBlock, "thrust_n"),
-                              ("/bee/control/wrench", WrenchBlock, "torque_y_nm"),
+                              ("/bee/control/wrench", WrenchBlock, "torque_y_n_m"),
                               ("/bee/drive", DriveSignal, "voltage_left_v"),
                               ("/bee/drive", DriveSignal, "voltage_right_v")):
         sa, sw = _samples(a.record_path, topic, cls, field), _samples(w20.record_path, topic, cls, field)

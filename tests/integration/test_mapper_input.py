@@ -20,7 +20,7 @@ def _block(flight: str, k: int, armed: bool = True, n: int = N):
     t_ns = k * N * DT_NS
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
     msg.thrust_n = [HOVER_N] * n
-    msg.torque_x_nm = msg.torque_y_nm = msg.torque_z_nm = [0.0] * n
+    msg.torque_x_n_m = msg.torque_y_n_m = msg.torque_z_n_m = [0.0] * n
     return msg
 
 
@@ -70,7 +70,7 @@ def test_malformed_wrench_blocks_are_refused_and_the_drive_ramps_down(launch, rc
     assert max(abs(v - mid) for v in flapping) > 10.0
 
     bad = _block("f1", 11)
-    bad.torque_x_nm = [0.0] * (N - 1)                                  # arrays of unequal length
+    bad.torque_x_n_m = [0.0] * (N - 1)                                  # arrays of unequal length
     pub.publish(bad)
     nan_dt = _block("f1", 12)
     nan_dt.dt_s = math.nan                                             # non-finite sample period
@@ -108,7 +108,7 @@ def test_malformed_wrench_blocks_are_refused_and_the_drive_ramps_down(launch, rc
     # values a broken controller could send: NaN, inf, absurd; then a repeated and an older stamp
     wild = _block("f2", 70)
     wild.thrust_n = [math.nan, math.inf, 1e300, -1e300, 1.0, HOVER_N] * 3 + [HOVER_N] * 2
-    wild.torque_x_nm = [0.0, 0.0, 0.0, 0.0, 1e300, math.nan] * 3 + [0.0] * 2
+    wild.torque_x_n_m = [0.0, 0.0, 0.0, 0.0, 1e300, math.nan] * 3 + [0.0] * 2
     pub.publish(wild)
     pub.publish(_block("f2", 70))
     pub.publish(_block("f2", 50))

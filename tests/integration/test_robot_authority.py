@@ -32,7 +32,7 @@ def test_robot_without_pitch_authority_is_refused_before_closed_loop(ros_env, tm
     # within 0.1 uNm, half the 0.2 uNm margin the verdict needs, so the measurement error cannot flip it
     m = re.search(r"refused after open-loop trimming \(measured offsets\): pitch offset ([+-][0-9.]+) uNm", text)
     assert m, text[-3000:]
-    assert abs(float(m.group(1)) * 1e-6 - true_offsets(robot).torque_offset_nm[1]) < 0.1e-6, m.group(0)
+    assert abs(float(m.group(1)) * 1e-6 - true_offsets(robot).torque_offset_n_m[1]) < 0.1e-6, m.group(0)
     assert "authority" in text and "at the hover amplitude" in text
     progress = json.loads((out_dir / "progress.json").read_text())
     assert progress["open_loop_flown"] == 2

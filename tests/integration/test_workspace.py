@@ -126,7 +126,7 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
     def warm_up_reached_recorder():
         if time.monotonic() - last_warm[0] > 0.05:
             warm = WrenchBlock(dt_s=1e-4, armed=False)     # one sample: told apart from the flight's 20
-            warm.thrust_n = warm.torque_x_nm = warm.torque_y_nm = warm.torque_z_nm = [0.0]
+            warm.thrust_n = warm.torque_x_n_m = warm.torque_y_n_m = warm.torque_z_n_m = [0.0]
             pub.publish(warm)
             last_warm[0] = time.monotonic()
         return any(n > 0 for n in recorder_drive)
@@ -146,9 +146,9 @@ def test_custom_topic_and_service_between_packages(launch, rclpy_node, tmp_path)
         msg = WrenchBlock(dt_s=1e-4, armed=True, sequence=k)
         msg.header.stamp.nanosec = k * 2_000_000
         msg.thrust_n = [1.0e-3] * 20
-        msg.torque_x_nm = [0.0] * 20
-        msg.torque_y_nm = [0.0] * 20
-        msg.torque_z_nm = [0.0] * 20
+        msg.torque_x_n_m = [0.0] * 20
+        msg.torque_y_n_m = [0.0] * 20
+        msg.torque_z_n_m = [0.0] * 20
         pub.publish(msg)
     flight = lambda: [d for d in got if len(d.voltage_left_v) == 20]     # noqa: E731
     wait_for(lambda: len(flight()) >= n_blocks, 20, "drive blocks from the mapper",

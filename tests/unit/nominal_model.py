@@ -65,7 +65,7 @@ class NominalModel:
         self.x = list(position_m) + list(velocity_mps) + quat + list(omega_radps) + [g0]
         # hold: inputs that realise hover for this attitude with the true offsets
         self.thrust_cmd = g0 + u.t_o_mps2
-        self.torque_cmd = tuple(u.tau_o_nm)
+        self.torque_cmd = tuple(u.tau_o_n_m)
 
     def _deriv(self, x, t_c, tau_c):
         tr = self.truth
@@ -79,7 +79,7 @@ class NominalModel:
         dx = r[2] + u.eps_i * r[0] - u.eps_j * r[1]
         dy = r[5] + u.eps_i * r[3] - u.eps_j * r[4]
         dz = r[8] + u.eps_i * r[6] - u.eps_j * r[7]
-        tq = [tau_c[n] - u.tau_o_nm[n] for n in range(3)]
+        tq = [tau_c[n] - u.tau_o_n_m[n] for n in range(3)]
         jw = (ji * wi, jj * wj, jk * wk)
         cx = (wj * jw[2] - wk * jw[1], wk * jw[0] - wi * jw[2], wi * jw[1] - wj * jw[0])
         dq = _qmul(q, (0.5 * wi, 0.5 * wj, 0.5 * wk, 0.0))
@@ -88,10 +88,10 @@ class NominalModel:
                 (tq[0] - cx[0]) / ji, (tq[1] - cx[1]) / jj, (tq[2] - cx[2]) / jk,
                 tr.gamma_per_s * (t_c - u.t_o_mps2 - gam)]
 
-    def step(self, dt_s: float, thrust_norm_mps2: float, torque_nm) -> None:
+    def step(self, dt_s: float, thrust_norm_mps2: float, torque_n_m) -> None:
         """Advance by ``dt_s`` with the inputs held (one RK4 step)."""
         self.thrust_cmd = float(thrust_norm_mps2)
-        self.torque_cmd = tuple(torque_nm)
+        self.torque_cmd = tuple(torque_n_m)
         x = self.x
         k1 = self._deriv(x, self.thrust_cmd, self.torque_cmd)
         x2 = [a + 0.5 * dt_s * b for a, b in zip(x, k1)]
@@ -138,5 +138,5 @@ def run_closed_loop(model: NominalModel, controller, reference, t_end_s: float,
             pos.append(model.position_m)
             outs.append(out)
             est_before.append(before)
-        model.step(dt_s, out.thrust_norm_mps2, out.torque_nm)
+        model.step(dt_s, out.thrust_norm_mps2, out.torque_n_m)
     return ts, pos, outs, est_before

@@ -83,7 +83,7 @@ def test_estimates_converge_to_truth_from_wrong_start(hover_run):
     assert est.t_o_mps2 == pytest.approx(TRUTH.t_o_mps2, abs=1e-4)
     assert est.eps_i == pytest.approx(TRUTH.eps_i, abs=1e-3)
     assert est.eps_j == pytest.approx(TRUTH.eps_j, abs=1e-3)
-    for e, t in zip(est.tau_o_nm, TRUTH.tau_o_nm):
+    for e, t in zip(est.tau_o_n_m, TRUTH.tau_o_n_m):
         assert e == pytest.approx(t, abs=0.01e-6)  # 0.01 uNm of 0.3 uNm offsets
 
 
@@ -153,7 +153,7 @@ def test_estimated_jerk_matches_numerical_derivative_of_model():
 def test_composite_dynamics_eq31():
     # J dS/dt = -K S - S x J w + tau_o~ + Y_tau a~ (eq. 31), by a central difference of the
     # controller's own S_tau over two steps, in a rotating, tilted, mistrimmed state.
-    p = override(TrackingParams(), torque_max_nm=[1e-3, 1e-3, 1e-3], thrust_max_mps2=100.0,
+    p = override(TrackingParams(), torque_max_n_m=[1e-3, 1e-3, 1e-3], thrust_max_mps2=100.0,
                  predictor_warmup_s=10.0, upsilon=[0.0, 0.0, 0.0], psi=[0.0, 0.0, 0.0])
     est0 = AdaptiveEstimates(0.8, 0.05, -0.03, (0.25e-6, -0.15e-6, 0.1e-6))
     ctrl = AdaptiveTrackingController(p, est0)
@@ -164,7 +164,7 @@ def test_composite_dynamics_eq31():
     for k in range(8):
         out = ctrl.update(model.t_s, model.estimate(), ref.sample(model.t_s))
         outs.append((out, model.estimate(), model.x[13]))
-        model.step(DT, out.thrust_norm_mps2, out.torque_nm)
+        model.step(DT, out.thrust_norm_mps2, out.torque_n_m)
     # central difference around step 5 (the first steps see the switch from the model's
     # initial inputs to the controller's, where dS/dt jumps)
     (o0, _, _), (o1, e1, gam), (o2, _, _) = outs[4:7]
@@ -173,7 +173,7 @@ def test_composite_dynamics_eq31():
     s, w = o1.s_tau, e1.omega_body_radps
     jw = [j[n] * w[n] for n in range(3)]
     sxjw = (s[1] * jw[2] - s[2] * jw[1], s[2] * jw[0] - s[0] * jw[2], s[0] * jw[1] - s[1] * jw[0])
-    tau_t = [a - b for a, b in zip(est0.tau_o_nm, TRUTH.tau_o_nm)]
+    tau_t = [a - b for a, b in zip(est0.tau_o_n_m, TRUTH.tau_o_n_m)]
     l1 = p.lambda_1_per_s
     # Gamma and Gamma_dot of the middle step (exact, from the model)
     gr = (150.0 * (o1.thrust_norm_mps2 - TRUTH.t_o_mps2 - gam)) / gam
@@ -206,10 +206,10 @@ def test_non_finite_input_aborts_and_never_outputs_nan(field, value):
     bad = ctrl.update(DT, _state(**{field: value}), ref.sample(DT))
     assert bad.abort_reason.startswith("non-finite input")
     assert field in bad.abort_reason
-    assert bad.thrust_n == 0.0 and bad.torque_nm == (0.0, 0.0, 0.0)
+    assert bad.thrust_n == 0.0 and bad.torque_n_m == (0.0, 0.0, 0.0)
     assert bad.estimates == ctrl.estimates == good.estimates
     again = ctrl.update(2 * DT, _state(), ref.sample(2 * DT))
-    vals = (again.thrust_n, *again.torque_nm, again.s_gamma, *again.s_tau, again.lyapunov_v)
+    vals = (again.thrust_n, *again.torque_n_m, again.s_gamma, *again.s_tau, again.lyapunov_v)
     assert again.abort_reason == "" and all(math.isfinite(x) for x in vals)
 
 
@@ -232,7 +232,7 @@ def test_guards_gamma_and_r33_floors_and_limits():
     ref = Setpoint((0.0, 0.0, 0.0))
     # free fall: measured Gamma = 0 -> floored, finite
     out = ctrl.update(0.0, _state(accel=(0.0, 0.0, -9.81)), ref.sample(0.0))
-    assert out.saturation_flags & SAT_GAMMA_FLOOR and math.isfinite(out.torque_nm[0])
+    assert out.saturation_flags & SAT_GAMMA_FLOOR and math.isfinite(out.torque_n_m[0])
     # lying on its side (tilt 90 deg, R33 = 0): floored, thrust clipped to the maximum
     side = (0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4))
     ctrl.reset(TRUTH)
@@ -244,7 +244,7 @@ def test_guards_gamma_and_r33_floors_and_limits():
     ctrl.reset(TRUTH)
     out = ctrl.update(0.0, _state(position_m=(0.3, -0.3, 0.0)), ref.sample(0.0))
     assert out.saturation_flags & SAT_TORQUE
-    assert all(abs(t) <= m for t, m in zip(out.torque_nm, p.torque_max_nm))
+    assert all(abs(t) <= m for t, m in zip(out.torque_n_m, p.torque_max_n_m))
     # thrust never negative: far above the setpoint and climbing
     ctrl.reset(TRUTH)
     out = ctrl.update(0.0, _state(position_m=(0.0, 0.0, 0.5), velocity_mps=(0.0, 0.0, 2.0)),
@@ -253,17 +253,17 @@ def test_guards_gamma_and_r33_floors_and_limits():
 
 
 def test_projection_keeps_estimates_within_bounds():
-    p = override(TrackingParams(), eps_bound_rad=0.02, tau_o_bound_nm=[0.1e-6, 0.1e-6, 0.02e-6])
+    p = override(TrackingParams(), eps_bound_rad=0.02, tau_o_bound_n_m=[0.1e-6, 0.1e-6, 0.02e-6])
     ctrl = AdaptiveTrackingController(p, AdaptiveEstimates(0.0, 0.5, -0.5, (1e-6, -1e-6, 1e-6)))
     e = ctrl.estimates
-    assert (e.eps_i, e.eps_j, e.tau_o_nm) == (0.02, -0.02, (0.1e-6, -0.1e-6, 0.02e-6))
+    assert (e.eps_i, e.eps_j, e.tau_o_n_m) == (0.02, -0.02, (0.1e-6, -0.1e-6, 0.02e-6))
     _, outs, _, est = _lyapunov_run(ctrl, Setpoint((0.0, 0.0, 0.0)), 1.0)
     for o in outs:
         x = o.estimates
         assert abs(x.eps_i) <= 0.02 and abs(x.eps_j) <= 0.02
-        assert all(abs(t) <= b for t, b in zip(x.tau_o_nm, p.tau_o_bound_nm))
+        assert all(abs(t) <= b for t, b in zip(x.tau_o_n_m, p.tau_o_bound_n_m))
     # the truth (tau_o 0.3 uNm) lies outside: the estimate sits on the bound
-    assert est.tau_o_nm[0] == pytest.approx(0.1e-6)
+    assert est.tau_o_n_m[0] == pytest.approx(0.1e-6)
 
 
 def test_ilc_feedforward_adds_thrust_and_maps_planar_torque():
@@ -283,9 +283,9 @@ def test_ilc_feedforward_adds_thrust_and_maps_planar_torque():
     minus_j_body = (-r[3], -r[4], -r[5])  # R^T (0, -1, 0)
     j = TrackingParams().inertia_kgm2
     for axis in range(2):
-        assert with_ff.torque_nm[axis] - base.torque_nm[axis] == pytest.approx(
+        assert with_ff.torque_n_m[axis] - base.torque_n_m[axis] == pytest.approx(
             j[axis] * 40.0 * minus_j_body[axis], rel=1e-9)
-    assert with_ff.torque_nm[2] == base.torque_nm[2]
+    assert with_ff.torque_n_m[2] == base.torque_n_m[2]
 
 
 def test_heading_control_turns_to_commanded_heading():

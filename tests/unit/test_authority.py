@@ -14,7 +14,7 @@ MG = 1e-4 * 9.81
 def test_search_finds_the_box_edges_from_any_offset():
     lim = (1.0e-6, 0.6e-6, 0.3e-6)
     box = lambda tau: all(abs(t) <= l for t, l in zip(tau, lim))  # noqa: E731
-    m = torque_margins(box, (0.2e-6, -0.4e-6, 0.0), tol_nm=1e-10)
+    m = torque_margins(box, (0.2e-6, -0.4e-6, 0.0), tol_n_m=1e-10)
     assert m.plus == pytest.approx((0.8e-6, 1.0e-6, 0.3e-6), abs=2e-10)
     assert m.minus == pytest.approx((1.2e-6, 0.2e-6, 0.3e-6), abs=2e-10)
     assert m.smallest() == (pytest.approx(0.2e-6, abs=2e-10), 1, "-")

@@ -29,7 +29,7 @@ def test_hover_holds_and_offsets_adapt_from_wrong_start():
                                        record_every=100)
     est = ctrl.estimates
     assert est.t_o_mps2 == pytest.approx(0.8, abs=1e-3)
-    for e, t in zip(est.tau_o_nm, TRUTH.tau_o_nm):
+    for e, t in zip(est.tau_o_n_m, TRUTH.tau_o_n_m):
         assert e == pytest.approx(t, abs=0.02e-6)
     assert np.linalg.norm(pos[-1]) < 2e-3
     assert max(abs(s) for s in outs[-1].s_tau) < 0.05
@@ -43,10 +43,10 @@ def test_no_jerk_or_snap_feedforward():
     b = ReferenceSample(0.0, (0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.5, 0.0, 0.0),
                         (3.0, 1.0, 0.0), (20.0, -5.0, 0.0))
     ca, cb = CascadedController(initial=TRUTH), CascadedController(initial=TRUTH)
-    assert ca.update(0.0, state, a).torque_nm == cb.update(0.0, state, b).torque_nm
+    assert ca.update(0.0, state, a).torque_n_m == cb.update(0.0, state, b).torque_n_m
     sa = AdaptiveTrackingController(TrackingParams(), TRUTH).update(0.0, state, a)
     sb = AdaptiveTrackingController(TrackingParams(), TRUTH).update(0.0, state, b)
-    assert sa.torque_nm != sb.torque_nm
+    assert sa.torque_n_m != sb.torque_n_m
 
 
 def test_attitude_loop_damps_rates_towards_zero():
@@ -55,9 +55,9 @@ def test_attitude_loop_damps_rates_towards_zero():
     w = (1.0, -0.5, 2.0)
     out = ctrl.update(0.0, _state(omega=w), Setpoint((0.0, 0.0, 0.0)).sample(0.0))
     j = p.inertia_kgm2
-    assert out.torque_nm[0] == pytest.approx(-p.attitude_kd_per_s * j[0] * w[0])
-    assert out.torque_nm[1] == pytest.approx(-p.attitude_kd_per_s * j[1] * w[1])
-    assert out.torque_nm[2] == pytest.approx(-p.yaw_kd_per_s * j[2] * w[2])
+    assert out.torque_n_m[0] == pytest.approx(-p.attitude_kd_per_s * j[0] * w[0])
+    assert out.torque_n_m[1] == pytest.approx(-p.attitude_kd_per_s * j[1] * w[1])
+    assert out.torque_n_m[2] == pytest.approx(-p.yaw_kd_per_s * j[2] * w[2])
 
 
 def test_lateral_error_tilts_the_attitude_setpoint_towards_the_target():
@@ -65,14 +65,14 @@ def test_lateral_error_tilts_the_attitude_setpoint_towards_the_target():
     # robot 1 cm behind the target in X: k must tilt towards +I, i.e. a positive pitch (about
     # +j) torque for an upright robot
     out = ctrl.update(0.0, _state(position=(-0.01, 0.0, 0.0)), Setpoint((0, 0, 0)).sample(0.0))
-    assert out.torque_nm[1] > 0.0 and abs(out.torque_nm[0]) < 1e-15
+    assert out.torque_n_m[1] > 0.0 and abs(out.torque_n_m[0]) < 1e-15
     # the same error seen by a robot yawed by 90 deg (i = J, j = -I): now a roll torque,
     # positive about i (i x k = -j = +I)
     q = quat_exp(0.0, 0.0, math.pi / 2)
     ctrl.reset(AdaptiveEstimates())
     out = ctrl.update(0.0, _state(quat=q, position=(-0.01, 0.0, 0.0)),
                       Setpoint((0, 0, 0)).sample(0.0))
-    assert out.torque_nm[0] > 0.0 and abs(out.torque_nm[1]) < 1e-15
+    assert out.torque_n_m[0] > 0.0 and abs(out.torque_n_m[1]) < 1e-15
 
 
 def test_eps_compensation_keeps_hover_upright_thrust_vertical():
@@ -90,12 +90,12 @@ def test_non_finite_input_aborts_with_zero_output():
                    quat_to_rotation((0, 0, 0, 1)), (0, 0, 0, 1), (0.0, 0.0, 0.0), 0.0, True)
     out = ctrl.update(0.0, bad, Setpoint((0, 0, 0)).sample(0.0))
     assert out.abort_reason == "non-finite input: estimate.position_m"
-    assert out.thrust_n == 0.0 and out.torque_nm == (0.0, 0.0, 0.0)
+    assert out.thrust_n == 0.0 and out.torque_n_m == (0.0, 0.0, 0.0)
 
 
 def test_limits():
     p = CascadedParams()
     ctrl = CascadedController(p)
     out = ctrl.update(0.0, _state(position=(0.5, 0.5, -0.5)), Setpoint((0, 0, 0)).sample(0.0))
-    assert all(abs(t) <= m for t, m in zip(out.torque_nm, p.torque_max_nm))
+    assert all(abs(t) <= m for t, m in zip(out.torque_n_m, p.torque_max_n_m))
     assert 0.0 <= out.thrust_norm_mps2 <= p.thrust_max_mps2

@@ -11,7 +11,7 @@ from bee_sim.plant import Plant, RobotParams
 
 DT = 1e-4
 WALL = WallParams()
-ROBOT = dataclasses.replace(RobotParams(), torque_noise_nm=(0.0, 0.0, 0.0))
+ROBOT = dataclasses.replace(RobotParams(), torque_noise_n_m=(0.0, 0.0, 0.0))
 
 
 def tilted(theta_deg):

@@ -102,7 +102,7 @@ def test_modes_arming_and_idle_output():
     assert fm.on_mocap(0.0, (0, 0, 0), (0, 0, 0, 1)) and est.samples == 1
     fm.set_mode("idle", 2 * DT)
     s = fm.step(3 * DT)
-    assert s.mode == "idle" and s.output.torque_nm == (0.0, 0.0, 0.0)
+    assert s.mode == "idle" and s.output.torque_n_m == (0.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize("setup,reason", [
@@ -117,7 +117,7 @@ def test_abort_reasons_and_latch(setup, reason):
     s = fm.step(DT)
     assert s.mode == "abort" and s.mode_reason.startswith(reason)
     assert ("aborted", s.mode_reason) in s.events
-    assert s.output.thrust_n == 0.0 and s.output.torque_nm == (0.0, 0.0, 0.0)
+    assert s.output.thrust_n == 0.0 and s.output.torque_n_m == (0.0, 0.0, 0.0)
     assert s.output.abort_reason == s.mode_reason
     est.set()  # all fine again: still latched
     s = fm.step(2 * DT)
@@ -243,7 +243,7 @@ def test_trim_carries_over_between_flights_with_a_factory():
     fm = FlightManager(FlightManagerParams(), factory, est, EST)
     fm.set_mode("hover", 0.058, setpoint_m=(0.0, 0.0, 0.0))
     assert made[0].estimates == EST
-    made[0].reset(AdaptiveEstimates(0.7, 0.02, -0.01, EST.tau_o_nm))  # as if adapted in flight
+    made[0].reset(AdaptiveEstimates(0.7, 0.02, -0.01, EST.tau_o_n_m))  # as if adapted in flight
     assert fm.trim_estimates.t_o_mps2 == 0.7
     fm.set_mode("idle", 0.059)
     fm.set_mode("hover", 0.059, setpoint_m=(0.0, 0.0, 0.0))
@@ -290,7 +290,7 @@ def test_closed_loop_perch_with_estimator_and_nominal_model():
             break
         if gate_in is None and abs(model.position_m[0]) <= 0.01:
             gate_in = t
-        model.step(DT, s.output.thrust_norm_mps2, s.output.torque_nm)
+        model.step(DT, s.output.thrust_norm_mps2, s.output.torque_n_m)
     kinds = [e[0] for _, e in events]
     assert kinds == ["armed", "hover_ready", "perch_start", "trajectory_done"], events
     t_start = next(t for t, e in events if e[0] == "perch_start")
@@ -334,17 +334,17 @@ def test_trim_store_failed_write_keeps_the_old_file(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("text,match", [
-    ('{"format": "beeflight-trim", "version": 1, "t_o_mps2": 0.1', "corrupt JSON"),
+    ('{"format": "beeflight-trim", "version": 2, "t_o_mps2": 0.1', "corrupt JSON"),
     ('[1, 2]', "not a beeflight-trim file"),
     ('{"format": "beeflight-trim", "version": 9}', "unsupported version"),
-    ('{"format": "beeflight-trim", "version": 1, "t_o_mps2": 0.1, "eps_i": 0, "eps_j": 0}',
-     "missing tau_o_nm"),
-    ('{"format": "beeflight-trim", "version": 1, "t_o_mps2": NaN, "eps_i": 0, "eps_j": 0, '
-     '"tau_o_nm": [0, 0, 0]}', "t_o_mps2 must be a finite number"),
-    ('{"format": "beeflight-trim", "version": 1, "t_o_mps2": 0, "eps_i": 0, "eps_j": 0, '
-     '"tau_o_nm": [0, 0]}', "list of 3 numbers"),
-    ('{"format": "beeflight-trim", "version": 1, "t_o_mps2": 0, "eps_i": "x", "eps_j": 0, '
-     '"tau_o_nm": [0, 0, 0]}', "eps_i must be a finite number")])
+    ('{"format": "beeflight-trim", "version": 2, "t_o_mps2": 0.1, "eps_i": 0, "eps_j": 0}',
+     "missing tau_o_n_m"),
+    ('{"format": "beeflight-trim", "version": 2, "t_o_mps2": NaN, "eps_i": 0, "eps_j": 0, '
+     '"tau_o_n_m": [0, 0, 0]}', "t_o_mps2 must be a finite number"),
+    ('{"format": "beeflight-trim", "version": 2, "t_o_mps2": 0, "eps_i": 0, "eps_j": 0, '
+     '"tau_o_n_m": [0, 0]}', "list of 3 numbers"),
+    ('{"format": "beeflight-trim", "version": 2, "t_o_mps2": 0, "eps_i": "x", "eps_j": 0, '
+     '"tau_o_n_m": [0, 0, 0]}', "eps_i must be a finite number")])
 def test_trim_store_rejects_corrupt_files(tmp_path, text, match):
     from bee_control.trim_store import TrimStoreError, load_trim, load_trim_or
     path = tmp_path / "trim.json"
@@ -389,7 +389,7 @@ def test_open_loop_mode_cancels_the_offset_estimate_without_feedback_then_idles(
     for s in first + later:
         assert s.mode == "open_loop"
         assert s.output.thrust_n == pytest.approx(1.1 * tp.mass_kg * tp.gravity_mps2)
-        assert s.output.torque_nm == EST.tau_o_nm
+        assert s.output.torque_n_m == EST.tau_o_n_m
     end = _run(fm, 0.05, 0.06)
     assert end[0].mode == "idle" and end[0].output.thrust_n == 0.0
     assert ("open_loop_done", "0.050 s") in _events(end)

@@ -64,7 +64,7 @@ def fly(kind: str, per_sample: bool = False) -> dict:
     est_p = from_mapping(EstimatorParams, ctrl["estimator"])
     mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
     nd = ctrl["node"]
-    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
     plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(3))
     plant.reset(SETPOINT)
     spin_up_hover(plant, 0.0, 1e-4)
@@ -87,9 +87,9 @@ def fly(kind: str, per_sample: bool = False) -> dict:
         FlightManager.block_ready = saved
     a = tr.arrays()
     return {"position_m": a["position_m"].tolist(), "quat_xyzw": a["quat_xyzw"].tolist(),
-            "tau_o_nm": a["tau_o_nm"].tolist(), "s_tau": a["s_tau"].tolist(), "mode": a["mode"].tolist(),
+            "tau_o_n_m": a["tau_o_n_m"].tolist(), "s_tau": a["s_tau"].tolist(), "mode": a["mode"].tolist(),
             "events": [[k, t] for k, _, t in tr.events], "status": tr.status,
-            "trim": list(loop.manager.trim_estimates.tau_o_nm) + [loop.manager.trim_estimates.t_o_mps2]}
+            "trim": list(loop.manager.trim_estimates.tau_o_n_m) + [loop.manager.trim_estimates.t_o_mps2]}
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def test_compiled_flight_matches_the_interpreted_kernels(other, kind):
     assert c["mode"] == i["mode"] and c["events"] == i["events"]
     np.testing.assert_allclose(c["position_m"], i["position_m"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(c["quat_xyzw"], i["quat_xyzw"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(c["tau_o_nm"], i["tau_o_nm"], rtol=1e-9, atol=1e-18)
+    np.testing.assert_allclose(c["tau_o_n_m"], i["tau_o_n_m"], rtol=1e-9, atol=1e-18)
     np.testing.assert_allclose(c["trim"], i["trim"], rtol=1e-9, atol=1e-18)
     expect = {"hover": {"armed"}, "trajectory": {"armed", "trajectory_done"},
               "cascaded": {"armed", "trajectory_done"},

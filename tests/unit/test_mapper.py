@@ -145,7 +145,7 @@ def test_ramp_down_to_mid_rail():
 
 
 def test_trims_and_reset():
-    mp = override(MapperParams(), trim_torque_nm=[0.0, 0.2e-6, 0.0], trim_bias_v=0.0)
+    mp = override(MapperParams(), trim_torque_n_m=[0.0, 0.2e-6, 0.0], trim_bias_v=0.0)
     trimmed = _const(DriveMapper(mp), (1.0e-3, 0.0, 0.0, 0.0))
     direct = _const(DriveMapper(), (1.0e-3, 0.0, 0.2e-6, 0.0))
     assert trimmed.bias_v[-1] == pytest.approx(direct.bias_v[-1])

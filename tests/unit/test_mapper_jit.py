@@ -38,7 +38,7 @@ FIELDS = ("v_left_v", "v_right_v", "carrier_phase_rad", "amp_left_v", "amp_right
 ODD = dict(stroke_offset_rad=[0.04, -0.02], drag_asymmetry=[0.02, -0.01],
            thrust_misalignment_rad=[0.05, -0.03], gain_rad_per_v=[2.85e-3, 2.75e-3],
            resonance_hz=[119.0, 121.5], damping_ratio=[0.2, 0.21], lag_s=[5e-5, 0.0],
-           trim_torque_nm=[1e-8, -2e-8, 3e-9], trim_amp_diff_v=1.0, trim_bias_v=0.5, trim_split=0.01,
+           trim_torque_n_m=[1e-8, -2e-8, 3e-9], trim_amp_diff_v=1.0, trim_bias_v=0.5, trim_split=0.01,
            solver_sweeps=2)
 TIGHT = dict(max_amplitude_v=130.0, max_bias_v=5.0, max_split=0.1, slew_limit_v_per_sample=8.0)
 CASES = (("nominal", {}, 0.0), ("odd calibration, trims", ODD, 0.0123456789), ("tight limits", TIGHT, 3.5e-5))

@@ -246,6 +246,6 @@ def test_ctrl_c_in_a_live_flight_sets_idle_closes_the_flight_and_the_record():
     with pytest.raises(KeyboardInterrupt):
         lf.fly(s, "iter00/attempt01", "perch", setpoint=(0, 0, 0.08), start_m=(0, 0, 0.08), duration_s=5.0,
                seed=1, scatter_m=0.0, linger_s=0.3, reference_path="r.npz", ff_iteration=0, controller_type="",
-               start_delay_s=0.0, record=True, trim_tau_o_nm=())
+               start_delay_s=0.0, record=True, trim_tau_o_n_m=())
     assert c.calls == [("record", "iter00/attempt01"), ("armed", "iter00/attempt01"), ("mode", "perch"),
                        ("mode", "idle"), ("ended", "iter00/attempt01"), ("stop", "")]

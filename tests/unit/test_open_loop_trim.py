@@ -41,9 +41,9 @@ def _synthetic(alpha, omega0=(1.0, -0.5), t_end=0.15, noise_rad=0.0, seed=0):
 def test_residual_is_minus_inertia_times_angular_acceleration():
     r = residual_torque(*_synthetic((-100.0, 60.0), noise_rad=1e-4))
     assert r.alpha_radps2 == pytest.approx((-100.0, 60.0), rel=0.05)
-    assert r.residual_nm == pytest.approx((2.0e-7, -1.2e-7), rel=0.05)      # tau_o - tau_o_hat = -J w_dot
-    assert r.tau_o_hat_new_nm[:2] == pytest.approx((FLOWN[0] + 2.0e-7, FLOWN[1] - 1.2e-7), rel=0.05)
-    assert r.tau_o_hat_new_nm[2] == FLOWN[2] and r.tau_o_hat_flown_nm == FLOWN
+    assert r.residual_n_m == pytest.approx((2.0e-7, -1.2e-7), rel=0.05)      # tau_o - tau_o_hat = -J w_dot
+    assert r.tau_o_hat_new_n_m[:2] == pytest.approx((FLOWN[0] + 2.0e-7, FLOWN[1] - 1.2e-7), rel=0.05)
+    assert r.tau_o_hat_new_n_m[2] == FLOWN[2] and r.tau_o_hat_flown_n_m == FLOWN
     # the fit stops at max_tilt_rad (0.2 rad: |phi| = 0.5 * 117 t^2 -> t ~ 0.055 s, 28 samples)
     assert 20 <= r.samples <= 35 and r.window_s[1] < 0.07
 
@@ -77,14 +77,14 @@ def test_three_open_loop_flights_find_a_repaired_robots_offsets():
     est_p = from_mapping(EstimatorParams, ctrl["estimator"])
     mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
     nd = ctrl["node"]
-    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
     setpoint = (0.0, 0.0, 0.08)
     params = OpenLoopTrimParams(inertia_kgm2=tuple(track.inertia_kgm2[:2]))
     errors = []
     for flight in range(3):
         plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(10 + flight))
         plant.apply_repair(np.random.default_rng(3))
-        true = plant.true_offsets(track.mass_kg).torque_offset_nm
+        true = plant.true_offsets(track.mass_kg).torque_offset_n_m
         plant.reset(setpoint)
         spin_up_hover(plant, 0.0, 1e-4)
         emu = MocapEmulator(mocap, np.random.default_rng(0))
@@ -97,10 +97,10 @@ def test_three_open_loop_flights_find_a_repaired_robots_offsets():
         mq = np.array([m.quat_xyzw for m in tr.mocap])
         st = np.asarray(tr.t_s) + 19e-4
         mode = np.array([MODE_OPEN_LOOP if m == "open_loop" else 0 for m in tr.mode])
-        r = residual_torque(mt, mq, st, mode, np.asarray(tr.tau_o_nm), params)
-        errors.append(np.abs(np.subtract(r.tau_o_hat_flown_nm[:2], true[:2])).max())
-        trim = dataclasses.replace(trim, tau_o_nm=r.tau_o_hat_new_nm)
-    errors.append(np.abs(np.subtract(trim.tau_o_nm[:2], true[:2])).max())
+        r = residual_torque(mt, mq, st, mode, np.asarray(tr.tau_o_n_m), params)
+        errors.append(np.abs(np.subtract(r.tau_o_hat_flown_n_m[:2], true[:2])).max())
+        trim = dataclasses.replace(trim, tau_o_n_m=r.tau_o_hat_new_n_m)
+    errors.append(np.abs(np.subtract(trim.tau_o_n_m[:2], true[:2])).max())
     assert errors[0] > 0.7e-6, errors                  # the repair moved the offsets far
     assert errors[-1] < 0.2e-6, errors
 

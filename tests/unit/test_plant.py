@@ -13,8 +13,8 @@ from bee_sim.plant import Plant, RobotParams
 
 DT = 1e-4
 NO_WALL, NO_FLOOR = WallParams(enabled=False), FloorParams(enabled=False)
-QUIET = dataclasses.replace(RobotParams(), torque_noise_nm=(0.0, 0.0, 0.0))
-BALLISTIC = dataclasses.replace(QUIET, drag_coeff_nspm=0.0, rot_damping_nms=(0.0, 0.0, 0.0))
+QUIET = dataclasses.replace(RobotParams(), torque_noise_n_m=(0.0, 0.0, 0.0))
+BALLISTIC = dataclasses.replace(QUIET, drag_coeff_nspm=0.0, rot_damping_n_m_s=(0.0, 0.0, 0.0))
 HOVER_Z = 0.08
 
 
@@ -144,17 +144,17 @@ def test_true_offsets_follow_the_calibration_errors():
                                   stroke_offset_error_rad=(0.0, 0.0), drag_asymmetry_error=(0.0, 0.0),
                                   lift_coeff_error_frac=0.0, thrust_misalignment_error_rad=(0.0, 0.0))
     off = Plant(perfect, NO_WALL, NO_FLOOR).true_offsets()
-    np.testing.assert_allclose(off.torque_offset_nm, 0.0, atol=1e-15)
+    np.testing.assert_allclose(off.torque_offset_n_m, 0.0, atol=1e-15)
     assert off.thrust_offset_mps2 == pytest.approx(0.0, abs=1e-9)
     # weaker left wing -> less left lift -> true roll torque negative -> tau_o = -tau > 0
     weak_left = Plant(dataclasses.replace(perfect, gain_error_frac=(-0.05, 0.0)), NO_WALL, NO_FLOOR).true_offsets()
-    assert weak_left.torque_offset_nm[0] > 1e-7 and weak_left.thrust_offset_mps2 > 0.1
+    assert weak_left.torque_offset_n_m[0] > 1e-7 and weak_left.thrust_offset_mps2 > 0.1
     # 5 % weaker lift coefficient: thrust 5 % short of m g -> T_o ~ 0.05 g
     weak_lift = Plant(dataclasses.replace(perfect, lift_coeff_error_frac=-0.05), NO_WALL, NO_FLOOR).true_offsets()
     assert weak_lift.thrust_offset_mps2 == pytest.approx(0.05 * 9.81, rel=1e-6)
     # the default robot has sec.-6.1-sized offsets and T/W within 1.5-1.9 at the rail
     plant = Plant(QUIET, NO_WALL, NO_FLOOR)
-    tau_o = np.abs(plant.true_offsets().torque_offset_nm)
+    tau_o = np.abs(plant.true_offsets().torque_offset_n_m)
     assert 0.1e-6 < max(tau_o[:2]) < 1.0e-6
     assert 1.5 < max_thrust_n(plant.true_calibration()) / (QUIET.mass_kg * 9.81) < 1.9
 
@@ -168,9 +168,9 @@ def test_drift_and_repair_change_the_operating_point():
     assert plant.robot is drifted and drifted.thrust_misalignment_error_rad == base.thrust_misalignment_error_rad
     again = Plant(QUIET, NO_WALL, NO_FLOOR).drift(np.random.default_rng(1))
     assert again == drifted  # seeded
-    before = np.array(plant.true_offsets().torque_offset_nm)
+    before = np.array(plant.true_offsets().torque_offset_n_m)
     repaired = plant.apply_repair(np.random.default_rng(2))
-    after = np.array(plant.true_offsets().torque_offset_nm)
+    after = np.array(plant.true_offsets().torque_offset_n_m)
     assert repaired.thrust_misalignment_error_rad != base.thrust_misalignment_error_rad
     assert np.abs(after - before).max() > 0.05e-6  # a step change, unlike a drift
     assert plant.state.status == "flying"

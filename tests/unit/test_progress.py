@@ -23,7 +23,7 @@ def _progress() -> CampaignProgress:
     return CampaignProgress(
         iteration=1, attempt_in_iteration=1, perches_this_iteration=1, trim_done=True, repaired=True,
         trim_flown=4, trim_phase_start=2, open_loop_flown=3, open_loop_left=1,
-        trim_tau_next_nm=[1.5e-7, -2.5e-7, 0.0],
+        trim_tau_next_n_m=[1.5e-7, -2.5e-7, 0.0],
         open_loop_results=[{"index": 0, "record_path": "trim/open_loop00", "usable": False, "reason": "short"}],
         seed=7, robot="config/robots/paper.yaml", reference_sha256="ab" * 32, attempts=attempts,
         trim_records=["trim/flight00", "trim/flight01"])
@@ -36,7 +36,7 @@ def test_saved_progress_loads_back_to_the_same_state(tmp_path):
     back = CampaignProgress.load(path)
     assert back.to_json_dict(WALL_X_M) == st.to_json_dict(WALL_X_M)
     for name in ("iteration", "attempt_in_iteration", "perches_this_iteration", "trim_done", "repaired",
-                 "trim_flown", "trim_phase_start", "open_loop_flown", "open_loop_left", "trim_tau_next_nm",
+                 "trim_flown", "trim_phase_start", "open_loop_flown", "open_loop_left", "trim_tau_next_n_m",
                  "open_loop_results", "seed", "robot", "reference_sha256", "trim_records"):
         assert getattr(back, name) == getattr(st, name), name
     assert [type(a) for a in back.attempts] == [AttemptResult, AttemptResult]
@@ -80,7 +80,7 @@ def test_a_progress_file_that_cannot_be_resumed_is_refused_naming_the_field(tmp_
 def test_missing_or_broken_file_is_refused(tmp_path):
     with pytest.raises(ProgressError, match="no such file"):
         CampaignProgress.load(tmp_path / "progress.json")
-    (tmp_path / "progress.json").write_text('{"format": "beeflight.perch_progress/2", ')
+    (tmp_path / "progress.json").write_text('{"format": "beeflight.perch_progress/3", ')
     with pytest.raises(ProgressError, match="not readable as JSON"):
         CampaignProgress.load(tmp_path / "progress.json")
     (tmp_path / "progress.json").write_text("[1, 2]")

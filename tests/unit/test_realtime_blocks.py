@@ -39,7 +39,7 @@ def _hover(window_steps: int, lead_s: float | None, seed: int = 1) -> tuple[str,
     est_p = from_mapping(EstimatorParams, ctrl["estimator"])
     mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
     nd = ctrl["node"]
-    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
     plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(seed))
     plant.reset(SETPOINT)
     spin_up_hover(plant, 0.0, 1e-4)

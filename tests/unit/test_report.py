@@ -212,7 +212,7 @@ def test_summary_json_content(campaign):
     assert perched["perched"] and perched["delta_norm"] is None and perched["contact_tilt_deg"] == 44.0
     assert d["trim"]["rms_error_norm_last_m"] == pytest.approx(math.sqrt(0.03 ** 2 + 0.02 ** 2 + 0.01 ** 2) / 3)
     # first flight starts at 1e-7, last (index 2) ends at 1e-7 + 2 * 0.5e-7 + 2 s * 0.1e-7/s
-    assert d["trim"]["tau_o_x_change_nm"] == pytest.approx(1.2e-7)
+    assert d["trim"]["tau_o_x_change_n_m"] == pytest.approx(1.2e-7)
 
 
 def _documented_fields() -> set[str]:
@@ -250,7 +250,7 @@ def test_every_summary_field_is_documented_and_every_documented_field_is_written
         produced |= _keys(report.load_summary(tmp_path / kind / "summary.json"))
     # a real-time run: every loop figure the session collects (names as Session.flight makes them)
     from bee_experiments.session import REALTIME_FIGURES
-    loop = {"flight_id": "hover/single/flight00", **{k: 1.0 for k in REALTIME_FIGURES}}
+    loop = {"flight_id": "hover/single_loop/flight00", **{k: 1.0 for k in REALTIME_FIGURES}}
     s = ExperimentSummary("hover", "rt", "2025", 1.0, True, "ok", 1, "robot.yaml", 0.2, clock="realtime",
                           realtime_loop=[loop])
     report.write_hover_report(tmp_path / "rt", s, _series(hover=True))
@@ -339,7 +339,7 @@ def test_inputs_are_validated():
 def _series(hover: bool) -> list[FlightSeries]:
     rng = np.random.default_rng(11)
     out = []
-    for c, amp in (("cascaded", 0.02), ("single", 0.008)):
+    for c, amp in (("cascaded", 0.02), ("single_loop", 0.008)):
         for i in range(3):
             t = np.arange(0.0, 1.5, 0.004)
             ref = np.zeros((t.size, 3)) if hover else np.stack(
@@ -359,7 +359,7 @@ def test_hover_and_track_reports(kind, tmp_path):
     _check_png(paths[0])
     d = _strict_json(tmp_path / "summary.json")
     assert d["kind"] == kind and d["t_from_s"] == 0.3 and len(d["flights"]) == 6
-    for c in ("single", "cascaded"):
+    for c in ("single_loop", "cascaded"):
         fl = [f for f in flights if f.controller == c]
         e = np.concatenate([(f.position_m - f.reference_m)[f.t_s >= 0.3] for f in fl])
         np.testing.assert_allclose(d["controllers"][c]["rms_error_m"], np.sqrt(np.mean(e ** 2, axis=0)))
@@ -378,7 +378,7 @@ def test_trim_report(tmp_path):
     _check_png(paths[0])
     d = _strict_json(tmp_path / "summary.json")
     assert [f["index"] for f in d["trim"]["flights"]] == [0, 1, 2]
-    assert d["trim"]["flights"][1]["tau_o_y_end_nm"] == pytest.approx(-0.5e-7 - 0.2e-7)
+    assert d["trim"]["flights"][1]["tau_o_y_end_n_m"] == pytest.approx(-0.5e-7 - 0.2e-7)
     assert "RMS position error 3.7 cm -> 1.2 cm over 3 flights" in (tmp_path / "report.md").read_text()
 
 
@@ -417,12 +417,12 @@ def test_trajectory_and_trim_flight_from_record():
     sel = rec.mocap_t_s - 1.0 >= 0.5
     want = np.sqrt(np.mean((rec.mocap_pos[sel] - [0.0, 0.0, 0.1]) ** 2, axis=0))
     np.testing.assert_allclose(trim.rms_error_m, want)
-    np.testing.assert_allclose(trim.tau_o_x_nm, rec.state_est["tau_o_x"])
+    np.testing.assert_allclose(trim.tau_o_x_n_m, rec.state_est["tau_o_x"])
 
 
 OPEN_LOOP = [{"index": 0, "record_path": "r0", "usable": True, "reason": "", "samples": 30,
-           "residual_nm": [-1.1e-7, -1.4e-7], "tau_o_hat_flown_nm": [-1e-7, -1.7e-7, -1.1e-7],
-           "tau_o_hat_new_nm": [-2.1e-7, -3.1e-7, -1.1e-7]},
+           "residual_n_m": [-1.1e-7, -1.4e-7], "tau_o_hat_flown_n_m": [-1e-7, -1.7e-7, -1.1e-7],
+           "tau_o_hat_new_n_m": [-2.1e-7, -3.1e-7, -1.1e-7]},
           {"index": 1, "record_path": "r1", "usable": False, "reason": "no open-loop segment"}]
 
 

@@ -106,6 +106,9 @@ def reject_unknown_parameters(node) -> None:
     declared = set(node._parameters)  # noqa: SLF001
     unknown = sorted(k for k in node._parameter_overrides  # noqa: SLF001
                      if k not in declared and not k.startswith("qos_overrides."))
+    renamed = schema.renamed_message(unknown)
+    if renamed:
+        raise ParameterError(f"{node.get_name()}: {renamed}")
     if unknown:
         raise ParameterError(
             f"{node.get_name()}: unknown parameter(s) {', '.join(repr(u) for u in unknown)} "

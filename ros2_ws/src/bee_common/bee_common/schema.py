@@ -20,6 +20,62 @@ T = TypeVar("T")
 
 _SCALARS = (bool, int, float, str)
 
+# Names that were renamed (old -> new), the one table of them. ``_nm`` (newton metres) read as nanometres on a
+# millimetre robot: torques are ``_n_m`` (N m), the rotational damping ``_n_m_s`` (N m s). A parameter file, a
+# ``--set`` or a node override with an old name is refused naming the new one (:func:`from_mapping`,
+# ``node_support.reject_unknown_parameters``); files written before the rename (progress.json, summary.json,
+# trim files) are read through :func:`rename_old_keys`. Message fields were renamed too: CDR carries no field
+# names, so records written before decode unchanged (docs/interfaces.md, "Record compatibility").
+RENAMED = {
+    # parameters (config/*.yaml)
+    "tau_o_bound_nm": "tau_o_bound_n_m", "torque_max_nm": "torque_max_n_m",
+    "initial_tau_o_nm": "initial_tau_o_n_m", "trim_torque_nm": "trim_torque_n_m",
+    "min_torque_margin_nm": "min_torque_margin_n_m", "trim_settled_nm": "trim_settled_n_m",
+    "rot_damping_nms": "rot_damping_n_m_s", "torque_noise_nm": "torque_noise_n_m",
+    # keys of progress.json, summary.json and trim files
+    "trim_tau_next_nm": "trim_tau_next_n_m", "residual_nm": "residual_n_m",
+    "tau_o_hat_flown_nm": "tau_o_hat_flown_n_m", "tau_o_hat_new_nm": "tau_o_hat_new_n_m",
+    "tau_o_x_start_nm": "tau_o_x_start_n_m", "tau_o_x_end_nm": "tau_o_x_end_n_m",
+    "tau_o_y_start_nm": "tau_o_y_start_n_m", "tau_o_y_end_nm": "tau_o_y_end_n_m",
+    "tau_o_x_change_nm": "tau_o_x_change_n_m", "tau_o_y_change_nm": "tau_o_y_change_n_m",
+    # keys of trim files and fields of bee_msgs messages and services
+    "tau_o_nm": "tau_o_n_m", "torque_cmd_nm": "torque_cmd_n_m", "torque_x_nm": "torque_x_n_m",
+    "torque_y_nm": "torque_y_n_m", "torque_z_nm": "torque_z_n_m", "trim_tau_o_nm": "trim_tau_o_n_m",
+}
+
+
+def renamed_note(key: str) -> str | None:
+    """"'a.b_old' is now 'a.b_new'" when the last part of the dotted ``key`` is an old name of
+    :data:`RENAMED`, else None."""
+    head, dot, leaf = key.rpartition(".")
+    new = RENAMED.get(leaf)
+    return None if new is None else f"'{key}' is now '{head}{dot}{new}'"
+
+
+def renamed_message(keys, what: str = "parameter") -> str | None:
+    """The refusal of old names among ``keys`` (one sentence naming each old and new name), or None."""
+    notes = [n for n in (renamed_note(k) for k in keys) if n is not None]
+    if not notes:
+        return None
+    return (f"renamed {what}(s): {'; '.join(notes)} (`_nm` newton metres read as nanometres; "
+            f"rename it where it is set)")
+
+
+def rename_old_keys(doc: Any, source: str = "") -> Any:
+    """``doc`` (parsed JSON/YAML) with every mapping key that is an old name of :data:`RENAMED` replaced by its
+    new name, at any depth; ValueError (naming ``source``) when a mapping holds both an old and its new name."""
+    if isinstance(doc, Mapping):
+        out = {}
+        for k, v in doc.items():
+            new = RENAMED.get(k, k) if isinstance(k, str) else k
+            if new != k and new in doc:
+                raise ValueError(f"{source or 'document'}: both '{k}' and its new name '{new}'")
+            out[new] = rename_old_keys(v, source)
+        return out
+    if isinstance(doc, list):
+        return [rename_old_keys(v, source) for v in doc]
+    return doc
+
 
 def param(default: Any, lo: float | None = None, hi: float | None = None,
           unit: str = "", doc: str = "", read_only: bool = True) -> Any:
@@ -112,6 +168,9 @@ def from_mapping(cls: type[T], values: Mapping[str, Any] | None, prefix: str = "
     values = dict(values or {})
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - set(fields))
+    renamed = renamed_message(prefix + u for u in unknown)
+    if renamed:
+        raise ValueError(renamed)
     if unknown:
         raise ValueError(
             f"unknown parameter(s) {', '.join(prefix + u for u in unknown)}; "

@@ -147,13 +147,13 @@ class TrackingParams:
     t_o_bounds_mps2: tuple = param((-4.0, 4.0), -50.0, 50.0, "m/s^2",
                                    "projection bounds of T_o_hat")
     eps_bound_rad: float = param(0.3, 0.0, 1.0, "rad", "projection bound |eps_hat| (sec. 6.1 ~0.2)")
-    tau_o_bound_nm: tuple = param((2.0e-6, 2.0e-6, 1.0e-6), 0.0, 1e-3, "N m",
+    tau_o_bound_n_m: tuple = param((2.0e-6, 2.0e-6, 1.0e-6), 0.0, 1e-3, "N m",
                                   "projection bound |tau_o_hat| (offsets ~1 uNm, sec. 6.1)")
     gamma_min_mps2: float = param(2.0, 1e-3, 50.0, "m/s^2", "floor of the measured Gamma")
     r33_min: float = param(0.2, 1e-3, 1.0, "", "floor of R33 (and of R33+eps terms) in eq. 23")
     thrust_max_mps2: float = param(18.0, 0.0, 100.0, "m/s^2",
                                    "max commanded normalised thrust (~1.8 g, sec. 2.1 / C)")
-    torque_max_nm: tuple = param((1.0e-6, 1.0e-6, 0.5e-6), 0.0, 1e-3, "N m",
+    torque_max_n_m: tuple = param((1.0e-6, 1.0e-6, 0.5e-6), 0.0, 1e-3, "N m",
                                  "per-axis torque limit (~1 uNm, sec. 6.1)")
     exact_thrust_inverse: bool = param(True, doc="eq. 23 with the exact inverse; False: eq. 24")
     gamma_dot_terms: bool = param(True, doc="keep the Gamma_dot terms of eq. 26-30")
@@ -185,7 +185,7 @@ class AdaptiveEstimates:
     t_o_mps2: float = 0.0
     eps_i: float = 0.0
     eps_j: float = 0.0
-    tau_o_nm: Vec3 = _ZERO3
+    tau_o_n_m: Vec3 = _ZERO3
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -194,7 +194,7 @@ class ControlOutput:
     T_c; torques in the body frame; composite variables; the measurable part of eq. (36)
     (``lyapunov_v`` = S_Gamma^2/2 + S_tau^T J S_tau/2, see :func:`lyapunov_v`)."""
     thrust_n: float
-    torque_nm: Vec3
+    torque_n_m: Vec3
     thrust_norm_mps2: float
     s_gamma: float
     s_tau: Vec3
@@ -214,7 +214,7 @@ def lyapunov_v(s_gamma: float, s_tau: Vec3, inertia_kgm2: Vec3, estimates: Adapt
     """Eq. (36): V = S_G^2/2 + S^T J S/2 + a~^T U^-1 a~/2 + tau~^T Psi^-1 tau~/2 (needs truth)."""
     a_t = (estimates.t_o_mps2 - truth.t_o_mps2, estimates.eps_i - truth.eps_i,
            estimates.eps_j - truth.eps_j)
-    t_t = [e - t for e, t in zip(estimates.tau_o_nm, truth.tau_o_nm)]
+    t_t = [e - t for e, t in zip(estimates.tau_o_n_m, truth.tau_o_n_m)]
     v = 0.5 * s_gamma * s_gamma + 0.5 * sum(j * s * s for j, s in zip(inertia_kgm2, s_tau))
     v += 0.5 * sum(x * x / u for x, u in zip(a_t, upsilon) if u > 0.0)
     v += 0.5 * sum(x * x / p for x, p in zip(t_t, psi) if p > 0.0)
@@ -370,12 +370,12 @@ class AdaptiveTrackingController:
         self._p = np.array(
             (p.gravity_mps2, p.gamma_per_s, *p.inertia_kgm2, p.k_gamma_per_s, p.big_lambda_1_per_s,
              p.big_lambda_2_per_s2, p.lambda_1_per_s, p.lambda_2_per_s2, p.lambda_3_per_s3,
-             *p.k_tau_kgm2ps, *p.upsilon, *p.delta, *p.psi, p.thrust_max_mps2, *p.torque_max_nm,
+             *p.k_tau_kgm2ps, *p.upsilon, *p.delta, *p.psi, p.thrust_max_mps2, *p.torque_max_n_m,
              p.gamma_min_mps2, float(p.gamma_measurement == "projection"), p.r33_min,
              float(p.exact_thrust_inverse), float(p.gamma_dot_terms), float(p.yaw_accel_from_estimate),
              p.max_dt_s, p.mass_kg, float(p.heading_control), p.lambda_h_per_s, p.heading_rad,
              p.alpha_per_s, p.predictor_warmup_s, float(p.freeze_adaptation_on_saturation),
-             p.t_o_bounds_mps2[0], p.t_o_bounds_mps2[1], p.eps_bound_rad, *p.tau_o_bound_nm),
+             p.t_o_bounds_mps2[0], p.t_o_bounds_mps2[1], p.eps_bound_rad, *p.tau_o_bound_n_m),
             dtype=np.float64)
         assert self._p.size == K_N
         self._s = np.zeros(C_N)
@@ -386,15 +386,15 @@ class AdaptiveTrackingController:
         """Restart the filters; estimates from ``initial`` (or zeros), clipped to the bounds."""
         p = self.params
         e = initial or AdaptiveEstimates()
-        vals = (e.t_o_mps2, e.eps_i, e.eps_j) + tuple(e.tau_o_nm)
-        if len(e.tau_o_nm) != 3 or not all(math.isfinite(v) for v in vals):
+        vals = (e.t_o_mps2, e.eps_i, e.eps_j) + tuple(e.tau_o_n_m)
+        if len(e.tau_o_n_m) != 3 or not all(math.isfinite(v) for v in vals):
             raise ValueError(f"initial estimates must be finite with 3 torques, got {e!r}")
         eb = p.eps_bound_rad
         s = self._s
         s[:] = 0.0
         s[C_A:C_A + 3] = (_clip(e.t_o_mps2, *p.t_o_bounds_mps2), _clip(e.eps_i, -eb, eb),
                           _clip(e.eps_j, -eb, eb))
-        s[C_TAU:C_TAU + 3] = tuple(_clip(t, -b, b) for t, b in zip(e.tau_o_nm, p.tau_o_bound_nm))
+        s[C_TAU:C_TAU + 3] = tuple(_clip(t, -b, b) for t, b in zip(e.tau_o_n_m, p.tau_o_bound_n_m))
         s[C_DTC] = -1.0
 
     @property

@@ -32,9 +32,9 @@ AXES = ("roll", "pitch", "yaw")
 @dataclasses.dataclass(frozen=True)
 class TorqueMargins:
     """Extra torque [N m] available beyond the cancelled offset: ``plus[i]`` towards +axis i,
-    ``minus[i]`` towards -axis i (i = roll, pitch, yaw); ``offset_nm`` the cancelled offset;
+    ``minus[i]`` towards -axis i (i = roll, pitch, yaw); ``offset_n_m`` the cancelled offset;
     ``feasible`` False when the hover itself (offset cancelled) is beyond the drive limits."""
-    offset_nm: tuple
+    offset_n_m: tuple
     plus: tuple
     minus: tuple
     feasible: bool
@@ -55,7 +55,7 @@ class TorqueMargins:
 
     def authority(self, axis: int, sign: str) -> float:
         """Largest torque [N m] in that direction (offset included) at the hover amplitude."""
-        o = self.offset_nm[axis]
+        o = self.offset_n_m[axis]
         return (o + self.plus[axis]) if sign == "+" else (self.minus[axis] - o)
 
     def diagnosis(self, axes: Sequence[int] = (0, 1)) -> str:
@@ -64,14 +64,14 @@ class TorqueMargins:
         if not self.feasible:
             return f"hover not reachable within the drive limits ({self.detail})"
         m, a, sign = self.smallest(axes)
-        return (f"{AXES[a]} offset {self.offset_nm[a] * 1e6:+.2f} uNm, authority {self.authority(a, sign) * 1e6:.2f} uNm "
+        return (f"{AXES[a]} offset {self.offset_n_m[a] * 1e6:+.2f} uNm, authority {self.authority(a, sign) * 1e6:.2f} uNm "
                 f"({sign}{AXES[a]}) at the hover amplitude: {m * 1e6:.2f} uNm left")
 
 
-def torque_margins(feasible: Callable[[tuple], bool], offset_nm: Sequence[float], t_max_nm: float = 3e-6,
-                   tol_nm: float = 2e-9, detail: str = "") -> TorqueMargins:
+def torque_margins(feasible: Callable[[tuple], bool], offset_n_m: Sequence[float], t_max_n_m: float = 3e-6,
+                   tol_n_m: float = 2e-9, detail: str = "") -> TorqueMargins:
     """The search of the module docstring; ``feasible(tau)`` tests one torque vector at hover thrust."""
-    off = tuple(float(v) for v in offset_nm)
+    off = tuple(float(v) for v in offset_n_m)
     if not feasible(off):
         return TorqueMargins(off, (0.0,) * 3, (0.0,) * 3, False, (), detail or "offsets cancelled")
     plus, minus = [], []
@@ -81,11 +81,11 @@ def torque_margins(feasible: Callable[[tuple], bool], offset_nm: Sequence[float]
                 tau = list(off)
                 tau[a] += sign * t
                 return feasible(tuple(tau))
-            lo, hi = 0.0, t_max_nm
+            lo, hi = 0.0, t_max_n_m
             if ok(hi):
                 out.append(hi)
                 continue
-            while hi - lo > tol_nm:
+            while hi - lo > tol_n_m:
                 mid = 0.5 * (lo + hi)
                 lo, hi = (mid, hi) if ok(mid) else (lo, mid)
             out.append(lo)
@@ -98,7 +98,7 @@ _HARD = LIMIT_AMPLITUDE | LIMIT_BIAS | LIMIT_RAIL | LIMIT_SPLIT | LIMIT_TORQUE
 def mapper_feasible(params: MapperParams, thrust_n: float) -> Callable[[tuple], bool]:
     """Feasibility in the mapper's nominal model: its inverse converges without a torque, amplitude, bias,
     split or rail limit (the limits of :meth:`DriveMapper._limit`)."""
-    mapper = DriveMapper(dataclasses.replace(params, trim_torque_nm=(0.0, 0.0, 0.0), trim_amp_diff_v=0.0,
+    mapper = DriveMapper(dataclasses.replace(params, trim_torque_n_m=(0.0, 0.0, 0.0), trim_amp_diff_v=0.0,
                                              trim_bias_v=0.0, trim_split=0.0))
 
     def feasible(tau: tuple) -> bool:
@@ -112,27 +112,27 @@ def mapper_feasible(params: MapperParams, thrust_n: float) -> Callable[[tuple], 
 
 
 def stack_margins(params: MapperParams, mass_kg: float, gravity_mps2: float, t_o_hat_mps2: float,
-                  tau_o_hat_nm: Sequence[float]) -> TorqueMargins:
+                  tau_o_hat_n_m: Sequence[float]) -> TorqueMargins:
     """The margins the stack can compute: nominal model, hover thrust m (g + T_o_hat), tau_c = tau_o_hat."""
     thrust = mass_kg * (gravity_mps2 + t_o_hat_mps2)
-    m = torque_margins(mapper_feasible(params, thrust), tau_o_hat_nm,
+    m = torque_margins(mapper_feasible(params, thrust), tau_o_hat_n_m,
                        detail=f"thrust {thrust * 1e3:.3f} mN with the offsets cancelled, nominal model")
     if m.feasible:
         mapper = DriveMapper(params)
         for _ in range(4):
-            sol, _ = mapper.solve(thrust, *tau_o_hat_nm, sweeps=10)
+            sol, _ = mapper.solve(thrust, *tau_o_hat_n_m, sweeps=10)
         m = dataclasses.replace(m, hover_drive=tuple(sol))
     return m
 
 
-def authority_verdict(margins: TorqueMargins, min_margin_nm: float, when: str) -> tuple[bool, str]:
-    """(flyable, message): refused when the weakest roll/pitch direction keeps less than ``min_margin_nm``
+def authority_verdict(margins: TorqueMargins, min_margin_n_m: float, when: str) -> tuple[bool, str]:
+    """(flyable, message): refused when the weakest roll/pitch direction keeps less than ``min_margin_n_m``
     (yaw is only damped, sec. 3, and is reported, not required)."""
     if not margins.feasible:
         return False, f"refused {when}: {margins.diagnosis()}; not flown"
     m, a, sign = margins.smallest((0, 1))
     line = margins.diagnosis((0, 1))
-    if m < min_margin_nm:
-        return False, (f"refused {when}: {line}, below the {min_margin_nm * 1e6:.2f} uNm needed to hover; "
+    if m < min_margin_n_m:
+        return False, (f"refused {when}: {line}, below the {min_margin_n_m * 1e6:.2f} uNm needed to hover; "
                        f"not flown")
-    return True, f"torque authority {when}: {line} (>= {min_margin_nm * 1e6:.2f} uNm needed)"
+    return True, f"torque authority {when}: {line} (>= {min_margin_n_m * 1e6:.2f} uNm needed)"

@@ -63,11 +63,11 @@ class CascadedParams:
                               "torque-offset adaptation (1 1/s, as the single loop)")
     psi_thrust: float = param(20.0, 0.0, 1e4, "1/s", "thrust-offset adaptation (2 1/s)")
     t_o_bounds_mps2: tuple = param((-4.0, 4.0), -50.0, 50.0, "m/s^2", "bounds of T_o_hat")
-    tau_o_bound_nm: tuple = param((2.0e-6, 2.0e-6, 1.0e-6), 0.0, 1e-3, "N m",
+    tau_o_bound_n_m: tuple = param((2.0e-6, 2.0e-6, 1.0e-6), 0.0, 1e-3, "N m",
                                   "bounds of |tau_o_hat|")
     r33_min: float = param(0.2, 1e-3, 1.0, "", "floor of R33 in the altitude law")
     thrust_max_mps2: float = param(18.0, 0.0, 100.0, "m/s^2", "max normalised thrust")
-    torque_max_nm: tuple = param((1.0e-6, 1.0e-6, 0.5e-6), 0.0, 1e-3, "N m", "torque limits")
+    torque_max_n_m: tuple = param((1.0e-6, 1.0e-6, 0.5e-6), 0.0, 1e-3, "N m", "torque limits")
     max_dt_s: float = param(0.01, 1e-6, 1.0, "s", "longer steps are integrated as this long")
 
 
@@ -82,7 +82,7 @@ class CascadedController:
             (p.mass_kg, *p.inertia_kgm2, p.gravity_mps2, p.lateral_kp_per_s2, p.lateral_kd_per_s,
              float(p.reference_feedforward), p.max_tilt_rad, p.attitude_kp_per_s2, p.attitude_kd_per_s,
              p.yaw_kd_per_s, p.altitude_lambda_per_s, p.altitude_k_per_s, *p.psi_torque, p.psi_thrust,
-             *p.t_o_bounds_mps2, *p.tau_o_bound_nm, p.r33_min, p.thrust_max_mps2, *p.torque_max_nm,
+             *p.t_o_bounds_mps2, *p.tau_o_bound_n_m, p.r33_min, p.thrust_max_mps2, *p.torque_max_n_m,
              p.max_dt_s), dtype=np.float64)
         assert self._p.size == Q_N
         self._s = np.zeros(D_N)
@@ -91,11 +91,11 @@ class CascadedController:
 
     def reset(self, initial: AdaptiveEstimates | None = None) -> None:
         e = initial or AdaptiveEstimates()
-        if not all(math.isfinite(v) for v in (e.t_o_mps2, e.eps_i, e.eps_j, *e.tau_o_nm)):
+        if not all(math.isfinite(v) for v in (e.t_o_mps2, e.eps_i, e.eps_j, *e.tau_o_n_m)):
             raise ValueError(f"initial estimates must be finite, got {e!r}")
         s = self._s
         s[:] = 0.0
-        s[D_EST:D_EST + 6] = (e.t_o_mps2, e.eps_i, e.eps_j, *e.tau_o_nm)
+        s[D_EST:D_EST + 6] = (e.t_o_mps2, e.eps_i, e.eps_j, *e.tau_o_n_m)
 
     @property
     def estimates(self) -> AdaptiveEstimates:

@@ -62,7 +62,7 @@ class ControllerNodeParams:
     trim_file: str = param("", doc="trim estimates saved after / loaded before each flight ('' = none)")
     initial_t_o_mps2: float = param(0.0, -5.0, 5.0, "m/s^2", "T_o_hat of the first flight (open-loop trim result)")
     initial_eps: tuple = param((0.0, 0.0), -0.5, 0.5, "rad", "eps_i, eps_j estimates of the first flight")
-    initial_tau_o_nm: tuple = param((0.0, 0.0, 0.0), -2e-6, 2e-6, "N m",
+    initial_tau_o_n_m: tuple = param((0.0, 0.0, 0.0), -2e-6, 2e-6, "N m",
                                     "tau_o_hat of the first flight (open-loop trim result, sec. 5.2)")
     perch_origin_m: tuple = param((-0.01, 0.0, 0.08), -1.0, 1.0, "m",
                                   "world position of the perching reference's start (sec. 5.6: X = -1.0 cm)")
@@ -102,10 +102,10 @@ class ControllerNode(Node):
             raise ParameterError(f"{self.get_name()}: parameter 'node.controller_type' must be "
                                  f"'single_loop' or 'cascaded', got {self.p.controller_type!r}")
         self.default_trim = AdaptiveEstimates(self.p.initial_t_o_mps2, self.p.initial_eps[0],
-                                              self.p.initial_eps[1], tuple(self.p.initial_tau_o_nm))
+                                              self.p.initial_eps[1], tuple(self.p.initial_tau_o_n_m))
         self.controller_type = self.p.controller_type
         self.next_controller_type = self.p.controller_type
-        self._trim_override: tuple | None = None   # SetMode.trim_tau_o_nm for the next flight
+        self._trim_override: tuple | None = None   # SetMode.trim_tau_o_n_m for the next flight
         self.loop = WindowLoop(lambda: self._new_manager(self.controller_type),
                                self.track_p.mass_kg, self.track_p.gravity_mps2)
         self.flight_id = None
@@ -145,8 +145,8 @@ class ControllerNode(Node):
                 est = load_trim(self.p.trim_file)
             except TrimStoreError as exc:
                 self.get_logger().error(f"trim file refused, using the configured trim: {exc}")
-        if self._trim_override is not None:   # SetMode.trim_tau_o_nm: for the next flight, then saved
-            est = dataclasses.replace(est, tau_o_nm=self._trim_override)
+        if self._trim_override is not None:   # SetMode.trim_tau_o_n_m: for the next flight, then saved
+            est = dataclasses.replace(est, tau_o_n_m=self._trim_override)
             self._trim_override = None
         return est
 
@@ -203,12 +203,12 @@ class ControllerNode(Node):
                 return resp
             f = self.feedforward
             ff = FeedforwardTable(f.t0_s, f.dt_s, list(f.thrust_mps2), list(f.tau_bar_radps2))
-        if len(req.trim_tau_o_nm) not in (0, 3) or not all(math.isfinite(v) for v in req.trim_tau_o_nm):
+        if len(req.trim_tau_o_n_m) not in (0, 3) or not all(math.isfinite(v) for v in req.trim_tau_o_n_m):
             resp.accepted = False
-            resp.reason = f"trim_tau_o_nm must be empty or 3 finite values [N m], got {list(req.trim_tau_o_nm)}"
+            resp.reason = f"trim_tau_o_n_m must be empty or 3 finite values [N m], got {list(req.trim_tau_o_n_m)}"
             return resp
-        if len(req.trim_tau_o_nm) == 3:
-            self._trim_override = tuple(float(v) for v in req.trim_tau_o_nm)
+        if len(req.trim_tau_o_n_m) == 3:
+            self._trim_override = tuple(float(v) for v in req.trim_tau_o_n_m)
         self.next_controller_type = ctype
         mreq = ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
                            max(0.0, float(req.start_delay_s)))
@@ -297,8 +297,8 @@ class ControllerNode(Node):
         w.flight_id = self.flight_id or ""
         self.seq += 1
         w.dt_s = dt
-        w.thrust_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm = (r.thrust_n, r.torque_x_nm,
-                                                                   r.torque_y_nm, r.torque_z_nm)
+        w.thrust_n, w.torque_x_n_m, w.torque_y_n_m, w.torque_z_n_m = (r.thrust_n, r.torque_x_n_m,
+                                                                   r.torque_y_n_m, r.torque_z_n_m)
         w.armed = r.armed
         self.pub_wrench.publish(w)
         for j, step in r.kept:
@@ -315,8 +315,8 @@ class ControllerNode(Node):
         self.seq += 1
         w.flight_id = self.flight_id or ""
         w.dt_s = dt_s
-        w.thrust_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm = (r.thrust_n, r.torque_x_nm,
-                                                                   r.torque_y_nm, r.torque_z_nm)
+        w.thrust_n, w.torque_x_n_m, w.torque_y_n_m, w.torque_z_n_m = (r.thrust_n, r.torque_x_n_m,
+                                                                   r.torque_y_n_m, r.torque_z_n_m)
         w.armed = r.armed
         self.pub_wrench.publish(w)
 
@@ -361,9 +361,9 @@ class ControllerNode(Node):
         s.lyapunov_v = float(o.lyapunov_v)
         est = o.estimates
         s.eps_i, s.eps_j, s.t_o_mps2 = float(est.eps_i), float(est.eps_j), float(est.t_o_mps2)
-        _vec(s.tau_o_nm, est.tau_o_nm)
+        _vec(s.tau_o_n_m, est.tau_o_n_m)
         s.thrust_cmd_n = float(o.thrust_n)
-        _vec(s.torque_cmd_nm, o.torque_nm)
+        _vec(s.torque_cmd_n_m, o.torque_n_m)
         self.pub_state.publish(s)
 
     def _publish_event(self, kind: str, reason: str, t_s: float, step) -> None:

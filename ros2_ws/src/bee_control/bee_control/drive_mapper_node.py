@@ -122,7 +122,7 @@ class DriveMapperNode(Node):
             self.late_blocks = 0
             self._last_stamp_ns = None
         n = len(msg.thrust_n)
-        problem = wrench_block_problem(n, len(msg.torque_x_nm), len(msg.torque_y_nm), len(msg.torque_z_nm),
+        problem = wrench_block_problem(n, len(msg.torque_x_n_m), len(msg.torque_y_n_m), len(msg.torque_z_n_m),
                                        msg.dt_s, msg.header.stamp.sec, msg.header.stamp.nanosec)
         if problem:
             self._refuse(msg, problem)
@@ -135,8 +135,8 @@ class DriveMapperNode(Node):
         t0_s = stamp_ns * 1e-9
         if msg.armed and self._refused_flight != msg.flight_id:
             try:
-                block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_nm,
-                                            msg.torque_y_nm, msg.torque_z_nm)
+                block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_n_m,
+                                            msg.torque_y_n_m, msg.torque_z_n_m)
             except (ValueError, ArithmeticError) as exc:     # never die on input: refuse it instead
                 self._refuse(msg, f"not mappable ({exc})")
                 return

@@ -417,7 +417,7 @@ class FlightManager:
         if mode == "open_loop":
             cp = self._controller.params
             t_c = self.params.open_loop_thrust_factor * cp.gravity_mps2
-            self._open_loop_out = ControlOutput(cp.mass_kg * t_c, tuple(self._trim.tau_o_nm), t_c, 0.0,
+            self._open_loop_out = ControlOutput(cp.mass_kg * t_c, tuple(self._trim.tau_o_n_m), t_c, 0.0,
                                                 (0.0, 0.0, 0.0), 0.0, self._trim)
         self._enter(mode, {"hover": "holding setpoint", "trajectory": "following trajectory",
                            "perch": "waiting for hover gate", "open_loop": "open-loop trimming"}[mode])

@@ -86,7 +86,7 @@ class MapperParams:
         "moves 11.3 V per 100 us sample")
     ramp_down_rate_vps: float = param(3000.0, 1.0, 1e7, "V/s",
                                       "watchdog ramp of amplitude and bias (150 V in 50 ms)")
-    trim_torque_nm: tuple = param((0.0, 0.0, 0.0), -1e-5, 1e-5, "N m",
+    trim_torque_n_m: tuple = param((0.0, 0.0, 0.0), -1e-5, 1e-5, "N m",
                                   "open-loop trim added to the commanded torques")
     trim_amp_diff_v: float = param(0.0, -100.0, 100.0, "V",
                                    "open-loop trim: + on A_left, - on A_right after the inverse")
@@ -467,7 +467,7 @@ class NominalModel:
                          (_OFF, p.stroke_offset_rad), (_GAIN, p.gain_rad_per_v), (_ASYM, p.drag_asymmetry)):
             v[at], v[at + 1] = pair
         v[_SWEEPS] = p.solver_sweeps
-        v[_TT:_TT + 3] = p.trim_torque_nm
+        v[_TT:_TT + 3] = p.trim_torque_n_m
         v[_TRIM_AMP], v[_TRIM_BIAS], v[_TRIM_SPLIT] = p.trim_amp_diff_v, p.trim_bias_v, p.trim_split
         v[_MAX_SPLIT], v[_MAX_BIAS], v[_MAX_AMP] = p.max_split, p.max_bias_v, p.max_amplitude_v
         v[_V_MID], v[_V_RAIL], v[_SLEW] = p.v_mid_v, p.v_rail_v, p.slew_limit_v_per_sample
@@ -537,16 +537,16 @@ class DriveMapper:
 
     # ------------------------------------------------------------------------------------
     def map_block(self, t0_s: float, dt_s: float, thrust_n: Sequence[float],
-                  torque_x_nm: Sequence[float], torque_y_nm: Sequence[float],
-                  torque_z_nm: Sequence[float]) -> DriveBlock:
+                  torque_x_n_m: Sequence[float], torque_y_n_m: Sequence[float],
+                  torque_z_n_m: Sequence[float]) -> DriveBlock:
         """Map N commands (thrust [N], body torques [N m]) at t0_s + k dt_s to N samples."""
         n = len(thrust_n)
-        if not (len(torque_x_nm) == len(torque_y_nm) == len(torque_z_nm) == n):
-            raise ValueError(f"thrust_n and torque_*_nm must be equally long, got {n}, "
-                             f"{len(torque_x_nm)}, {len(torque_y_nm)}, {len(torque_z_nm)}")
+        if not (len(torque_x_n_m) == len(torque_y_n_m) == len(torque_z_n_m) == n):
+            raise ValueError(f"thrust_n and torque_*_n_m must be equally long, got {n}, "
+                             f"{len(torque_x_n_m)}, {len(torque_y_n_m)}, {len(torque_z_n_m)}")
         _check_time(t0_s, dt_s)
         k0, r0 = block_grid(t0_s, dt_s)
-        cmd = np.array((thrust_n, torque_x_nm, torque_y_nm, torque_z_nm), dtype=np.float64).reshape(4, n)
+        cmd = np.array((thrust_n, torque_x_n_m, torque_y_n_m, torque_z_n_m), dtype=np.float64).reshape(4, n)
         out = np.empty((7, n))
         flags, hits = _map_block(self._pk, self._st, out, cmd, k0, float(r0), float(dt_s))
         return self._block(out, flags, hits)

@@ -12,10 +12,12 @@ import math
 from pathlib import Path
 
 from bee_common.atomic_io import atomic_write_text
+from bee_common.schema import rename_old_keys
 from bee_control.adaptive_tracking import AdaptiveEstimates
 
 FORMAT = "beeflight-trim"
-VERSION = 1
+VERSION = 2            # 2: the torques are "tau_o_n_m"; a version 1 file ("tau_o_nm") is read with it renamed
+_RENAMED_VERSIONS = (1,)
 
 
 class TrimStoreError(ValueError):
@@ -24,13 +26,13 @@ class TrimStoreError(ValueError):
 
 def save_trim(path: str | Path, estimates: AdaptiveEstimates, note: str = "") -> None:
     """Write ``estimates`` to ``path`` atomically (temp file + rename)."""
-    vals = (estimates.t_o_mps2, estimates.eps_i, estimates.eps_j, *estimates.tau_o_nm)
-    if len(estimates.tau_o_nm) != 3 or not all(math.isfinite(float(v)) for v in vals):
+    vals = (estimates.t_o_mps2, estimates.eps_i, estimates.eps_j, *estimates.tau_o_n_m)
+    if len(estimates.tau_o_n_m) != 3 or not all(math.isfinite(float(v)) for v in vals):
         raise ValueError(f"estimates must be finite with 3 torques, got {estimates!r}")
     doc = {"format": FORMAT, "version": VERSION, "note": str(note),
            "t_o_mps2": float(estimates.t_o_mps2), "eps_i": float(estimates.eps_i),
            "eps_j": float(estimates.eps_j),
-           "tau_o_nm": [float(t) for t in estimates.tau_o_nm]}
+           "tau_o_n_m": [float(t) for t in estimates.tau_o_n_m]}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
@@ -50,9 +52,14 @@ def load_trim(path: str | Path) -> AdaptiveEstimates:
                              f"{exc.lineno})") from exc
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise TrimStoreError(f"trim file {path}: not a {FORMAT} file")
-    if doc.get("version") != VERSION:
+    if doc.get("version") in _RENAMED_VERSIONS:
+        try:
+            doc = rename_old_keys(doc, f"trim file {path}")
+        except ValueError as exc:
+            raise TrimStoreError(str(exc)) from None
+    elif doc.get("version") != VERSION:
         raise TrimStoreError(f"trim file {path}: unsupported version {doc.get('version')!r}")
-    missing = [k for k in ("t_o_mps2", "eps_i", "eps_j", "tau_o_nm") if k not in doc]
+    missing = [k for k in ("t_o_mps2", "eps_i", "eps_j", "tau_o_n_m") if k not in doc]
     if missing:
         raise TrimStoreError(f"trim file {path}: missing {', '.join(missing)}")
 
@@ -61,12 +68,12 @@ def load_trim(path: str | Path) -> AdaptiveEstimates:
             raise TrimStoreError(f"trim file {path}: {key} must be a finite number, got {v!r}")
         return float(v)
 
-    tau = doc["tau_o_nm"]
+    tau = doc["tau_o_n_m"]
     if not isinstance(tau, list) or len(tau) != 3:
-        raise TrimStoreError(f"trim file {path}: tau_o_nm must be a list of 3 numbers")
+        raise TrimStoreError(f"trim file {path}: tau_o_n_m must be a list of 3 numbers")
     return AdaptiveEstimates(num("t_o_mps2", doc["t_o_mps2"]), num("eps_i", doc["eps_i"]),
                              num("eps_j", doc["eps_j"]),
-                             tuple(num(f"tau_o_nm[{i}]", t) for i, t in enumerate(tau)))
+                             tuple(num(f"tau_o_n_m[{i}]", t) for i, t in enumerate(tau)))
 
 
 def load_trim_or(path: str | Path, default: AdaptiveEstimates) -> AdaptiveEstimates:

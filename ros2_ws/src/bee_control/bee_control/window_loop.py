@@ -41,9 +41,9 @@ class ModeRequest:
 @dataclasses.dataclass(frozen=True)
 class WindowResult:
     thrust_n: list
-    torque_x_nm: list
-    torque_y_nm: list
-    torque_z_nm: list
+    torque_x_n_m: list
+    torque_y_n_m: list
+    torque_z_n_m: list
     armed: bool
     last: Step | None
     events: tuple          # (kind, reason, t_s)
@@ -114,9 +114,9 @@ class WindowLoop:
                 step = m.step(t)
                 o = step.output
                 thrust[j:end] = [o.thrust_n] * (end - j)
-                tx[j:end] = [o.torque_nm[0]] * (end - j)
-                ty[j:end] = [o.torque_nm[1]] * (end - j)
-                tz[j:end] = [o.torque_nm[2]] * (end - j)
+                tx[j:end] = [o.torque_n_m[0]] * (end - j)
+                ty[j:end] = [o.torque_n_m[1]] * (end - j)
+                tz[j:end] = [o.torque_n_m[2]] * (end - j)
                 for kind, reason in step.events:
                     events.append((kind, reason, t))
                 for jj in range(j, end):
@@ -157,12 +157,12 @@ class WindowLoop:
             if self.pending is not None and step.mode == "idle":
                 e = m.trim_estimates
                 thrust[j] = self.mass_kg * (self.gravity_mps2 + e.t_o_mps2)
-                tx[j], ty[j], tz[j] = e.tau_o_nm
+                tx[j], ty[j], tz[j] = e.tau_o_n_m
                 armed = True
             else:
                 o = step.output
                 thrust[j] = o.thrust_n
-                tx[j], ty[j], tz[j] = o.torque_nm
+                tx[j], ty[j], tz[j] = o.torque_n_m
                 armed = armed or step.mode not in ("idle", "abort")
             for kind, reason in step.events:
                 events.append((kind, reason, t))

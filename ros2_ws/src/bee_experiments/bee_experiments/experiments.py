@@ -55,7 +55,7 @@ class CampaignParams:
     open_loop_trim_flights: int = param(3, 0, 20, "", "open-loop trimming flights before the closed-loop ones "
                                         "(sec. 5.2; each corrects tau_o_hat by the residual torque it measures)")
     open_loop_flight_s: float = param(0.4, 0.1, 2.0, "s", "simulated time of one open-loop flight (it falls)")
-    min_torque_margin_nm: float = param(0.2e-6, 0.0, 1e-5, "N m",
+    min_torque_margin_n_m: float = param(0.2e-6, 0.0, 1e-5, "N m",
                                         "refuse the robot before closed-loop trimming when the roll or pitch torque "
                                         "left at the hover amplitude, with the open-loop offsets cancelled, is below "
                                         "this in one direction (bee_control.authority; measured threshold: "
@@ -63,7 +63,7 @@ class CampaignParams:
     trim_flights_max: int = param(4, 0, 50, "", "closed-loop trimming flights at most (figure 16: 9)")
     trim_flights_min: int = param(2, 0, 50, "", "trimming flights at least")
     trim_flight_s: float = param(3.0, 0.5, 60.0, "s", "duration of one trimming flight")
-    trim_settled_nm: float = param(0.02e-6, 0.0, 1e-5, "N m",
+    trim_settled_n_m: float = param(0.02e-6, 0.0, 1e-5, "N m",
                                    "estimates settled: pitch/roll tau_o_hat moved less than this in a flight")
     reference_path: str = param("config/perch_reference.npz", doc="perching reference (make_trajectory)")
     attempt_timeout_s: float = param(5.0, 1.0, 60.0, "s", "longest attempt (hover gate wait + trajectory + fall)")
@@ -114,6 +114,7 @@ def _now_utc() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
+# the controller types of bee_control (ControllerState.controller_type, summary.json); "single" is a short alias
 CONTROLLER_ALIASES = {"single": "single_loop", "single_loop": "single_loop", "cascaded": "cascaded"}
 
 
@@ -126,7 +127,7 @@ def parse_controllers(text: str) -> list[str]:
             continue
         names = ["single_loop", "cascaded"] if c == "both" else [CONTROLLER_ALIASES.get(c)]
         if names[0] is None:
-            raise ValueError(f"--controller: unknown controller {c!r} (single, single_loop, cascaded, both)")
+            raise ValueError(f"--controller: unknown controller {c!r} (single_loop or single, cascaded, both)")
         out += [n for n in names if n not in out]
     if not out:
         raise ValueError("--controller: no controller given")
@@ -297,8 +298,8 @@ class PerchCampaign(Experiment):
         self.state.trim_phase_start = self.state.trim_flown
         self.state.open_loop_left = self.p.open_loop_trim_flights
 
-    def _authority(self, tau_o_hat_nm, when: str) -> tuple[bool, str]:
-        """The stack's torque authority at hover with ``tau_o_hat_nm`` cancelled (bee_control.authority)."""
+    def _authority(self, tau_o_hat_n_m, when: str) -> tuple[bool, str]:
+        """The stack's torque authority at hover with ``tau_o_hat_n_m`` cancelled (bee_control.authority)."""
         from bee_control.authority import authority_verdict, stack_margins
         from bee_control.mapper import MapperParams
         doc = yaml.safe_load((config.config_dir() / "mapper.yaml").read_text())
@@ -311,22 +312,22 @@ class PerchCampaign(Experiment):
         t_o = self._measured_t_o()
         t_o = float(nd["initial_t_o_mps2"]) if not math.isfinite(t_o) else t_o
         m = stack_margins(mp, float(tr["mass_kg"]), float(tr["gravity_mps2"]), t_o,
-                          tuple(float(v) for v in tau_o_hat_nm))
-        return authority_verdict(m, self.p.min_torque_margin_nm, when)
+                          tuple(float(v) for v in tau_o_hat_n_m))
+        return authority_verdict(m, self.p.min_torque_margin_n_m, when)
 
-    def _initial_tau_o_nm(self) -> list:
+    def _initial_tau_o_n_m(self) -> list:
         c = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())["controller"]["ros__parameters"]
-        return [float(v) for v in c["node"]["initial_tau_o_nm"]]
+        return [float(v) for v in c["node"]["initial_tau_o_n_m"]]
 
     def _trim_phase(self, s: Session) -> None:
         p = self.p
         t0 = time.monotonic()
         if p.open_loop_trim_flights > 0 and self.state.open_loop_left == p.open_loop_trim_flights:
-            self.say(self._authority(self.state.trim_tau_next_nm or self._initial_tau_o_nm(),
+            self.say(self._authority(self.state.trim_tau_next_n_m or self._initial_tau_o_n_m(),
                                      "before trimming (nominal calibration, initial estimates)")[1])
         self._open_loop_trim(s)
         if p.open_loop_trim_flights > 0:
-            ok, msg = self._authority(self.state.trim_tau_next_nm or self._initial_tau_o_nm(),
+            ok, msg = self._authority(self.state.trim_tau_next_n_m or self._initial_tau_o_n_m(),
                                       "after open-loop trimming (measured offsets)")
             self.say(msg)
             if not ok:
@@ -343,23 +344,23 @@ class PerchCampaign(Experiment):
                 o = s.flight(f"trim/flight{i:02d}", "hover", setpoint=p.hover_setpoint_m,
                              start_m=p.hover_setpoint_m, duration_s=p.trim_flight_s,
                              seed=flight_seed(self.seed, "trim", i),
-                             scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_nm=self.state.trim_tau_next_nm)
+                             scatter_m=p.start_scatter_m, linger_s=0.0, trim_tau_o_n_m=self.state.trim_tau_next_n_m)
             except FlightSkipped:
                 self.say(f"  trim flight {i}: skipped by the operator")
                 self._save_progress()
                 continue
-            self.state.trim_tau_next_nm = []
+            self.state.trim_tau_next_n_m = []
             self._add_trim(o.record_path, i)
             outcomes.append(o.outcome)
             t = self.trim[-1] if self.trim else None
             if t is None:
                 continue
-            moved = max(abs(t.tau_o_x_nm[-1] - t.tau_o_x_nm[0]), abs(t.tau_o_y_nm[-1] - t.tau_o_y_nm[0]))
+            moved = max(abs(t.tau_o_x_n_m[-1] - t.tau_o_x_n_m[0]), abs(t.tau_o_y_n_m[-1] - t.tau_o_y_n_m[0]))
             self.say(f"  trim flight {i}: {o.outcome}, RMS error {np.linalg.norm(t.rms_error_m) * 100:.2f} cm, "
-                     f"tau_o_hat (roll, pitch) = ({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm, "
+                     f"tau_o_hat (roll, pitch) = ({t.tau_o_x_n_m[-1] * 1e6:+.3f}, {t.tau_o_y_n_m[-1] * 1e6:+.3f}) uNm, "
                      f"moved {moved * 1e6:.3f} uNm")
             self._save_progress()
-            if (i + 1 - self.state.trim_phase_start >= p.trim_flights_min and moved < p.trim_settled_nm
+            if (i + 1 - self.state.trim_phase_start >= p.trim_flights_min and moved < p.trim_settled_n_m
                     and o.outcome == "timeout"):
                 break
         if outcomes and "timeout" not in outcomes:   # no flight held the hover to its end
@@ -390,7 +391,7 @@ class PerchCampaign(Experiment):
                 o = s.flight(f"trim/open_loop{k:02d}", "open_loop", setpoint=p.hover_setpoint_m,
                              start_m=p.hover_setpoint_m, duration_s=p.open_loop_flight_s,
                              seed=flight_seed(self.seed, "open_loop", k), scatter_m=0.0, linger_s=0.0,
-                             trim_tau_o_nm=self.state.trim_tau_next_nm)
+                             trim_tau_o_n_m=self.state.trim_tau_next_n_m)
             except FlightSkipped:
                 self.say(f"  open-loop flight {k}: skipped by the operator")
                 self._save_progress()
@@ -406,13 +407,13 @@ class PerchCampaign(Experiment):
                 continue
             self.state.open_loop_results.append({
                 "index": k, "record_path": o.record_path, "usable": True, "reason": "",
-                "samples": r.samples, "residual_nm": list(r.residual_nm),
-                "tau_o_hat_flown_nm": list(r.tau_o_hat_flown_nm), "tau_o_hat_new_nm": list(r.tau_o_hat_new_nm),
+                "samples": r.samples, "residual_n_m": list(r.residual_n_m),
+                "tau_o_hat_flown_n_m": list(r.tau_o_hat_flown_n_m), "tau_o_hat_new_n_m": list(r.tau_o_hat_new_n_m),
                 "thrust_offset_mps2": r.thrust_offset_mps2})
-            self.state.trim_tau_next_nm = list(r.tau_o_hat_new_nm)
-            self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_nm[0] * 1e6:+.3f}, "
-                     f"{r.residual_nm[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
-                     f"({r.tau_o_hat_new_nm[0] * 1e6:+.3f}, {r.tau_o_hat_new_nm[1] * 1e6:+.3f}) uNm")
+            self.state.trim_tau_next_n_m = list(r.tau_o_hat_new_n_m)
+            self.say(f"  open-loop flight {k}: residual (roll, pitch) = ({r.residual_n_m[0] * 1e6:+.3f}, "
+                     f"{r.residual_n_m[1] * 1e6:+.3f}) uNm over {r.samples} samples -> tau_o_hat = "
+                     f"({r.tau_o_hat_new_n_m[0] * 1e6:+.3f}, {r.tau_o_hat_new_n_m[1] * 1e6:+.3f}) uNm")
             self._save_progress()
 
     @functools.cached_property
@@ -449,13 +450,13 @@ class PerchCampaign(Experiment):
             o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                          duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
                          linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
-                         trim_tau_o_nm=self.state.trim_tau_next_nm)
+                         trim_tau_o_n_m=self.state.trim_tau_next_n_m)
         except FlightSkipped:   # not flown: the same attempt is asked for again (or quit)
             self.state.attempt_in_iteration -= 1
             self.say(f"  {flight_id}: skipped by the operator")
             return
         self.say_loop(o)
-        self.state.trim_tau_next_nm = []
+        self.state.trim_tau_next_n_m = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
             rec = flight_data.read_flight(o.record_path)
@@ -578,12 +579,12 @@ class FlightsExperiment(Experiment):
                             trims.append(report.trim_flight_from_record(rec, i, p.rms_from_s))
                             t = trims[-1]
                             self.say(f"{fid}: {o.outcome}; RMS {np.round(t.rms_error_m * 1000, 2)} mm; tau_o_hat "
-                                     f"({t.tau_o_x_nm[-1] * 1e6:+.3f}, {t.tau_o_y_nm[-1] * 1e6:+.3f}) uNm")
+                                     f"({t.tau_o_x_n_m[-1] * 1e6:+.3f}, {t.tau_o_y_n_m[-1] * 1e6:+.3f}) uNm")
                             continue
                         t_origin = rec.state_t_s[0] if self.kind == "hover" else \
                             (rec.state_t_s[np.flatnonzero(np.isfinite(rec.state_traj_time_s))[0]]
                              if np.isfinite(rec.state_traj_time_s).any() else rec.state_t_s[0])
-                        fs = self._series(rec, "single" if ctype == "single_loop" else ctype, i, t_origin)
+                        fs = self._series(rec, ctype, i, t_origin)
                         rms = report.rms_per_axis(fs.t_s, fs.position_m, fs.reference_m, t_from)
                     except ValueError as exc:     # crashed / aborted before the error window: no RMS
                         why = ("no controller reference recorded" if "reference" in str(exc)
@@ -637,7 +638,7 @@ def _parser(kind: str) -> argparse.ArgumentParser:
     ap.add_argument("--resume", help="perch: continue the campaign in this directory")
     ap.add_argument("--max-iterations", type=int, dest="max_iterations", help="perch: iterations at most")
     ap.add_argument("--duration", type=float, help="hover/trim: flight duration [s]")
-    ap.add_argument("--controller", help="hover/track: single (= single_loop), cascaded, both, "
+    ap.add_argument("--controller", help="hover/track: single_loop (or single), cascaded, both, "
                     "or a comma-separated list")
     ap.add_argument("--realtime", action="store_true",
                     help=f"fly the wall-clock graph ({REALTIME_GRAPH}: same config and seeds as lockstep) and "

@@ -265,10 +265,10 @@ class FlightClient:
     # -------------------------------------------------------------- flight steps
     def set_mode(self, mode: str, setpoint=(0.0, 0.0, 0.08), reference_path: str = "",
                  ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
-                 alive=None, timeout_s: float = 30.0, trim_tau_o_nm=()) -> None:
+                 alive=None, timeout_s: float = 30.0, trim_tau_o_n_m=()) -> None:
         req = SetMode.Request(mode=mode, reference_path=reference_path, ff_iteration=ff_iteration,
                               controller_type=controller_type, start_delay_s=start_delay_s,
-                              trim_tau_o_nm=[float(v) for v in trim_tau_o_nm])
+                              trim_tau_o_n_m=[float(v) for v in trim_tau_o_n_m])
         req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = (float(c) for c in setpoint)
         # The latched feedforward of a new iteration may still be on its way to the controller, or
         # (lockstep) the controller's own endpoints are still matching the graph's.

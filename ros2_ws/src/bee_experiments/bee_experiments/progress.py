@@ -3,7 +3,8 @@
 :class:`CampaignProgress` holds every counter of the campaign's state machine, the attempts flown and the
 records of the trimming flights; :meth:`CampaignProgress.save` writes it atomically after every flight and
 :meth:`CampaignProgress.load` reads it back, refusing a file of another format or with a missing or
-mistyped field with one :class:`ProgressError` naming the file and the field.
+mistyped field with one :class:`ProgressError` naming the file and the field (a file of the format before the
+``_n_m`` rename is read with its keys renamed).
 """
 from __future__ import annotations
 
@@ -14,11 +15,14 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from bee_common.atomic_io import atomic_write_bytes
+from bee_common.schema import rename_old_keys
 from bee_experiments.report import AttemptResult
 
 # /2: the flights' seeds come from bee_experiments.seeds (SeedSequence); /1 files were written when they were
-# seed * 1000 + k, and a campaign resumed from one would fly its later flights with noise of another derivation
-PROGRESS_FORMAT = "beeflight.perch_progress/2"
+# seed * 1000 + k, and a campaign resumed from one would fly its later flights with noise of another derivation.
+# /3: torque keys end in _n_m (bee_common.schema.RENAMED); a /2 file is read with its old keys renamed
+PROGRESS_FORMAT = "beeflight.perch_progress/3"
+_RENAMED_FORMATS = ("beeflight.perch_progress/2",)
 _OLD_FORMATS = {"beeflight.perch_progress/1": "written before the flights' seeds came from SeedSequence "
                 "(bee_experiments.seeds): resuming would fly the rest of the campaign with other noise"}
 
@@ -40,7 +44,7 @@ class CampaignProgress:
     trim_phase_start: int = 0            # the first closed-loop trimming flight of the current phase
     open_loop_flown: int = 0             # open-loop trimming flights flown, all phases
     open_loop_left: int = 0              # ... still to fly in the current phase
-    trim_tau_next_nm: list = dataclasses.field(default_factory=list)   # tau_o_hat for the next flight (N m), or []
+    trim_tau_next_n_m: list = dataclasses.field(default_factory=list)   # tau_o_hat for the next flight (N m), or []
     open_loop_results: list = dataclasses.field(default_factory=list)  # per open-loop flight, for summary.json
     seed: int                            # the campaign's --seed
     robot: str                           # the simulated robot's parameter file
@@ -62,7 +66,12 @@ class CampaignProgress:
         if not isinstance(d, Mapping):
             raise ProgressError(f"{source}: not a JSON object")
         fmt = d.get("format")
-        if fmt != PROGRESS_FORMAT:
+        if fmt in _RENAMED_FORMATS:
+            try:
+                d = rename_old_keys(d, source)
+            except ValueError as exc:
+                raise ProgressError(str(exc)) from None
+        elif fmt != PROGRESS_FORMAT:
             why = _OLD_FORMATS.get(fmt, f"this ./bee reads {PROGRESS_FORMAT!r} only")
             raise ProgressError(f"{source}: format {fmt!r}, {why}; start a new campaign (--out)")
         kw: dict[str, Any] = {}

@@ -111,11 +111,11 @@ class SimulatedFlights:
 
     def fly(self, s: "Session", flight_id: str, mode: str, *, setpoint, start_m, duration_s: float, seed: int,
             scatter_m: float, linger_s: float, reference_path: str, ff_iteration: int, controller_type: str,
-            start_delay_s: float, record: bool, trim_tau_o_nm) -> FlightOutcome:
+            start_delay_s: float, record: bool, trim_tau_o_n_m) -> FlightOutcome:
         c = s.client
         c.refuse_shared_domain()
         c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
-                   alive=s.alive, trim_tau_o_nm=trim_tau_o_nm)
+                   alive=s.alive, trim_tau_o_n_m=trim_tau_o_n_m)
         if record and s.has_recorder:
             c.start_recording(flight_id, alive=s.alive)
         t0 = time.monotonic()
@@ -222,13 +222,13 @@ class Session:
     def flight(self, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float,
                seed: int, scatter_m: float = 0.0, linger_s: float = 0.3, reference_path: str = "",
                ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
-               record: bool = True, trim_tau_o_nm=()) -> FlightOutcome:
-        """One flight; ``trim_tau_o_nm`` (3 values) sets the controller's torque offset estimates first.
+               record: bool = True, trim_tau_o_n_m=()) -> FlightOutcome:
+        """One flight; ``trim_tau_o_n_m`` (3 values) sets the controller's torque offset estimates first.
         How it starts and how its outcome is known: ``self.flights`` (simulated or live)."""
         return self.flights.fly(self, flight_id, mode, setpoint=setpoint, start_m=start_m, duration_s=duration_s,
                                 seed=seed, scatter_m=scatter_m, linger_s=linger_s, reference_path=reference_path,
                                 ff_iteration=ff_iteration, controller_type=controller_type,
-                                start_delay_s=start_delay_s, record=record, trim_tau_o_nm=trim_tau_o_nm)
+                                start_delay_s=start_delay_s, record=record, trim_tau_o_n_m=trim_tau_o_n_m)
 
     def compute_feedforward(self, record_path: str):
         return self.client.compute_feedforward(record_path, alive=self.alive, timeout_s=self.flights.ilc_timeout_s)

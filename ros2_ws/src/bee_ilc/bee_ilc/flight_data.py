@@ -117,7 +117,7 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
             stt.append(s.traj_time_s)
             sst.append((s.s_tau.x, s.s_tau.y, s.s_tau.z))
             sref.append((s.ref_position_m.x, s.ref_position_m.y, s.ref_position_m.z))
-            for k, v in (("tau_o_x", s.tau_o_nm.x), ("tau_o_y", s.tau_o_nm.y), ("tau_o_z", s.tau_o_nm.z),
+            for k, v in (("tau_o_x", s.tau_o_n_m.x), ("tau_o_y", s.tau_o_n_m.y), ("tau_o_z", s.tau_o_n_m.z),
                          ("eps_i", s.eps_i), ("eps_j", s.eps_j), ("t_o", s.t_o_mps2),
                          ("x", s.position_m.x), ("y", s.position_m.y), ("z", s.position_m.z)):
                 est[k].append(v)

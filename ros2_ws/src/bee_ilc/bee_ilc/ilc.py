@@ -575,7 +575,7 @@ def linearisation_controller(params: IlcParams) -> AdaptiveTrackingController:
         lambda_3_per_s3=params.fb_lambda[2],
         inertia_kgm2=(base.inertia_kgm2[0], params.fb_inertia_kgm2, base.inertia_kgm2[2]),
         k_tau_kgm2ps=(base.k_tau_kgm2ps[0], params.fb_k_tau_kgm2ps, base.k_tau_kgm2ps[2]),
-        r33_min=params.fb_r33_min, thrust_max_mps2=100.0, torque_max_nm=(1e-3, 1e-3, 1e-3),
+        r33_min=params.fb_r33_min, thrust_max_mps2=100.0, torque_max_n_m=(1e-3, 1e-3, 1e-3),
         heading_control=False)
     return AdaptiveTrackingController(tp, AdaptiveEstimates())
 
@@ -599,7 +599,7 @@ def planar_control(ctrl: AdaptiveTrackingController, state: np.ndarray, ref: Ref
     if out.abort_reason:
         raise ValueError(f"controller refused the linearisation point: {out.abort_reason}")
     # world torque R tau_body; tau_bar about -J: -(R21 t0 + R22 t1 + R23 t2) / J_j with R2* = (0, 1, 0)
-    return out.thrust_norm_mps2, -out.torque_nm[1] / ctrl.params.inertia_kgm2[1]
+    return out.thrust_norm_mps2, -out.torque_n_m[1] / ctrl.params.inertia_kgm2[1]
 
 
 def reference_sample(t_s: float, state: np.ndarray, xdot: np.ndarray, jerk_snap: np.ndarray) -> ReferenceSample:

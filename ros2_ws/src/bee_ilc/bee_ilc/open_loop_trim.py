@@ -37,9 +37,9 @@ class OpenLoopTrimParams:
 
 @dataclasses.dataclass(frozen=True)
 class OpenLoopTrimResult:
-    tau_o_hat_flown_nm: tuple   # (3,) the estimate the flight cancelled
-    residual_nm: tuple          # (2,) tau_o - tau_o_hat about body i, j
-    tau_o_hat_new_nm: tuple     # (3,) corrected estimate (yaw unchanged)
+    tau_o_hat_flown_n_m: tuple   # (3,) the estimate the flight cancelled
+    residual_n_m: tuple          # (2,) tau_o - tau_o_hat about body i, j
+    tau_o_hat_new_n_m: tuple     # (3,) corrected estimate (yaw unchanged)
     alpha_radps2: tuple         # (2,) fitted body angular acceleration
     samples: int
     window_s: tuple             # (start, end) of the fitted samples, sim time
@@ -50,7 +50,7 @@ class OpenLoopTrimError(ValueError):
     """The flight cannot be used (no open-loop segment, too few samples)."""
 
 
-def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau_o_nm,
+def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau_o_n_m,
                     params: OpenLoopTrimParams = OpenLoopTrimParams(), mocap_pos_m=None,
                     thrust_mps2: float = math.nan, gravity_mps2: float = 9.81) -> OpenLoopTrimResult:
     """The residual torque of one open-loop flight (arrays as in a flight record, times in s).
@@ -65,7 +65,7 @@ def residual_torque(mocap_t_s, mocap_quat_xyzw, state_t_s, state_mode, state_tau
         raise OpenLoopTrimError("no open-loop segment (controller mode open_loop) in the record")
     st = np.asarray(state_t_s, dtype=float)
     t1 = float(st[sel[-1]])
-    flown = tuple(float(v) for v in np.asarray(state_tau_o_nm, dtype=float)[sel[0]])
+    flown = tuple(float(v) for v in np.asarray(state_tau_o_n_m, dtype=float)[sel[0]])
     mt = np.asarray(mocap_t_s, dtype=float)
     mq = np.asarray(mocap_quat_xyzw, dtype=float)
     if mt.size == 0:

@@ -32,10 +32,10 @@ geometry_msgs/Vector3 s_tau    # S_tau_hat, eq. 27
 float64 lyapunov_v             # eq. 36
 float64 eps_i                  # thrust misalignment estimates (eq. 19) [rad]
 float64 eps_j
-geometry_msgs/Vector3 tau_o_nm # torque offset estimates (eq. 30) [N m]
+geometry_msgs/Vector3 tau_o_n_m # torque offset estimates (eq. 30) [N m]
 float64 t_o_mps2               # thrust offset estimate (eq. 20) [m/s^2]
 
 float64 thrust_cmd_n
-geometry_msgs/Vector3 torque_cmd_nm
+geometry_msgs/Vector3 torque_cmd_n_m
 float64 ff_thrust_mps2         # ILC thrust correction applied at this step
 float64 ff_tau_bar_radps2      # ILC planar torque correction applied at this step

@@ -7,7 +7,7 @@ uint64 sequence                # block counter since the controller started
 string flight_id               # flight the block belongs to (the mapper resets its state on a new one)
 float64 dt_s                   # sample period [s]
 float64[] thrust_n             # thrust along body k [N]
-float64[] torque_x_nm          # body roll torque (about i) [N m]
-float64[] torque_y_nm          # body pitch torque (about j) [N m]
-float64[] torque_z_nm          # body yaw torque (about k) [N m]
+float64[] torque_x_n_m          # body roll torque (about i) [N m]
+float64[] torque_y_n_m          # body pitch torque (about j) [N m]
+float64[] torque_z_n_m          # body yaw torque (about k) [N m]
 bool armed                     # false: the drive must be zero (idle or aborted)

@@ -223,7 +223,7 @@ def stroke_averaged_body_wrench(calib: ActuatorCalibration, amp_left_v: float, a
 
 def stroke_averaged_wrench(calib: ActuatorCalibration, amp_left_v: float, amp_right_v: float,
                            bias_v: float, split: float) -> tuple[float, float, float, float]:
-    """(thrust_n along k, torque_roll_nm, torque_pitch_nm, torque_yaw_nm), wingbeat-averaged.
+    """(thrust_n along k, torque_roll_n_m, torque_pitch_n_m, torque_yaw_n_m), wingbeat-averaged.
 
     The mapper's nominal model: see :func:`stroke_averaged_body_wrench` (this returns its Fz and
     torques).
@@ -238,8 +238,8 @@ def max_thrust_n(calib: ActuatorCalibration) -> float:
     return stroke_averaged_wrench(calib, amp, amp, 0.0, 0.0)[0]
 
 
-def drive_for_wrench(calib: ActuatorCalibration, thrust_n: float, torque_roll_nm: float,
-                     torque_pitch_nm: float, torque_yaw_nm: float, iterations: int = 8,
+def drive_for_wrench(calib: ActuatorCalibration, thrust_n: float, torque_roll_n_m: float,
+                     torque_pitch_n_m: float, torque_yaw_n_m: float, iterations: int = 8,
                      tol: float = 1e-12) -> tuple[float, float, float, float]:
     """Inverse of :func:`stroke_averaged_wrench`: (amp_left_v, amp_right_v, bias_v, split).
 
@@ -250,22 +250,22 @@ def drive_for_wrench(calib: ActuatorCalibration, thrust_n: float, torque_roll_nm
     """
     if not thrust_n > 0.0:
         raise ValueError(f"thrust_n must be > 0, got {thrust_n}")
-    target = np.array([thrust_n, torque_roll_nm, torque_pitch_nm, torque_yaw_nm], dtype=float)
+    target = np.array([thrust_n, torque_roll_n_m, torque_pitch_n_m, torque_yaw_n_m], dtype=float)
     om = 2.0 * math.pi * calib.carrier_hz
     nz = calib.thrust_direction()[2]
     # decoupled initial guess
     c = [0.5 * calib.lift_coeff_ns2 * om * om * abs(_wing_response(calib, w, om)) ** 2 * nz for w in (0, 1)]
-    roll_lift = torque_roll_nm / calib.r_cp_m if calib.r_cp_m > 0 else 0.0
+    roll_lift = torque_roll_n_m / calib.r_cp_m if calib.r_cp_m > 0 else 0.0
     ll, lr = 0.5 * (thrust_n + roll_lift), 0.5 * (thrust_n - roll_lift)
     if ll <= 0.0 or lr <= 0.0:
-        raise ValueError(f"torque_roll_nm = {torque_roll_nm} is not reachable with thrust_n = {thrust_n}")
+        raise ValueError(f"torque_roll_n_m = {torque_roll_n_m} is not reachable with thrust_n = {thrust_n}")
     amp = [math.sqrt(ll / c[0]), math.sqrt(lr / c[1])]
     g_mean = 0.5 * sum(calib.gain_rad_per_v)
     phi0 = 0.5 * sum(calib.stroke_offset_rad)
     pj = sum(amp[w] * abs(_wing_response(calib, w, om)) * _bessel_j(1, amp[w] * abs(_wing_response(calib, w, om)))
              for w in (0, 1))
     arm = calib.r_cp_m * calib.lift_coeff_ns2 * om * om * pj * nz
-    sin_m = max(-0.9, min(0.9, -torque_pitch_nm / arm)) if arm > 0 else 0.0
+    sin_m = max(-0.9, min(0.9, -torque_pitch_n_m / arm)) if arm > 0 else 0.0
     bias = (math.asin(sin_m) - phi0) / g_mean if g_mean > 0 else 0.0
     x = np.array([amp[0], amp[1], bias, 0.0])
     # yaw sensitivity for the split guess
@@ -273,7 +273,7 @@ def drive_for_wrench(calib: ActuatorCalibration, thrust_n: float, torque_roll_nm
     yaw = [stroke_averaged_wrench(calib, x[0], x[1], x[2], s)[3] for s in (-eps, 0.0, eps)]
     dyaw = (yaw[2] - yaw[0]) / (2.0 * eps)
     if abs(dyaw) > 0.0:
-        x[3] = max(-0.9, min(0.9, (torque_yaw_nm - yaw[1]) / dyaw))
+        x[3] = max(-0.9, min(0.9, (torque_yaw_n_m - yaw[1]) / dyaw))
     scale = np.array([1.0, calib.r_cp_m, calib.r_cp_m, calib.r_cp_m])
     steps = np.array([1e-3, 1e-3, 1e-3, 1e-4])
     for _ in range(iterations):
@@ -294,14 +294,14 @@ def drive_for_wrench(calib: ActuatorCalibration, thrust_n: float, torque_roll_nm
         try:
             dx = np.linalg.solve(jac, f)
         except np.linalg.LinAlgError as exc:
-            raise ValueError(f"wrench ({thrust_n}, {torque_roll_nm}, {torque_pitch_nm}, {torque_yaw_nm}) not reachable") from exc
+            raise ValueError(f"wrench ({thrust_n}, {torque_roll_n_m}, {torque_pitch_n_m}, {torque_yaw_n_m}) not reachable") from exc
         x = x - dx
         x[0], x[1] = max(x[0], 0.0), max(x[1], 0.0)
         x[3] = max(-1.0, min(1.0, x[3]))
     if iterations > 0:
         f = np.array(stroke_averaged_wrench(calib, *x)) - target
         if not np.max(np.abs(f / scale)) <= 1e-6 * thrust_n:
-            raise ValueError(f"wrench ({thrust_n}, {torque_roll_nm}, {torque_pitch_nm}, {torque_yaw_nm}) "
+            raise ValueError(f"wrench ({thrust_n}, {torque_roll_n_m}, {torque_pitch_n_m}, {torque_yaw_n_m}) "
                              f"not reachable with this calibration (residual {f.tolist()})")
     return (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
 

@@ -46,7 +46,7 @@ class Trace:
     quat_xyzw: list = dataclasses.field(default_factory=list)
     ref_m: list = dataclasses.field(default_factory=list)
     mode: list = dataclasses.field(default_factory=list)
-    tau_o_nm: list = dataclasses.field(default_factory=list)
+    tau_o_n_m: list = dataclasses.field(default_factory=list)
     # controller state at the last step of each window (what the node publishes per window)
     mode_reason: list = dataclasses.field(default_factory=list)
     traj_time_s: list = dataclasses.field(default_factory=list)
@@ -95,7 +95,7 @@ def run_flight(plant: Plant, emulator: MocapEmulator, loop, mapper, *, duration_
                        s.capture_time_s, s.position_m, s.quat_xyzw) for s in due]
         r = loop.run(t, window_steps, dt, deliveries)
         if r.armed:
-            block = mapper.map_block(t, dt, r.thrust_n, r.torque_x_nm, r.torque_y_nm, r.torque_z_nm)
+            block = mapper.map_block(t, dt, r.thrust_n, r.torque_x_n_m, r.torque_y_n_m, r.torque_z_n_m)
         else:
             block = mapper.ramp_down_block(t, dt, window_steps)
         events = plant.step_block(block.v_left_v, block.v_right_v)
@@ -106,7 +106,7 @@ def run_flight(plant: Plant, emulator: MocapEmulator, loop, mapper, *, duration_
         trace.ref_m.append(last.reference.position_m if last is not None and last.reference is not None
                            else (math.nan,) * 3)
         trace.mode.append(last.mode if last is not None else "")
-        trace.tau_o_nm.append(last.output.estimates.tau_o_nm if last is not None else (0.0,) * 3)
+        trace.tau_o_n_m.append(last.output.estimates.tau_o_n_m if last is not None else (0.0,) * 3)
         trace.mode_reason.append(last.mode_reason if last is not None else "")
         trace.traj_time_s.append(last.traj_time_s if last is not None else 0.0)
         trace.s_tau.append(tuple(last.output.s_tau) if last is not None else (0.0,) * 3)

@@ -75,7 +75,7 @@ class RobotParams:
                                 "principal inertia (J_ii, J_jj, J_kk) (E: 80 mg C-values + shims; 0.1 uNm -> 50 rad/s^2, sec. 6.1)")
     gravity_mps2: float = param(9.81, 0.0, 20.0, "m/s^2", "gravity")
     drag_coeff_nspm: float = param(2.0e-4, 0.0, 1.0, "N s/m", "stroke-averaged wing drag b_w at r_w = h_w (C: dd292 / Fuller)")
-    rot_damping_nms: tuple = param((0.0, 0.0, 1.6e-8), 0.0, 1e-5, "N m s",
+    rot_damping_n_m_s: tuple = param((0.0, 0.0, 1.6e-8), 0.0, 1e-5, "N m s",
                                    "extra rotational damping (i, j, k) beyond r_w x F (E: yaw ~ b_w r_cp^2)")
     tether_stiffness_npm: float = param(0.0, 0.0, 10.0, "N/m", "wire tether spring to tether_anchor_m, 0 = off (E)")
     tether_anchor_m: tuple = param((0.0, 0.0, 0.08), -10.0, 10.0, "m", "tether rest point (world)")
@@ -83,7 +83,7 @@ class RobotParams:
                                        "velocity, 0 = off (E; bee_sim.disturbance.tether_wrench)")
     tether_attach_m: tuple = param((0.0, 0.0, 0.0), -0.05, 0.05, "m",
                                    "where the tether meets the body (body frame); its torque is r_a x F (E)")
-    torque_noise_nm: tuple = param((2.0e-8, 2.0e-8, 5.0e-8), 0.0, 1e-5, "N m",
+    torque_noise_n_m: tuple = param((2.0e-8, 2.0e-8, 5.0e-8), 0.0, 1e-5, "N m",
                                    "std of OU torque noise (i, j, k): unsteady aerodynamics, unreliable yaw (E)")
     torque_noise_tau_s: float = param(0.02, 1e-4, 10.0, "s", "correlation time of the torque and force noise (E); "
                                       "one-sided PSD 4 s^2 tau / (1 + (2 pi f tau)^2), bee_sim.disturbance")
@@ -196,7 +196,7 @@ class HoverTrim:
 class TrueOffsets:
     """The unknowns as the paper's controller sees them (sec. 3.3), at the nominal hover drive."""
 
-    torque_offset_nm: tuple   # tau_o with tau = tau_c - tau_o (eq. 30 text)
+    torque_offset_n_m: tuple   # tau_o with tau = tau_c - tau_o (eq. 30 text)
     thrust_offset_mps2: float  # T_o with Gamma -> T_c - T_o (eq. 20), normalised by the given mass
     thrust_misalignment_rad: tuple  # (eps_i, eps_j), eq. 19
     nominal_drive: tuple      # (amp_left_v, amp_right_v, bias_v, split)
@@ -438,7 +438,7 @@ class Plant:
         self._act = Actuation(self._true, self._dt)
         self._contact = ContactModel(self.wall, self.floor, robot.mass_kg, robot.inertia_kgm2,
                                      robot.pad_positions_m, robot.body_points_m, robot.gravity_mps2, self._dt)
-        self._tnoise = BandLimitedNoise(robot.torque_noise_nm, robot.torque_noise_tau_s, self._dt)
+        self._tnoise = BandLimitedNoise(robot.torque_noise_n_m, robot.torque_noise_tau_s, self._dt)
         self._fnoise = BandLimitedNoise(robot.force_noise_n, robot.torque_noise_tau_s, self._dt)
         # the actuator and noise states live in the plant's state vector (views)
         st = self._s
@@ -451,7 +451,7 @@ class Plant:
         pp[_P_IJ:_P_IJ + 3] = (1.0 / jx, 1.0 / jy, 1.0 / jz)
         pp[_P_KJ:_P_KJ + 3] = ((jz - jy) / jx, (jx - jz) / jy, (jy - jx) / jz)
         pp[_P_BW], pp[_P_HW] = robot.drag_coeff_nspm, self._true.h_w_m
-        pp[_P_ROTD:_P_ROTD + 3] = robot.rot_damping_nms
+        pp[_P_ROTD:_P_ROTD + 3] = robot.rot_damping_n_m_s
         pp[_P_TETHER] = float(robot.tether_stiffness_npm > 0.0 or robot.tether_damping_nspm > 0.0)
         pp[_P_ANCHOR:_P_ANCHOR + 3], pp[_P_ATTACH:_P_ATTACH + 3] = robot.tether_anchor_m, robot.tether_attach_m
         pp[_P_TK], pp[_P_TC] = robot.tether_stiffness_npm, robot.tether_damping_nspm
@@ -600,7 +600,7 @@ class Plant:
         r_w = np.array([0.0, 0.0, h])
         f_drag = -rb.drag_coeff_nspm * (rm.T @ v + np.cross(w, r_w))
         force = fb[:3] + f_drag
-        torque = fb[3:] + np.cross(r_w, f_drag) - np.asarray(rb.rot_damping_nms) * w
+        torque = fb[3:] + np.cross(r_w, f_drag) - np.asarray(rb.rot_damping_n_m_s) * w
         jd = np.asarray(rb.inertia_kgm2)
         # eq. (3) with the true wrench, + tether
         acc = rm @ force / rb.mass_kg - np.array([0.0, 0.0, rb.gravity_mps2])
@@ -682,7 +682,7 @@ class Plant:
         drag = -b * np.array([[1, 0, 0, 0, h, 0], [0, 1, 0, -h, 0, 0], [0, 0, 1, 0, 0, 0]], dtype=float)
         a_lin[0:3] = drag / rb.mass_kg
         torque = np.vstack([-h * drag[1], h * drag[0], np.zeros(6)])
-        torque -= np.diag(np.concatenate([np.zeros(3), rb.rot_damping_nms]))[3:]
+        torque -= np.diag(np.concatenate([np.zeros(3), rb.rot_damping_n_m_s]))[3:]
         a_lin[3:6] = torque / jd[:, None]
         m_map = np.eye(6) + dt * a_lin
         bu = u / np.concatenate([[rb.mass_kg] * 3, jd])
@@ -759,7 +759,7 @@ class Plant:
 
     def _measure_hover(self, drive, rot) -> tuple[np.ndarray, np.ndarray, float]:
         """Mean body force and J * mean angular acceleration of a noise-free copy under ``drive``."""
-        rb = dataclasses.replace(self._robot, torque_noise_nm=(0.0, 0.0, 0.0), force_noise_n=(0.0, 0.0, 0.0),
+        rb = dataclasses.replace(self._robot, torque_noise_n_m=(0.0, 0.0, 0.0), force_noise_n=(0.0, 0.0, 0.0),
                                  tether_stiffness_npm=0.0, tether_damping_nspm=0.0)
         pl = Plant(rb, dataclasses.replace(self.wall, enabled=False),
                    dataclasses.replace(self.floor, enabled=False), dt_s=self._dt)
@@ -793,7 +793,7 @@ class Plant:
         drive = drive_for_wrench(rb.nominal_calibration(), t_c, 0.0, 0.0, 0.0)
         w = stroke_averaged_body_wrench(self._true, *drive)
         thrust = float(np.linalg.norm(w[:3]))
-        return TrueOffsets(torque_offset_nm=(-w[3], -w[4], -w[5]), thrust_offset_mps2=(t_c - thrust) / m,
+        return TrueOffsets(torque_offset_n_m=(-w[3], -w[4], -w[5]), thrust_offset_mps2=(t_c - thrust) / m,
                            thrust_misalignment_rad=self._true.thrust_misalignment_rad, nominal_drive=drive)
 
 

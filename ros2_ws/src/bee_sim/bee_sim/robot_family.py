@@ -74,7 +74,7 @@ def family_robot(base: RobotParams, spreads: FamilySpreads, seed: int) -> RobotP
         drag_asymmetry_error=n2(s.drag_asymmetry_error),
         lift_coeff_error_frac=rng.normal(0.0, s.lift_coeff_error_frac),
         thrust_misalignment_error_rad=n2(s.thrust_misalignment_rad),
-        torque_noise_nm=np.asarray(b.torque_noise_nm) * max(0.1, 1.0 + rng.normal(0.0, s.torque_noise_frac)),
+        torque_noise_n_m=np.asarray(b.torque_noise_n_m) * max(0.1, 1.0 + rng.normal(0.0, s.torque_noise_frac)),
     )
     return dataclasses.replace(b, **{k: _clip(k, v) for k, v in ch.items()})
 
@@ -96,7 +96,7 @@ def true_feasible(cal: ActuatorCalibration, limits: MapperParams, thrust_n: floa
 
 def true_margins(robot: RobotParams, limits: MapperParams) -> TorqueMargins:
     """The TRUE torque authority at hover: true weight, zero net true torque, the true calibration.
-    ``offset_nm`` is reported as zero (the true net torque); margins are in true torque."""
+    ``offset_n_m`` is reported as zero (the true net torque); margins are in true torque."""
     cal = robot.true_calibration()
     return torque_margins(true_feasible(cal, limits, robot.mass_kg * robot.gravity_mps2), (0.0, 0.0, 0.0),
                           detail="true weight with zero net torque, true calibration")

@@ -17,7 +17,7 @@ from bee_experiments.report.records import (CONTROLLER_LABELS, AttemptTrajectory
                                             iteration_deltas)
 
 BODY_LENGTH_M = 0.013                            # drawn body length in figure 13 (robot-parameters.md)
-CONTROLLER_COLORS = {"single": "tab:red", "cascaded": "tab:blue"}
+CONTROLLER_COLORS = {"single_loop": "tab:red", "cascaded": "tab:blue"}
 AXES = ("X", "Y", "Z")
 
 _STYLE = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "legend.fontsize": 7, "xtick.labelsize": 7,
@@ -186,7 +186,7 @@ def fig_trim(trim_flights):
         for k, (color, ls) in enumerate((("tab:blue", "-"), ("tab:orange", "--"), ("tab:green", ":"))):
             axs[0, 0].plot([t0, t_end], [100 * f.rms_error_m[k]] * 2, color=color, ls=ls, lw=2.0,
                            label=f"{AXES[k]}" if f is trim_flights[0] else None)
-        for row, y in ((1, f.tau_o_x_nm), (2, f.tau_o_y_nm)):
+        for row, y in ((1, f.tau_o_x_n_m), (2, f.tau_o_y_n_m)):
             axs[row, 0].plot(t, 1e6 * y, color="k", lw=0.9)
             axs[row, 0].plot(t[0], 1e6 * y[0], "*", color="tab:red", ms=7)
         t0 = t_end + gap

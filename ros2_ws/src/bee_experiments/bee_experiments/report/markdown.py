@@ -62,9 +62,9 @@ def _campaign_story(summary: CampaignSummary, attempts: Sequence[AttemptResult],
     if open_loop:
         lines.append(f"Open-loop trimming (sec. 5.2): {len(open_loop)} flights, {len(used)} usable"
                      + (": residual roll / pitch torque " + "; ".join(
-                         f"{1e6 * o['residual_nm'][0]:+.3f} / {1e6 * o['residual_nm'][1]:+.3f}" for o in used)
-                        + f" uNm, estimate then {1e6 * used[-1]['tau_o_hat_new_nm'][0]:+.3f} / "
-                        f"{1e6 * used[-1]['tau_o_hat_new_nm'][1]:+.3f} uNm." if used else "."))
+                         f"{1e6 * o['residual_n_m'][0]:+.3f} / {1e6 * o['residual_n_m'][1]:+.3f}" for o in used)
+                        + f" uNm, estimate then {1e6 * used[-1]['tau_o_hat_new_n_m'][0]:+.3f} / "
+                        f"{1e6 * used[-1]['tau_o_hat_new_n_m'][1]:+.3f} uNm." if used else "."))
     groups = dict(by_iteration(attempts))
     if 0 in groups:
         g = iteration_dict(0, groups[0], wall_x_m)
@@ -97,8 +97,8 @@ def _campaign_story(summary: CampaignSummary, attempts: Sequence[AttemptResult],
         t = trim_dict(trim_flights)
         lines.append(f"Trimming: {len(trim_flights)} flights ({t['total_duration_s']:.1f} s flown), RMS position "
                      f"error {_cm(t['rms_error_norm_first_m'])} -> {_cm(t['rms_error_norm_last_m'])}; roll / pitch "
-                     f"torque-offset estimates moved {1e6 * t['tau_o_x_change_nm']:+.3f} / "
-                     f"{1e6 * t['tau_o_y_change_nm']:+.3f} uNm.")
+                     f"torque-offset estimates moved {1e6 * t['tau_o_x_change_n_m']:+.3f} / "
+                     f"{1e6 * t['tau_o_y_change_n_m']:+.3f} uNm.")
     lines.append(f"Wall-clock time: {_duration(summary.wall_clock_s)}"
                  + (f" (trimming {_duration(summary.trim_wall_clock_s)})" if finite(summary.trim_wall_clock_s)
                     else "") + ".")
@@ -201,8 +201,8 @@ def experiment_tail(summary: ExperimentSummary, figures: Sequence[Path]) -> list
 def trim_markdown(summary: ExperimentSummary, trim_flights: Sequence[TrimFlightResult]) -> list[str]:
     """The body of the trimming report: RMS error over the flights and the torque-offset estimates per flight."""
     rows = [(str(f.index), f"{f.duration_s:.2f}", *(f"{100 * v:.2f}" for v in f.rms_error_m),
-             f"{1e6 * f.tau_o_x_nm[0]:+.3f} -> {1e6 * f.tau_o_x_nm[-1]:+.3f}",
-             f"{1e6 * f.tau_o_y_nm[0]:+.3f} -> {1e6 * f.tau_o_y_nm[-1]:+.3f}") for f in trim_flights]
+             f"{1e6 * f.tau_o_x_n_m[0]:+.3f} -> {1e6 * f.tau_o_x_n_m[-1]:+.3f}",
+             f"{1e6 * f.tau_o_y_n_m[0]:+.3f} -> {1e6 * f.tau_o_y_n_m[-1]:+.3f}") for f in trim_flights]
     t = trim_dict(trim_flights)
     return [
         f"RMS position error {_cm(t['rms_error_norm_first_m'])} -> {_cm(t['rms_error_norm_last_m'])} over "

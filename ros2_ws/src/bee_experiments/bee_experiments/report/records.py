@@ -19,15 +19,20 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
+from bee_common.schema import rename_old_keys
+
 if TYPE_CHECKING:
     from bee_ilc.flight_data import FlightRecord
     from bee_ilc.trajectory import ReferenceTrajectory
 
-SUMMARY_FORMAT = "beeflight.summary/1"
+SUMMARY_FORMAT = "beeflight.summary/2"
+# /2: torque keys end in _n_m (bee_common.schema.RENAMED) and the single-loop controller is "single_loop" (its
+# ControllerState.controller_type), not "single"; load_summary reads a /1 file as /2 (_summary_from_v1)
+_SUMMARY_V1 = "beeflight.summary/1"
 REFERENCE_START_OFFSET_M = (-0.010, 0.0, 0.0)   # reference start relative to the hover setpoint (sec. 5.6)
 NAN = math.nan
 EXPERIMENTS = ("hover", "track", "trim")
-CONTROLLER_LABELS = {"single": "single-loop (proposed)", "cascaded": "cascaded (2014a baseline)"}
+CONTROLLER_LABELS = {"single_loop": "single-loop (proposed)", "cascaded": "cascaded (2014a baseline)"}
 
 
 def _arr(name: str, value: Any, shape_tail: tuple = ()) -> np.ndarray:
@@ -147,14 +152,14 @@ class AttemptResult:
 class TrimFlightResult:
     """One closed-loop trimming flight (sec. 5.2, 6.1; figure 16).
 
-    t_s (n,): time since the flight's start (s); tau_o_x_nm / tau_o_y_nm (n,): the adaptive roll / pitch
+    t_s (n,): time since the flight's start (s); tau_o_x_n_m / tau_o_y_n_m (n,): the adaptive roll / pitch
     torque-offset estimates (N m, body i / j); rms_error_m (3,): RMS position error per world axis (m).
     """
 
     index: int
     t_s: np.ndarray
-    tau_o_x_nm: np.ndarray
-    tau_o_y_nm: np.ndarray
+    tau_o_x_n_m: np.ndarray
+    tau_o_y_n_m: np.ndarray
     rms_error_m: np.ndarray
     record_path: str = ""
 
@@ -162,7 +167,7 @@ class TrimFlightResult:
         t = _arr("t_s", self.t_s)
         if t.size < 1:
             raise ValueError("t_s must hold at least one sample")
-        for name in ("tau_o_x_nm", "tau_o_y_nm"):
+        for name in ("tau_o_x_n_m", "tau_o_y_n_m"):
             a = _arr(name, getattr(self, name))
             if a.shape != t.shape:
                 raise ValueError(f"{name} has shape {a.shape}, t_s has {t.shape}")
@@ -181,8 +186,8 @@ class TrimFlightResult:
         return _jsonable({
             "index": self.index, "record_path": self.record_path, "duration_s": self.duration_s,
             "rms_error_m": self.rms_error_m, "rms_error_norm_m": float(np.linalg.norm(self.rms_error_m)),
-            "tau_o_x_start_nm": self.tau_o_x_nm[0], "tau_o_x_end_nm": self.tau_o_x_nm[-1],
-            "tau_o_y_start_nm": self.tau_o_y_nm[0], "tau_o_y_end_nm": self.tau_o_y_nm[-1]})
+            "tau_o_x_start_n_m": self.tau_o_x_n_m[0], "tau_o_x_end_n_m": self.tau_o_x_n_m[-1],
+            "tau_o_y_start_n_m": self.tau_o_y_n_m[0], "tau_o_y_end_n_m": self.tau_o_y_n_m[-1]})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +195,7 @@ class FlightSeries:
     """One hover or tracking flight: t_s (n,) s since the flight's (or trajectory's) start, world position_m
     (n, 3) and the reference_m (n, 3) it was flying at those times (the setpoint repeated for hover)."""
 
-    controller: str       # 'single' | 'cascaded'
+    controller: str       # 'single_loop' | 'cascaded' (ControllerState.controller_type)
     index: int
     t_s: np.ndarray
     position_m: np.ndarray
@@ -285,7 +290,7 @@ class CampaignSummary:
                      reference_origin_m: Sequence[float] | None = None, files: Sequence[str] = (),
                      open_loop: Sequence[Mapping[str, Any]] = ()) -> dict:
         """The content of summary.json (docs/summary-json.md); ``open_loop``: the open-loop trimming
-        flights as dicts (index, record_path, usable, reason, samples, residual_nm, tau_o_hat_*_nm)."""
+        flights as dicts (index, record_path, usable, reason, samples, residual_n_m, tau_o_hat_*_n_m)."""
         origin = reference_origin(hover_setpoint_m, reference_origin_m)
         meta = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         meta["config"] = dict(self.config)
@@ -424,8 +429,8 @@ def trim_dict(trim_flights: Sequence[TrimFlightResult]) -> dict:
     if fl:
         d["rms_error_norm_first_m"] = float(np.linalg.norm(fl[0].rms_error_m))
         d["rms_error_norm_last_m"] = float(np.linalg.norm(fl[-1].rms_error_m))
-        d["tau_o_x_change_nm"] = float(fl[-1].tau_o_x_nm[-1] - fl[0].tau_o_x_nm[0])
-        d["tau_o_y_change_nm"] = float(fl[-1].tau_o_y_nm[-1] - fl[0].tau_o_y_nm[0])
+        d["tau_o_x_change_n_m"] = float(fl[-1].tau_o_x_n_m[-1] - fl[0].tau_o_x_n_m[0])
+        d["tau_o_y_change_n_m"] = float(fl[-1].tau_o_y_n_m[-1] - fl[0].tau_o_y_n_m[0])
     return d
 
 
@@ -456,9 +461,25 @@ def _check_format(d: Mapping[str, Any], kind: str | None) -> None:
 
 
 def load_summary(path: str | Path) -> dict:
-    """Read a summary.json (ValueError if it is not one of ours)."""
+    """Read a summary.json (ValueError if it is not one of ours; one of the format before the ``_n_m`` rename is
+    returned with its keys renamed, as this format)."""
     d = json.loads(Path(path).read_text())
+    if isinstance(d, dict) and d.get("format") == _SUMMARY_V1:
+        d = _summary_from_v1(d, str(path))
     _check_format(d, None)
+    return d
+
+
+def _summary_from_v1(d: Mapping[str, Any], source: str) -> dict:
+    """A summary.json of format /1 as /2: renamed keys (bee_common.schema.RENAMED), controller "single" ->
+    "single_loop" (the keys of ``controllers`` and each flight's ``controller``)."""
+    v1 = {"single": "single_loop"}
+    d = {**rename_old_keys(d, source), "format": SUMMARY_FORMAT}
+    if isinstance(d.get("controllers"), dict):
+        d["controllers"] = {v1.get(k, k): v for k, v in d["controllers"].items()}
+    for f in d.get("flights") or ():
+        if isinstance(f, dict) and f.get("controller") in v1:
+            f["controller"] = v1[f["controller"]]
     return d
 
 
