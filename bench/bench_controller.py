@@ -79,9 +79,8 @@ def _time_calls(fn, args_list, repeats: int = 3, setup=None) -> list[int]:
     return best
 
 
-def cores() -> None:
-    """The controller cores (compiled or interpreted as BEE_JIT says); medians in _MEDIANS."""
-    jit.warm_up()
+def _figure9_states() -> list[tuple]:
+    """(t, estimate, reference) of each step of a closed-loop figure-9 flight of the controller's own model."""
     traj = PolynomialTrajectory()
     model = NominalModel(ModelTruth(unknowns=TRUTH))
     ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
@@ -92,6 +91,21 @@ def cores() -> None:
         states.append((t, est, ref))
         out = ctrl.update(t, est, ref)
         model.step(DT, out.thrust_norm_mps2, out.torque_n_m)
+    return states
+
+
+def _estimator_after(poses: list[tuple]) -> StateEstimator:
+    """An estimator that has taken the first 40 mocap samples of ``poses``."""
+    est = StateEstimator()
+    for t, p, q in poses[:40]:
+        est.update_mocap(t, p, q)
+    return est
+
+
+def cores() -> None:
+    """The controller cores (compiled or interpreted as BEE_JIT says); medians in _MEDIANS."""
+    jit.warm_up()
+    states = _figure9_states()
 
     print("== controller cores (figure-9 flight, 16000 steps)")
     ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
@@ -115,9 +129,7 @@ def cores() -> None:
     print(f"estimate (every step)                : {_stats(ns, key='estimate')}")
 
     print("== flight manager step (hover: estimate + setpoint + controller)")
-    est = StateEstimator()
-    for t, p, q in poses[:40]:
-        est.update_mocap(t, p, q)
+    est = _estimator_after(poses)
     fm = FlightManager(FlightManagerParams(), AdaptiveTrackingController(TrackingParams()), est)
     t_arm = poses[39][0]
     fm.set_mode("hover", t_arm, setpoint_m=poses[39][1])
@@ -129,9 +141,7 @@ def cores() -> None:
     print(f"FlightManager.step                   : {_stats(ns, key='fm_step')}   goal: median <= 5 us")
 
     print("== window loop (hover, 20-sample blocks, no pose inside)")
-    est = StateEstimator()
-    for t, p, q in poses[:40]:
-        est.update_mocap(t, p, q)
+    est = _estimator_after(poses)
     loop = WindowLoop(lambda: FlightManager(FlightManagerParams(),
                                             AdaptiveTrackingController(TrackingParams()), est),
                       TrackingParams().mass_kg, TrackingParams().gravity_mps2)
@@ -154,16 +164,7 @@ def cores() -> None:
 
 def mapper() -> None:
     """The mapper on the commands of the figure-9 flight of the controller's own model."""
-    traj = PolynomialTrajectory()
-    model = NominalModel(ModelTruth(unknowns=TRUTH))
-    ctrl = AdaptiveTrackingController(TrackingParams(), AdaptiveEstimates())
-    states = []
-    for k in range(int(1.6 / DT)):
-        t = k * DT
-        est, ref = model.estimate(), traj.sample(t)
-        states.append((t, est, ref))
-        out = ctrl.update(t, est, ref)
-        model.step(DT, out.thrust_norm_mps2, out.torque_n_m)
+    states = _figure9_states()
     c = AdaptiveTrackingController(TrackingParams(), TRUTH)
     _mapper_section([(o.thrust_n, *o.torque_n_m) for o in (c.update(t, e, r) for t, e, r in states)])
 

@@ -11,23 +11,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from bee_common import jit
-from bee_common.schema import from_mapping
-from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
-from bee_control.cascaded import CascadedController, CascadedParams
-from bee_control.estimator import EstimatorParams, StateEstimator
-from bee_control.flight_manager import FlightManager, FlightManagerParams
-from bee_control.mapper import DriveMapper, MapperParams
+from bee_control.flight_manager import FlightManager
+from bee_control.mapper import DriveMapper
 from bee_control.reference import FeedforwardTable, PolynomialTrajectory, SampledTrajectory
-from bee_control.window_loop import ModeRequest, WindowLoop
+from bee_control.window_loop import ModeRequest
 from bee_sim.closed_loop import run_flight, spin_up_hover
-from bee_sim.contact import FloorParams, WallParams
-from bee_sim.mocap_emulator import MocapEmulator, MocapParams
-from bee_sim.plant import Plant, RobotParams
+from bee_sim.plant import Plant
 
-from test_open_loop_trim import CFG, _group
+from configured_stack import configured_stack
 
 SETPOINT = (0.0, 0.0, 0.08)
 FLIGHTS = {"hover": 1.0, "trajectory": 1.0, "perch": 2.6,    # flight -> duration [s] (perch: gate at ~2.2 s)
@@ -54,35 +47,19 @@ def _request(kind: str) -> ModeRequest:
 
 def fly(kind: str, per_sample: bool = False) -> dict:
     """One closed-loop flight; per-window arrays of the trace (``per_sample``: no blocks)."""
-    robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))
-    wall = from_mapping(WallParams, _group("robot.yaml", "plant_simulator", "wall"))
-    floor = from_mapping(FloorParams, _group("robot.yaml", "plant_simulator", "floor"))
-    mocap = from_mapping(MocapParams, _group("mocap.yaml", "mocap_emulator", "mocap"))
-    ctrl = yaml.safe_load((CFG / "controller.yaml").read_text())["controller"]["ros__parameters"]
-    track = from_mapping(TrackingParams, ctrl["tracking"])
-    modes = from_mapping(FlightManagerParams, ctrl["modes"])
-    est_p = from_mapping(EstimatorParams, ctrl["estimator"])
-    mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
-    nd = ctrl["node"]
-    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
-    plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(3))
+    cs = configured_stack()
+    plant = Plant(cs.robot, cs.wall, cs.floor, 1e-4, np.random.default_rng(3))
     plant.reset(SETPOINT)
     spin_up_hover(plant, 0.0, 1e-4)
-    emu = MocapEmulator(mocap, np.random.default_rng(0))
-    emu.reseed(3)
-
-    casc = from_mapping(CascadedParams, ctrl["cascaded"])
-    law = (lambda i: CascadedController(casc, i)) if kind == "cascaded" else \
-        (lambda i: AdaptiveTrackingController(track, i))
-    loop = WindowLoop(lambda: FlightManager(modes, law, StateEstimator(est_p), trim), track.mass_kg,
-                      track.gravity_mps2)
+    emu = cs.mocap_emulator(3)
+    loop = cs.window_loop(cascaded=kind == "cascaded")
     loop.request(_request(kind))
     saved = FlightManager.block_ready
     if per_sample:   # every sample through FlightManager.step (the same kernel, one sample per call)
         FlightManager.block_ready = property(lambda self: False)
     try:
-        tr = run_flight(plant, emu, loop, DriveMapper(mapper), duration_s=FLIGHTS[kind], window_steps=20,
-                        wall_x_m=wall.x_m)
+        tr = run_flight(plant, emu, loop, DriveMapper(cs.mapper), duration_s=FLIGHTS[kind], window_steps=20,
+                        wall_x_m=cs.wall.x_m)
     finally:
         FlightManager.block_ready = saved
     a = tr.arrays()

@@ -3,26 +3,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from scipy.spatial.transform import Rotation
 
-from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
-from bee_control.estimator import EstimatorParams, StateEstimator
-from bee_control.flight_manager import FlightManager, FlightManagerParams
-from bee_control.mapper import DriveMapper, MapperParams
-from bee_common.schema import from_mapping
-from bee_control.window_loop import ModeRequest, WindowLoop
+from bee_control.mapper import DriveMapper
+from bee_control.window_loop import ModeRequest
 from bee_ilc.open_loop_trim import MODE_OPEN_LOOP, OpenLoopTrimError, OpenLoopTrimParams, residual_torque
 from bee_sim.closed_loop import run_flight, spin_up_hover
-from bee_sim.contact import FloorParams, WallParams
-from bee_sim.mocap_emulator import MocapEmulator, MocapParams
-from bee_sim.plant import Plant, RobotParams
+from bee_sim.plant import Plant
 
-CFG = Path(__file__).resolve().parents[2] / "config"
+from configured_stack import configured_stack
+
 FLOWN = (1e-7, -2e-7, 3e-8)
 
 
@@ -58,41 +51,27 @@ def test_unusable_flights_are_refused_by_name():
         residual_torque(t[:3], q[:3], st, mode, tau)
 
 
-def _group(name, node, group):
-    return yaml.safe_load((CFG / name).read_text())[node]["ros__parameters"][group]
-
-
 def test_three_open_loop_flights_find_a_repaired_robots_offsets():
     """Through the true plant (actuators, drag, mocap noise), from the configured initial trim: a
     repair that moved the offsets by ~1 uNm (closed-loop trimming alone tips over, sec. 6.1) is found
     to within 0.2 uNm (what closed-loop trimming needs, sec. 6.1: 0.2-0.3 uNm) after three flights,
     each starting from the previous estimate (over 5 repairs x 2 noise seeds: 0.014-0.17 uNm)."""
-    robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))
-    wall = from_mapping(WallParams, _group("robot.yaml", "plant_simulator", "wall"))
-    floor = from_mapping(FloorParams, _group("robot.yaml", "plant_simulator", "floor"))
-    mocap = from_mapping(MocapParams, _group("mocap.yaml", "mocap_emulator", "mocap"))
-    ctrl = yaml.safe_load((CFG / "controller.yaml").read_text())["controller"]["ros__parameters"]
-    track = from_mapping(TrackingParams, ctrl["tracking"])
-    modes = from_mapping(FlightManagerParams, ctrl["modes"])
-    est_p = from_mapping(EstimatorParams, ctrl["estimator"])
-    mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
-    nd = ctrl["node"]
-    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
+    cs = configured_stack()
+    trim = cs.trim
     setpoint = (0.0, 0.0, 0.08)
-    params = OpenLoopTrimParams(inertia_kgm2=tuple(track.inertia_kgm2[:2]))
+    params = OpenLoopTrimParams(inertia_kgm2=tuple(cs.track.inertia_kgm2[:2]))
     errors = []
     for flight in range(3):
-        plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(10 + flight))
+        plant = Plant(cs.robot, cs.wall, cs.floor, 1e-4, np.random.default_rng(10 + flight))
         plant.apply_repair(np.random.default_rng(3))
-        true = plant.true_offsets(track.mass_kg).torque_offset_n_m
+        true = plant.true_offsets(cs.track.mass_kg).torque_offset_n_m
         plant.reset(setpoint)
         spin_up_hover(plant, 0.0, 1e-4)
-        emu = MocapEmulator(mocap, np.random.default_rng(0))
-        emu.reseed(20 + flight)
-        loop = WindowLoop(lambda t=trim: FlightManager(modes, lambda i: AdaptiveTrackingController(track, i),
-                                                        StateEstimator(est_p), t), track.mass_kg, track.gravity_mps2)
+        emu = cs.mocap_emulator(20 + flight)
+        loop = cs.window_loop(trim)
         loop.request(ModeRequest("open_loop", setpoint))
-        tr = run_flight(plant, emu, loop, DriveMapper(mapper), duration_s=0.2, window_steps=20, wall_x_m=wall.x_m)
+        tr = run_flight(plant, emu, loop, DriveMapper(cs.mapper), duration_s=0.2, window_steps=20,
+                        wall_x_m=cs.wall.x_m)
         mt = np.array([m.capture_time_s for m in tr.mocap])
         mq = np.array([m.quat_xyzw for m in tr.mocap])
         st = np.asarray(tr.t_s) + 19e-4

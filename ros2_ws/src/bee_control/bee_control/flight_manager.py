@@ -80,6 +80,15 @@ class FlightManagerParams:
                              f"got {self.perch_end_mode!r}")
 
 
+def _from_row(slot: str) -> property:
+    """A :class:`Step` attribute read from ``slot``, built first from the compiled path's row if still held."""
+    def get(self):
+        if self._row is not None:
+            self._build()
+        return getattr(self, slot)
+    return property(get)
+
+
 class Step:
     """Result of one :meth:`FlightManager.step`. ``reference`` is None when not flying;
     ``traj_time_s`` is the trajectory time (0 outside trajectory/perch flight);
@@ -119,35 +128,12 @@ class Step:
         self._traj_time_s = v[R_REF + RS_T]
         self._feedforward = Feedforward2D(v[R_FF + 1], v[R_FF + 2]) if self._has_ff else None
 
-    @property
-    def output(self) -> ControlOutput:
-        if self._row is not None:
-            self._build()
-        return self._output
-
-    @property
-    def estimate(self) -> Estimate:
-        if self._row is not None:
-            self._build()
-        return self._estimate
-
-    @property
-    def reference(self) -> ReferenceSample | None:
-        if self._row is not None:
-            self._build()
-        return self._reference
-
-    @property
-    def traj_time_s(self) -> float:
-        if self._row is not None:
-            self._build()
-        return self._traj_time_s
-
-    @property
-    def feedforward(self) -> Feedforward2D | None:
-        if self._row is not None:
-            self._build()
-        return self._feedforward
+    # built from the compiled path's row on first access (a step nobody looks at costs no objects)
+    output: ControlOutput = _from_row("_output")
+    estimate: Estimate = _from_row("_estimate")
+    reference: ReferenceSample | None = _from_row("_reference")
+    traj_time_s: float = _from_row("_traj_time_s")
+    feedforward: Feedforward2D | None = _from_row("_feedforward")
 
     def __repr__(self) -> str:
         return (f"Step(mode={self.mode!r}, mode_reason={self.mode_reason!r}, output={self.output!r}, "

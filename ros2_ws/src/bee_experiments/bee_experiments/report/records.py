@@ -42,6 +42,20 @@ def _arr(name: str, value: Any, shape_tail: tuple = ()) -> np.ndarray:
     return a
 
 
+def _set_per_sample(obj: Any, t_name: str, names: Sequence[str], shape_tail: tuple = ()) -> np.ndarray:
+    """Set the fields ``t_name`` and ``names`` of the frozen dataclass ``obj`` to float arrays, the times of
+    shape (n,) and each of ``names`` of shape (n, *shape_tail) with the same n; ValueError naming the field
+    otherwise. Returns the times."""
+    t = _arr(t_name, getattr(obj, t_name))
+    object.__setattr__(obj, t_name, t)
+    for name in names:
+        a = _arr(name, getattr(obj, name), shape_tail)
+        if a.shape[0] != t.size:
+            raise ValueError(f"{name} has {a.shape[0]} samples, {t_name} has {t.size}")
+        object.__setattr__(obj, name, a)
+    return t
+
+
 def finite(v: float | None) -> bool:
     return v is not None and math.isfinite(v)
 
@@ -65,12 +79,7 @@ class AttemptTrajectory:
     source: str = "mocap"
 
     def __post_init__(self) -> None:
-        t = _arr("t_ref_s", self.t_ref_s)
-        for name in ("t_ref_s", "x_m", "z_m", "tilt_rad"):
-            a = _arr(name, getattr(self, name))
-            if a.shape != t.shape:
-                raise ValueError(f"{name} has shape {a.shape}, t_ref_s has {t.shape}")
-            object.__setattr__(self, name, a)
+        _set_per_sample(self, "t_ref_s", ("x_m", "z_m", "tilt_rad"))
 
 
 _ATTEMPT_FLOATS = ("closest_x_m", "contact_tilt_deg", "contact_speed_mps", "delta_norm", "start_x_m",
@@ -164,18 +173,11 @@ class TrimFlightResult:
     record_path: str = ""
 
     def __post_init__(self) -> None:
-        t = _arr("t_s", self.t_s)
-        if t.size < 1:
+        if _set_per_sample(self, "t_s", ("tau_o_x_n_m", "tau_o_y_n_m")).size < 1:
             raise ValueError("t_s must hold at least one sample")
-        for name in ("tau_o_x_n_m", "tau_o_y_n_m"):
-            a = _arr(name, getattr(self, name))
-            if a.shape != t.shape:
-                raise ValueError(f"{name} has shape {a.shape}, t_s has {t.shape}")
-            object.__setattr__(self, name, a)
         rms = np.asarray(self.rms_error_m, dtype=float)
         if rms.shape != (3,):
             raise ValueError(f"rms_error_m must have shape (3,), got {rms.shape}")
-        object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "rms_error_m", rms)
 
     @property
@@ -203,15 +205,10 @@ class FlightSeries:
     record_path: str = ""
 
     def __post_init__(self) -> None:
-        t = _arr("t_s", self.t_s)
-        for name in ("position_m", "reference_m"):
-            a = np.asarray(getattr(self, name), dtype=float)
-            if a.shape == (3,) and name == "reference_m":
-                a = np.broadcast_to(a, (t.size, 3)).copy()
-            if a.shape != (t.size, 3):
-                raise ValueError(f"{name} must have shape ({t.size}, 3), got {a.shape}")
-            object.__setattr__(self, name, a)
-        object.__setattr__(self, "t_s", t)
+        ref = np.asarray(self.reference_m, dtype=float)
+        if ref.shape == (3,):                   # a setpoint: the same reference at every sample
+            object.__setattr__(self, "reference_m", np.broadcast_to(ref, (np.size(self.t_s), 3)).copy())
+        _set_per_sample(self, "t_s", ("position_m", "reference_m"), (3,))
 
 
 @dataclasses.dataclass(frozen=True)
