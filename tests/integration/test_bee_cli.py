@@ -38,6 +38,8 @@ BAD_ARGUMENTS = [
     (["perch", "--set", "campaign.linger_s=5", "--set", "campaign.attempt_timeout_s=2"], "campaign.linger_s"),
     (["trim", "--set", "campaign.trim_flights_min=9"], "campaign.trim_flights_min = 9"),
     (["hover", "--set", "campaign.no_such_key=1"], "campaign.no_such_key"),
+    (["hover", "--set", "campaign.min_torque_margin_nm=1e-7"],       # renamed (bee_common.schema.RENAMED)
+     "'campaign.min_torque_margin_nm' is now 'campaign.min_torque_margin_n_m'"),
     (["hover", "--set", "campaign.rms_from_s=-1"], "campaign.rms_from_s"),
     (["hover", "--set", "nosuchnode.x=1"], "no node 'nosuchnode'"),
     (["hover", "--set", "novalue"], "--set expects node.param=value"),
@@ -155,6 +157,26 @@ def test_an_internal_error_is_one_line_with_the_traceback_in_the_output_folder(t
     assert bee_cli.main(["hover", "--out", str(tmp_path / "g")]) == experiments.INTERNAL_ERROR_EXIT
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "internal error: KeyError" in err[0] and "Traceback" not in err[0]
+
+
+@pytest.mark.graph
+def test_a_parameter_file_with_a_renamed_key_stops_the_run_naming_the_old_and_the_new_name(ros_env, tmp_path):
+    """controller.yaml still saying torque_max_nm (before the _n_m rename): the controller node refuses it at
+    start-up, and ./bee's one line says which key and its new name (not only "see the log")."""
+    import shutil
+    cfg = tmp_path / "root" / "config"
+    shutil.copytree(ROOT / "config", cfg, symlinks=False)
+    text = (cfg / "controller.yaml").read_text()
+    assert "      torque_max_n_m:" in text
+    (cfg / "controller.yaml").write_text(text.replace("      torque_max_n_m:", "      torque_max_nm:"))
+    env = {**os.environ, **ros_env, "BEE_CONFIG_DIR": str(cfg)}
+    res = subprocess.run([sys.executable, str(ROOT / "tools" / "bee_cli.py"), "hover", "--out", str(tmp_path / "h")],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert res.returncode == 1, res.stdout[-3000:] + res.stderr[-3000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stdout + res.stderr, res.stderr
+    assert "required node 'controller' exited with code 2" in lines[0], lines
+    assert "'tracking.torque_max_nm' is now 'tracking.torque_max_n_m'" in lines[0], lines
 
 
 @pytest.mark.graph

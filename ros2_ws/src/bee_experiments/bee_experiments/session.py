@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Mapping
 
 from bee_common.graph_runner import Graph, GraphError, load_graph
+from bee_common.node_support import EXIT_PARAMETER_ERROR
 from bee_common.schema import param
 
 from bee_common.events import name_of
@@ -81,6 +82,17 @@ def realtime_figures(diags: Mapping[str, Mapping[str, str]]) -> dict:
         except ValueError:
             out[name] = math.nan
     return out
+
+
+def _parameter_error(log: Path) -> str:
+    """': <the refusal>' from a node's log when it exited refusing its parameters (node_support.run_node
+    writes one '[ERROR] ' line), else ''."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    errors = [x[len("[ERROR] "):] for x in lines if x.startswith("[ERROR] ")]
+    return f": {errors[-1]}" if errors else ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,8 +200,9 @@ class Session:
             return
         dead = self.graph.dead_required()
         if dead:
-            raise GraphError(f"required node '{dead[0]}' exited with code {dead[1]} "
-                             f"(see {self.out_dir / 'logs' / (dead[0] + '.log')})")
+            log = self.out_dir / "logs" / (dead[0] + ".log")
+            why = _parameter_error(log) if dead[1] == EXIT_PARAMETER_ERROR else ""
+            raise GraphError(f"required node '{dead[0]}' exited with code {dead[1]}{why} (see {log})")
 
     def __enter__(self) -> "Session":
         self.out_dir.mkdir(parents=True, exist_ok=True)
