@@ -55,9 +55,9 @@ def repaired(s: ps.Setup, seed: int) -> ps.Setup:
 
 def _trim_summary(ph: ps.TrimPhase | None) -> dict:
     if ph is None:
-        return dict(trimmed=False, stop="not trimmed (--no-trim)", flights=[], margin_nm=math.nan)
-    return dict(trimmed=not ph.stop, stop=ph.stop, margin_nm=ph.margin_nm, flights=ph.flights,
-                tau_uNm=[v * 1e6 for v in ph.trim.tau_o_nm], t_o_mps2=ph.trim.t_o_mps2,
+        return dict(trimmed=False, stop="not trimmed (--no-trim)", flights=[], margin_n_m=math.nan)
+    return dict(trimmed=not ph.stop, stop=ph.stop, margin_n_m=ph.margin_n_m, flights=ph.flights,
+                tau_uNm=[v * 1e6 for v in ph.trim.tau_o_n_m], t_o_mps2=ph.trim.t_o_mps2,
                 open_loop_usable=sum(r is not None for r in ph.open_loop))
 
 

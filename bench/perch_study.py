@@ -73,7 +73,7 @@ class Setup:
         self.track_p = from_mapping(TrackingParams, c["tracking"])
         self.modes_p = from_mapping(FlightManagerParams, c["modes"])
         nd = c["node"]
-        self.trim0 = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+        self.trim0 = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
         self.origin = tuple(nd["perch_origin_m"])
         self.setpoint = (0.0, 0.0, self.origin[2])
         self.mapper_p = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
@@ -135,7 +135,7 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
                         stop=lambda st: st in ("crashed", "on_floor"))
         rec = record_from_trace(tr, f"s{seed}-ol{k}")
         modes = np.where(np.asarray(tr.mode) == "open_loop", 6, rec.state_mode)
-        tau = np.asarray(tr.tau_o_nm)
+        tau = np.asarray(tr.tau_o_n_m)
         try:
             r = residual_torque(rec.mocap_t_s, rec.mocap_quat, rec.state_t_s, modes, tau, olp, rec.mocap_pos,
                                 s.modes_p.open_loop_thrust_factor * s.track_p.gravity_mps2, s.track_p.gravity_mps2)
@@ -144,7 +144,7 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
             print(f"  open-loop flight {k}: not usable ({exc})", flush=True)
             continue
         results.append(r)
-        trim = dataclasses.replace(trim, tau_o_nm=tuple(r.tau_o_hat_new_nm),
+        trim = dataclasses.replace(trim, tau_o_n_m=tuple(r.tau_o_hat_new_n_m),
                                    t_o_mps2=r.thrust_offset_mps2 if use_thrust and math.isfinite(r.thrust_offset_mps2)
                                    else trim.t_o_mps2)
     return trim, results
@@ -153,7 +153,7 @@ def open_loop_trim(s: Setup, seed: int, flights: int, trim: AdaptiveEstimates,
 def hover_flight(s: Setup, trim: AdaptiveEstimates, duration_s: float, rng_seed: int,
                  rms_from_s: float = 0.0) -> tuple[AdaptiveEstimates, dict]:
     """One closed-loop hover from ``trim`` (a trimming flight, sec. 5.2, or figure 8's hover): (final
-    estimates, {rms_m (3,), outcome 'hovered' | 'crashed', tau_o_nm, sim_s})."""
+    estimates, {rms_m (3,), outcome 'hovered' | 'crashed', tau_o_n_m, sim_s})."""
     plant, emu, loop = _flight_parts(s, rng_seed, trim)
     loop.request(ModeRequest("hover", s.setpoint))
     tr = run_flight(plant, emu, loop, DriveMapper(s.mapper_p), duration_s=duration_s,
@@ -166,15 +166,15 @@ def hover_flight(s: Setup, trim: AdaptiveEstimates, duration_s: float, rng_seed:
     aborted = any(kind == "aborted" for kind, _, _ in tr.events)
     outcome = "crashed" if tr.status in ("crashed", "on_floor") or aborted else "hovered"
     est = loop.manager.trim_estimates
-    return est, dict(rms_m=rms, outcome=outcome, tau_o_nm=tuple(est.tau_o_nm), sim_s=float(t[-1] - t[0]))
+    return est, dict(rms_m=rms, outcome=outcome, tau_o_n_m=tuple(est.tau_o_n_m), sim_s=float(t[-1] - t[0]))
 
 
 def authority(s: Setup, trim: AdaptiveEstimates, when: str) -> tuple[bool, str, float]:
     """The stack's torque authority at hover with ``trim``'s tau_o_hat cancelled at m (g + T_o_hat), as
     ./bee perch checks it (bee_control.authority): (fly?, the message, smallest roll/pitch margin [N m])."""
     from bee_control.authority import authority_verdict, stack_margins
-    m = stack_margins(s.mapper_p, s.track_p.mass_kg, s.track_p.gravity_mps2, trim.t_o_mps2, trim.tau_o_nm)
-    ok, msg = authority_verdict(m, s.campaign_p.min_torque_margin_nm, when)
+    m = stack_margins(s.mapper_p, s.track_p.mass_kg, s.track_p.gravity_mps2, trim.t_o_mps2, trim.tau_o_n_m)
+    ok, msg = authority_verdict(m, s.campaign_p.min_torque_margin_n_m, when)
     return ok, msg, (m.smallest()[0] if m.feasible else 0.0)
 
 
@@ -184,10 +184,10 @@ class TrimPhase:
     the campaign stops (refused by the authority check, or no closed-loop flight held the hover)."""
     trim: AdaptiveEstimates
     stop: str = ""                                  # "" = trimmed
-    margin_nm: float = math.nan                     # the stack's margin after open-loop trimming
+    margin_n_m: float = math.nan                     # the stack's margin after open-loop trimming
     authority: str = ""
     open_loop: list = dataclasses.field(default_factory=list)     # bee_ilc.open_loop_trim results (None: unusable)
-    flights: list = dataclasses.field(default_factory=list)       # closed loop: outcome, rms_cm, tau_uNm, moved_nm
+    flights: list = dataclasses.field(default_factory=list)       # closed loop: outcome, rms_cm, tau_uNm, moved_n_m
     open_loop_flown: int = 0                        # flight numbers go on across phases (seeds stay distinct)
     trim_flown: int = 0
 
@@ -196,7 +196,7 @@ def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior
                quiet: bool = False) -> TrimPhase:
     """The trimming of ./bee perch (bee_experiments.experiments.PerchCampaign._trim_phase) in-process, with the
     campaign's settings (config/campaign.yaml): ``open_loop_trim_flights`` open-loop flights (tau_o_hat and
-    T_o_hat from each, bee_ilc.open_loop_trim), the authority check (refused below ``min_torque_margin_nm``),
+    T_o_hat from each, bee_ilc.open_loop_trim), the authority check (refused below ``min_torque_margin_n_m``),
     then closed-loop hovers of ``trim_flight_s`` until the campaign's settled rule
     (bee_experiments.experiments.trimming_settled) or ``trim_flights_max``; the estimates of each flight (a
     crashed one too) go to the next. Fails when no closed-loop flight held the hover. ``prior``: the phase
@@ -211,8 +211,8 @@ def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior
         trim, ph.open_loop = open_loop_trim(s, seed, p.open_loop_trim_flights, trim, p.open_loop_flight_s,
                                             use_thrust=s.trim_thrust, first=ph.open_loop_flown)
         ph.open_loop_flown += p.open_loop_trim_flights
-        ok, ph.authority, ph.margin_nm = authority(s, trim, "after open-loop trimming (measured offsets)")
-        say(f"  open loop: tau_o_hat ({trim.tau_o_nm[0] * 1e6:+.3f}, {trim.tau_o_nm[1] * 1e6:+.3f}) uNm, "
+        ok, ph.authority, ph.margin_n_m = authority(s, trim, "after open-loop trimming (measured offsets)")
+        say(f"  open loop: tau_o_hat ({trim.tau_o_n_m[0] * 1e6:+.3f}, {trim.tau_o_n_m[1] * 1e6:+.3f}) uNm, "
             f"T_o_hat {trim.t_o_mps2:+.2f} m/s^2; {ph.authority}")
         ph.trim = trim
         if not ok:
@@ -220,14 +220,14 @@ def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior
             return ph
     held = False
     for i in range(p.trim_flights_max):
-        before = np.asarray(trim.tau_o_nm[:2])
+        before = np.asarray(trim.tau_o_n_m[:2])
         trim, r = hover_flight(s, trim, p.trim_flight_s, flight_seed(seed, "trim", ph.trim_flown))
         ph.trim_flown += 1
-        moved = float(np.max(np.abs(np.asarray(trim.tau_o_nm[:2]) - before)))
+        moved = float(np.max(np.abs(np.asarray(trim.tau_o_n_m[:2]) - before)))
         ph.flights.append(dict(outcome=r["outcome"], rms_cm=float(np.linalg.norm(r["rms_m"])) * 100,
-                               tau_uNm=[v * 1e6 for v in trim.tau_o_nm[:2]], moved_nm=moved, sim_s=r["sim_s"]))
+                               tau_uNm=[v * 1e6 for v in trim.tau_o_n_m[:2]], moved_n_m=moved, sim_s=r["sim_s"]))
         say(f"  trim flight {i}: {r['outcome']}, RMS {ph.flights[-1]['rms_cm']:.2f} cm, tau_o_hat "
-            f"({trim.tau_o_nm[0] * 1e6:+.3f}, {trim.tau_o_nm[1] * 1e6:+.3f}) uNm, moved {moved * 1e6:.3f} uNm")
+            f"({trim.tau_o_n_m[0] * 1e6:+.3f}, {trim.tau_o_n_m[1] * 1e6:+.3f}) uNm, moved {moved * 1e6:.3f} uNm")
         held = held or r["outcome"] == "hovered"
         if trimming_settled(p, i + 1, moved, r["outcome"] == "hovered"):
             break
@@ -270,7 +270,7 @@ def record_from_trace(tr: Trace, flight_id: str) -> FlightRecord:
     order = np.argsort(mt, kind="stable")
     pos = a["position_m"]
     est = {k: np.full(len(modes), np.nan) for k in ("eps_i", "eps_j", "t_o")}
-    est.update({"tau_o_x": a["tau_o_nm"][:, 0], "tau_o_y": a["tau_o_nm"][:, 1], "tau_o_z": a["tau_o_nm"][:, 2],
+    est.update({"tau_o_x": a["tau_o_n_m"][:, 0], "tau_o_y": a["tau_o_n_m"][:, 1], "tau_o_z": a["tau_o_n_m"][:, 2],
                 "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2]})
     return FlightRecord(
         path="<in-process>", flight_id=flight_id, events=tuple(events),
@@ -343,29 +343,29 @@ def trim_study(s: Setup, seed: int, open_loop_flights: int, trim_flights: int, t
     hover (figure 8)."""
     from bee_sim.robot_family import true_margins
     truth = Plant(s.robot, s.wall, s.floor, DT_S).true_offsets(s.track_p.mass_kg)
-    tt = np.asarray(truth.torque_offset_nm[:2]) * 1e6
+    tt = np.asarray(truth.torque_offset_n_m[:2]) * 1e6
     true_m = true_margins(s.robot, s.mapper_p)
     tm, ta, tsg = true_m.smallest()
     print(f"seed {seed}: true tau_o (roll, pitch) = ({tt[0]:+.3f}, {tt[1]:+.3f}) uNm; TRUE margin "
           f"{tm * 1e6:.3f} uNm ({tsg}{('roll', 'pitch')[ta]})" + ("" if true_m.feasible else " (hover beyond the drive)"),
           flush=True)
     trim, ol = open_loop_trim(s, seed, open_loop_flights, s.trim0, use_thrust=use_thrust)
-    e0 = np.asarray(trim.tau_o_nm[:2]) * 1e6
+    e0 = np.asarray(trim.tau_o_n_m[:2]) * 1e6
     print(f"  open loop ({open_loop_flights} flights): tau_o_hat = ({e0[0]:+.3f}, {e0[1]:+.3f}) uNm, "
           f"error ({e0[0] - tt[0]:+.3f}, {e0[1] - tt[1]:+.3f}); T_o_hat {trim.t_o_mps2:+.2f} (true "
           f"{truth.thrust_offset_mps2:+.2f}) m/s^2", flush=True)
     ok, msg, est_margin = authority(s, trim, "after open-loop trimming")
     print("  " + msg, flush=True)
-    out = dict(seed=seed, truth_nm=tt.tolist(), open_loop_nm=e0.tolist(), true_margin_nm=tm,
-               true_feasible=true_m.feasible, est_margin_nm=est_margin,
+    out = dict(seed=seed, truth_n_m=tt.tolist(), open_loop_n_m=e0.tolist(), true_margin_n_m=tm,
+               true_feasible=true_m.feasible, est_margin_n_m=est_margin,
                verdict=ok, message=msg, trim=[], hover=None)
     if not ok and refuse:
         return out
     rows = out["trim"]
     for i in range(trim_flights):
-        before = np.asarray(trim.tau_o_nm[:2]) * 1e6
+        before = np.asarray(trim.tau_o_n_m[:2]) * 1e6
         trim, r = hover_flight(s, trim, trim_s, flight_seed(seed, "trim", i))
-        after = np.asarray(trim.tau_o_nm[:2]) * 1e6
+        after = np.asarray(trim.tau_o_n_m[:2]) * 1e6
         rms = float(np.linalg.norm(r["rms_m"])) * 100
         rows.append(dict(flight=i, rms_cm=rms, outcome=r["outcome"], tau=after.tolist(),
                          moved=float(np.max(np.abs(after - before)))))
@@ -399,8 +399,8 @@ def main() -> None:
     ap.add_argument("--trim-flights", type=int, default=9, help="--study trim: closed-loop flights (figure 16: 9)")
     ap.add_argument("--trim-flight-s", type=float, default=3.4, help="--study trim: one trimming flight [s]")
     ap.add_argument("--hover-s", type=float, default=10.0, help="--study trim: final hover [s] (0: none)")
-    ap.add_argument("--min-margin-nm", type=float, default=None,
-                    help="refusal threshold [N m] (default: campaign.yaml's min_torque_margin_nm)")
+    ap.add_argument("--min-margin-n-m", type=float, default=None,
+                    help="refusal threshold [N m] (default: campaign.yaml's min_torque_margin_n_m)")
     ap.add_argument("--fly-refused", action="store_true", help="--study trim: fly refused robots too (to measure "
                     "the threshold)")
     ap.add_argument("--no-thrust-trim", action="store_true", help="--study trim: keep T_o_hat of controller.yaml "
@@ -427,8 +427,8 @@ def run_one(args, preset: RobotPreset) -> None:
             raise SystemExit(f"--ilc expects KEY=VALUE, got {item!r}")
         overrides[key] = yaml.safe_load(value)
     s = Setup(overrides, preset)
-    if args.min_margin_nm is not None:
-        s.campaign_p = dataclasses.replace(s.campaign_p, min_torque_margin_nm=args.min_margin_nm)
+    if args.min_margin_n_m is not None:
+        s.campaign_p = dataclasses.replace(s.campaign_p, min_torque_margin_n_m=args.min_margin_n_m)
     if args.study == "trim":
         import json
         for seed in args.seeds:

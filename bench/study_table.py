@@ -53,7 +53,7 @@ def _truth(args: dict) -> tuple[str, np.ndarray, float, float, float]:
     preset = family_preset(int(rs), base, ps.CFG / "robots" / "family.yaml") if rs not in (None, "None") \
         else load_preset(base)
     s = ps.Setup({}, preset)
-    off = np.asarray(Plant(s.robot, s.wall, s.floor, ps.DT_S).true_offsets(s.track_p.mass_kg).torque_offset_nm) * 1e6
+    off = np.asarray(Plant(s.robot, s.wall, s.floor, ps.DT_S).true_offsets(s.track_p.mass_kg).torque_offset_n_m) * 1e6
     tm = true_margins(s.robot, s.mapper_p)
     name = f"r{rs}" if rs not in (None, "None") else {"robot": "default"}.get(Path(base).stem, Path(base).stem)
     tw = max_thrust_n(s.robot.true_calibration()) / (s.robot.mass_kg * s.robot.gravity_mps2)
@@ -73,7 +73,7 @@ def rows_of(path: str) -> list[dict]:
         why = collections.Counter(_why(row) for row in r["rows"] if row["outcome"] != "perched")
         hover = r.get("hover") or {}
         out.append(dict(robot=name, seed=r["seed"], off=off, true_margin=true_m, plus_pitch=plus_pitch, tw=tw,
-                        stack_margin=(t0.get("margin_nm") or math.nan) * 1e6, trimmed=bool(t0.get("trimmed")),
+                        stack_margin=(t0.get("margin_n_m") or math.nan) * 1e6, trimmed=bool(t0.get("trimmed")),
                         stop=r.get("stop", ""), flights=flights,
                         hover=(f"{hover['rms_cm']:.2f}" if hover["outcome"] == "hovered" else
                                f"crashed at {hover['sim_s']:.1f} s") if hover else "-",

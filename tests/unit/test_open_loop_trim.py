@@ -3,26 +3,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from scipy.spatial.transform import Rotation
 
-from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
-from bee_control.estimator import EstimatorParams, StateEstimator
-from bee_control.flight_manager import FlightManager, FlightManagerParams
-from bee_control.mapper import DriveMapper, MapperParams
-from bee_common.schema import from_mapping
-from bee_control.window_loop import ModeRequest, WindowLoop
+from bee_control.mapper import DriveMapper
+from bee_control.window_loop import ModeRequest
 from bee_ilc.open_loop_trim import MODE_OPEN_LOOP, OpenLoopTrimError, OpenLoopTrimParams, residual_torque
 from bee_sim.closed_loop import run_flight, spin_up_hover
-from bee_sim.contact import FloorParams, WallParams
-from bee_sim.mocap_emulator import MocapEmulator, MocapParams
-from bee_sim.plant import Plant, RobotParams
+from bee_sim.plant import Plant
 
-CFG = Path(__file__).resolve().parents[2] / "config"
+from configured_stack import configured_stack
+
 FLOWN = (1e-7, -2e-7, 3e-8)
 
 
@@ -41,9 +34,9 @@ def _synthetic(alpha, omega0=(1.0, -0.5), t_end=0.15, noise_rad=0.0, seed=0):
 def test_residual_is_minus_inertia_times_angular_acceleration():
     r = residual_torque(*_synthetic((-100.0, 60.0), noise_rad=1e-4))
     assert r.alpha_radps2 == pytest.approx((-100.0, 60.0), rel=0.05)
-    assert r.residual_nm == pytest.approx((2.0e-7, -1.2e-7), rel=0.05)      # tau_o - tau_o_hat = -J w_dot
-    assert r.tau_o_hat_new_nm[:2] == pytest.approx((FLOWN[0] + 2.0e-7, FLOWN[1] - 1.2e-7), rel=0.05)
-    assert r.tau_o_hat_new_nm[2] == FLOWN[2] and r.tau_o_hat_flown_nm == FLOWN
+    assert r.residual_n_m == pytest.approx((2.0e-7, -1.2e-7), rel=0.05)      # tau_o - tau_o_hat = -J w_dot
+    assert r.tau_o_hat_new_n_m[:2] == pytest.approx((FLOWN[0] + 2.0e-7, FLOWN[1] - 1.2e-7), rel=0.05)
+    assert r.tau_o_hat_new_n_m[2] == FLOWN[2] and r.tau_o_hat_flown_n_m == FLOWN
     # the fit stops at max_tilt_rad (0.2 rad: |phi| = 0.5 * 117 t^2 -> t ~ 0.055 s, 28 samples)
     assert 20 <= r.samples <= 35 and r.window_s[1] < 0.07
 
@@ -54,10 +47,10 @@ def test_yaw_residual_only_with_the_yaw_inertia():
     quat = (Rotation.from_euler("z", 0.7) * Rotation.from_rotvec(phi)).as_quat()
     r = residual_torque(t, quat, st, mode, tau, OpenLoopTrimParams(inertia_yaw_kgm2=6e-10))
     assert r.yaw_alpha_radps2 == pytest.approx(150.0, rel=0.05)
-    assert r.yaw_residual_nm == pytest.approx(-6e-10 * 150.0, rel=0.05)
-    assert r.tau_o_hat_new_nm[2] == pytest.approx(FLOWN[2] - 6e-10 * 150.0, rel=0.05)
+    assert r.yaw_residual_n_m == pytest.approx(-6e-10 * 150.0, rel=0.05)
+    assert r.tau_o_hat_new_n_m[2] == pytest.approx(FLOWN[2] - 6e-10 * 150.0, rel=0.05)
     off = residual_torque(t, quat, st, mode, tau)                  # default: yaw not trimmed
-    assert off.tau_o_hat_new_nm[2] == FLOWN[2] and math.isnan(off.yaw_residual_nm)
+    assert off.tau_o_hat_new_n_m[2] == FLOWN[2] and math.isnan(off.yaw_residual_n_m)
 
 
 def test_unusable_flights_are_refused_by_name():
@@ -85,7 +78,7 @@ def _parts():
     est_p = from_mapping(EstimatorParams, ctrl["estimator"])
     mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
     nd = ctrl["node"]
-    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_nm"]))
+    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
     return robot, wall, floor, mocap, track, modes, est_p, mapper, trim
 
 
@@ -96,7 +89,7 @@ def _open_loop_flight(robot, trim, params, plant_seed, mocap_seed, repair_seed=N
     plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(plant_seed))
     if repair_seed is not None:
         plant.apply_repair(np.random.default_rng(repair_seed))
-    true = plant.true_offsets(track.mass_kg).torque_offset_nm
+    true = plant.true_offsets(track.mass_kg).torque_offset_n_m
     plant.reset(setpoint)
     spin_up_hover(plant, 0.0, 1e-4)
     emu = MocapEmulator(mocap, np.random.default_rng(0))
@@ -109,7 +102,7 @@ def _open_loop_flight(robot, trim, params, plant_seed, mocap_seed, repair_seed=N
     mq = np.array([m.quat_xyzw for m in tr.mocap])
     st = np.asarray(tr.t_s) + 19e-4
     mode = np.array([MODE_OPEN_LOOP if m == "open_loop" else 0 for m in tr.mode])
-    return residual_torque(mt, mq, st, mode, np.asarray(tr.tau_o_nm), params), true
+    return residual_torque(mt, mq, st, mode, np.asarray(tr.tau_o_n_m), params), true
 
 
 def test_three_open_loop_flights_find_a_repaired_robots_offsets():
@@ -122,9 +115,9 @@ def test_three_open_loop_flights_find_a_repaired_robots_offsets():
     errors = []
     for flight in range(3):
         r, true = _open_loop_flight(robot, trim, params, 10 + flight, 20 + flight, repair_seed=3)
-        errors.append(np.abs(np.subtract(r.tau_o_hat_flown_nm[:2], true[:2])).max())
-        trim = dataclasses.replace(trim, tau_o_nm=r.tau_o_hat_new_nm)
-    errors.append(np.abs(np.subtract(trim.tau_o_nm[:2], true[:2])).max())
+        errors.append(np.abs(np.subtract(r.tau_o_hat_flown_n_m[:2], true[:2])).max())
+        trim = dataclasses.replace(trim, tau_o_n_m=r.tau_o_hat_new_n_m)
+    errors.append(np.abs(np.subtract(trim.tau_o_n_m[:2], true[:2])).max())
     assert errors[0] > 0.7e-6, errors                  # the repair moved the offsets far
     assert errors[-1] < 0.2e-6, errors
 
@@ -144,12 +137,12 @@ def test_yaw_trimming_lets_the_next_flights_fit_roll_and_pitch_over_a_longer_win
         for flight in range(3):
             r, true = _open_loop_flight(robot, trim, params, 100 * seed + flight, 100 * seed + 50 + flight)
             samples.append(r.samples)
-            assert r.yaw_residual_nm == pytest.approx(-track.inertia_kgm2[2] * r.yaw_alpha_radps2)
-            trim = dataclasses.replace(trim, tau_o_nm=r.tau_o_hat_new_nm)
-        assert abs(true[2] - trim0.tau_o_nm[2]) > 0.3e-6                 # the build's yaw is far from the start
+            assert r.yaw_residual_n_m == pytest.approx(-track.inertia_kgm2[2] * r.yaw_alpha_radps2)
+            trim = dataclasses.replace(trim, tau_o_n_m=r.tau_o_hat_new_n_m)
+        assert abs(true[2] - trim0.tau_o_n_m[2]) > 0.3e-6                 # the build's yaw is far from the start
         assert samples[0] < 16 and min(samples[1:]) >= 20, samples
-        assert abs(trim.tau_o_nm[2] - true[2]) < 0.1e-6, (seed, trim.tau_o_nm, true)
-        assert np.abs(np.subtract(trim.tau_o_nm[:2], true[:2])).max() < 0.1e-6, (seed, trim.tau_o_nm, true)
+        assert abs(trim.tau_o_n_m[2] - true[2]) < 0.1e-6, (seed, trim.tau_o_n_m, true)
+        assert np.abs(np.subtract(trim.tau_o_n_m[:2], true[:2])).max() < 0.1e-6, (seed, trim.tau_o_n_m, true)
 
 
 def test_thrust_offset_from_the_vertical_acceleration_of_a_level_flight():

@@ -136,7 +136,7 @@ class DriveMapperNode(Node):
             self.late_blocks = 0
             self._last_stamp_ns = None
         n = len(msg.thrust_n)
-        problem = wrench_block_problem(n, len(msg.torque_x_nm), len(msg.torque_y_nm), len(msg.torque_z_nm),
+        problem = wrench_block_problem(n, len(msg.torque_x_n_m), len(msg.torque_y_n_m), len(msg.torque_z_n_m),
                                        msg.dt_s, msg.header.stamp.sec, msg.header.stamp.nanosec)
         if problem:
             self._refuse(msg, problem)
@@ -152,8 +152,8 @@ class DriveMapperNode(Node):
             if self.p.realtime and n:
                 ahead = int(round(self.p.rt_hold_ahead_s / msg.dt_s))
             try:
-                block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_nm,
-                                            msg.torque_y_nm, msg.torque_z_nm, hold_ahead=ahead)
+                block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_n_m,
+                                            msg.torque_y_n_m, msg.torque_z_n_m, hold_ahead=ahead)
             except (ValueError, ArithmeticError) as exc:     # never die on input: refuse it instead
                 self._refuse(msg, f"not mappable ({exc})")
                 return

@@ -19,15 +19,20 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
+from bee_common.schema import rename_old_keys
+
 if TYPE_CHECKING:
     from bee_ilc.flight_data import FlightRecord
     from bee_ilc.trajectory import ReferenceTrajectory
 
-SUMMARY_FORMAT = "beeflight.summary/1"
+SUMMARY_FORMAT = "beeflight.summary/2"
+# /2: torque keys end in _n_m (bee_common.schema.RENAMED) and the single-loop controller is "single_loop" (its
+# ControllerState.controller_type), not "single"; load_summary reads a /1 file as /2 (_summary_from_v1)
+_SUMMARY_V1 = "beeflight.summary/1"
 REFERENCE_START_OFFSET_M = (-0.010, 0.0, 0.0)   # reference start relative to the hover setpoint (sec. 5.6)
 NAN = math.nan
 EXPERIMENTS = ("hover", "track", "trim")
-CONTROLLER_LABELS = {"single": "single-loop (proposed)", "cascaded": "cascaded (2014a baseline)"}
+CONTROLLER_LABELS = {"single_loop": "single-loop (proposed)", "cascaded": "cascaded (2014a baseline)"}
 
 
 def _arr(name: str, value: Any, shape_tail: tuple = ()) -> np.ndarray:
@@ -35,6 +40,20 @@ def _arr(name: str, value: Any, shape_tail: tuple = ()) -> np.ndarray:
     if a.ndim != 1 + len(shape_tail) or a.shape[1:] != shape_tail:
         raise ValueError(f"{name} must have shape (n{''.join(', ' + str(s) for s in shape_tail)}), got {a.shape}")
     return a
+
+
+def _set_per_sample(obj: Any, t_name: str, names: Sequence[str], shape_tail: tuple = ()) -> np.ndarray:
+    """Set the fields ``t_name`` and ``names`` of the frozen dataclass ``obj`` to float arrays, the times of
+    shape (n,) and each of ``names`` of shape (n, *shape_tail) with the same n; ValueError naming the field
+    otherwise. Returns the times."""
+    t = _arr(t_name, getattr(obj, t_name))
+    object.__setattr__(obj, t_name, t)
+    for name in names:
+        a = _arr(name, getattr(obj, name), shape_tail)
+        if a.shape[0] != t.size:
+            raise ValueError(f"{name} has {a.shape[0]} samples, {t_name} has {t.size}")
+        object.__setattr__(obj, name, a)
+    return t
 
 
 def finite(v: float | None) -> bool:
@@ -60,12 +79,7 @@ class AttemptTrajectory:
     source: str = "mocap"
 
     def __post_init__(self) -> None:
-        t = _arr("t_ref_s", self.t_ref_s)
-        for name in ("t_ref_s", "x_m", "z_m", "tilt_rad"):
-            a = _arr(name, getattr(self, name))
-            if a.shape != t.shape:
-                raise ValueError(f"{name} has shape {a.shape}, t_ref_s has {t.shape}")
-            object.__setattr__(self, name, a)
+        _set_per_sample(self, "t_ref_s", ("x_m", "z_m", "tilt_rad"))
 
 
 _ATTEMPT_FLOATS = ("closest_x_m", "contact_tilt_deg", "contact_speed_mps", "delta_norm", "start_x_m",
@@ -153,30 +167,23 @@ class AttemptResult:
 class TrimFlightResult:
     """One closed-loop trimming flight (sec. 5.2, 6.1; figure 16).
 
-    t_s (n,): time since the flight's start (s); tau_o_x_nm / tau_o_y_nm (n,): the adaptive roll / pitch
+    t_s (n,): time since the flight's start (s); tau_o_x_n_m / tau_o_y_n_m (n,): the adaptive roll / pitch
     torque-offset estimates (N m, body i / j); rms_error_m (3,): RMS position error per world axis (m).
     """
 
     index: int
     t_s: np.ndarray
-    tau_o_x_nm: np.ndarray
-    tau_o_y_nm: np.ndarray
+    tau_o_x_n_m: np.ndarray
+    tau_o_y_n_m: np.ndarray
     rms_error_m: np.ndarray
     record_path: str = ""
 
     def __post_init__(self) -> None:
-        t = _arr("t_s", self.t_s)
-        if t.size < 1:
+        if _set_per_sample(self, "t_s", ("tau_o_x_n_m", "tau_o_y_n_m")).size < 1:
             raise ValueError("t_s must hold at least one sample")
-        for name in ("tau_o_x_nm", "tau_o_y_nm"):
-            a = _arr(name, getattr(self, name))
-            if a.shape != t.shape:
-                raise ValueError(f"{name} has shape {a.shape}, t_s has {t.shape}")
-            object.__setattr__(self, name, a)
         rms = np.asarray(self.rms_error_m, dtype=float)
         if rms.shape != (3,):
             raise ValueError(f"rms_error_m must have shape (3,), got {rms.shape}")
-        object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "rms_error_m", rms)
 
     @property
@@ -187,8 +194,8 @@ class TrimFlightResult:
         return _jsonable({
             "index": self.index, "record_path": self.record_path, "duration_s": self.duration_s,
             "rms_error_m": self.rms_error_m, "rms_error_norm_m": float(np.linalg.norm(self.rms_error_m)),
-            "tau_o_x_start_nm": self.tau_o_x_nm[0], "tau_o_x_end_nm": self.tau_o_x_nm[-1],
-            "tau_o_y_start_nm": self.tau_o_y_nm[0], "tau_o_y_end_nm": self.tau_o_y_nm[-1]})
+            "tau_o_x_start_n_m": self.tau_o_x_n_m[0], "tau_o_x_end_n_m": self.tau_o_x_n_m[-1],
+            "tau_o_y_start_n_m": self.tau_o_y_n_m[0], "tau_o_y_end_n_m": self.tau_o_y_n_m[-1]})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,7 +203,7 @@ class FlightSeries:
     """One hover or tracking flight: t_s (n,) s since the flight's (or trajectory's) start, world position_m
     (n, 3) and the reference_m (n, 3) it was flying at those times (the setpoint repeated for hover)."""
 
-    controller: str       # 'single' | 'cascaded'
+    controller: str       # 'single_loop' | 'cascaded' (ControllerState.controller_type)
     index: int
     t_s: np.ndarray
     position_m: np.ndarray
@@ -204,15 +211,10 @@ class FlightSeries:
     record_path: str = ""
 
     def __post_init__(self) -> None:
-        t = _arr("t_s", self.t_s)
-        for name in ("position_m", "reference_m"):
-            a = np.asarray(getattr(self, name), dtype=float)
-            if a.shape == (3,) and name == "reference_m":
-                a = np.broadcast_to(a, (t.size, 3)).copy()
-            if a.shape != (t.size, 3):
-                raise ValueError(f"{name} must have shape ({t.size}, 3), got {a.shape}")
-            object.__setattr__(self, name, a)
-        object.__setattr__(self, "t_s", t)
+        ref = np.asarray(self.reference_m, dtype=float)
+        if ref.shape == (3,):                   # a setpoint: the same reference at every sample
+            object.__setattr__(self, "reference_m", np.broadcast_to(ref, (np.size(self.t_s), 3)).copy())
+        _set_per_sample(self, "t_s", ("position_m", "reference_m"), (3,))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -291,7 +293,7 @@ class CampaignSummary:
                      reference_origin_m: Sequence[float] | None = None, files: Sequence[str] = (),
                      open_loop: Sequence[Mapping[str, Any]] = ()) -> dict:
         """The content of summary.json (docs/summary-json.md); ``open_loop``: the open-loop trimming
-        flights as dicts (index, record_path, usable, reason, samples, residual_nm, tau_o_hat_*_nm)."""
+        flights as dicts (index, record_path, usable, reason, samples, residual_n_m, tau_o_hat_*_n_m)."""
         origin = reference_origin(hover_setpoint_m, reference_origin_m)
         meta = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         meta["config"] = dict(self.config)
@@ -430,8 +432,8 @@ def trim_dict(trim_flights: Sequence[TrimFlightResult]) -> dict:
     if fl:
         d["rms_error_norm_first_m"] = float(np.linalg.norm(fl[0].rms_error_m))
         d["rms_error_norm_last_m"] = float(np.linalg.norm(fl[-1].rms_error_m))
-        d["tau_o_x_change_nm"] = float(fl[-1].tau_o_x_nm[-1] - fl[0].tau_o_x_nm[0])
-        d["tau_o_y_change_nm"] = float(fl[-1].tau_o_y_nm[-1] - fl[0].tau_o_y_nm[0])
+        d["tau_o_x_change_n_m"] = float(fl[-1].tau_o_x_n_m[-1] - fl[0].tau_o_x_n_m[0])
+        d["tau_o_y_change_n_m"] = float(fl[-1].tau_o_y_n_m[-1] - fl[0].tau_o_y_n_m[0])
     return d
 
 
@@ -462,9 +464,25 @@ def _check_format(d: Mapping[str, Any], kind: str | None) -> None:
 
 
 def load_summary(path: str | Path) -> dict:
-    """Read a summary.json (ValueError if it is not one of ours)."""
+    """Read a summary.json (ValueError if it is not one of ours; one of the format before the ``_n_m`` rename is
+    returned with its keys renamed, as this format)."""
     d = json.loads(Path(path).read_text())
+    if isinstance(d, dict) and d.get("format") == _SUMMARY_V1:
+        d = _summary_from_v1(d, str(path))
     _check_format(d, None)
+    return d
+
+
+def _summary_from_v1(d: Mapping[str, Any], source: str) -> dict:
+    """A summary.json of format /1 as /2: renamed keys (bee_common.schema.RENAMED), controller "single" ->
+    "single_loop" (the keys of ``controllers`` and each flight's ``controller``)."""
+    v1 = {"single": "single_loop"}
+    d = {**rename_old_keys(d, source), "format": SUMMARY_FORMAT}
+    if isinstance(d.get("controllers"), dict):
+        d["controllers"] = {v1.get(k, k): v for k, v in d["controllers"].items()}
+    for f in d.get("flights") or ():
+        if isinstance(f, dict) and f.get("controller") in v1:
+            f["controller"] = v1[f["controller"]]
     return d
 
 
