@@ -30,7 +30,7 @@ def test_track_single_loop_beats_cascaded(ros_env, tmp_path):
     out = _bee(["track", "--out", str(tmp_path / "track"), "--set", "campaign.track_flights=1"], _env(ros_env))
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     d = json.loads((tmp_path / "track" / "summary.json").read_text())
-    single = np.array(d["controllers"]["single"]["rms_error_m"])
+    single = np.array(d["controllers"]["single_loop"]["rms_error_m"])
     cascaded = np.array(d["controllers"]["cascaded"]["rms_error_m"])
     print("track RMS single", single * 1e3, "mm; cascaded", cascaded * 1e3, "mm")
     # the trajectory moves in X and Z: there the single loop (jerk/snap feedforward) must be better;
@@ -52,9 +52,9 @@ def test_trimming_flights_converge_and_error_falls(ros_env, tmp_path):
     assert rms[-1] < rms[0]
     # the estimates move from the 0.2 uNm-off open-loop trim towards the robot's true offsets
     # (Plant.true_offsets of config/robot.yaml) and settle: the last flight moves them least
-    moves = [abs(f["tau_o_y_end_nm"] - f["tau_o_y_start_nm"]) for f in flights]
+    moves = [abs(f["tau_o_y_end_n_m"] - f["tau_o_y_start_n_m"]) for f in flights]
     assert moves[-1] < moves[0]
-    assert abs(flights[-1]["tau_o_y_end_nm"] - true_offsets().torque_offset_nm[1]) < 0.05e-6
+    assert abs(flights[-1]["tau_o_y_end_n_m"] - true_offsets().torque_offset_n_m[1]) < 0.05e-6
 
 
 def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, tmp_path):
@@ -110,7 +110,7 @@ ORIGIN_M = (0.0, 0.0, 0.08)
 
 def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool = False,
                   abort_at_s: float | None = None, ended: bool = True, traj_end_s: float | None = None,
-                  ff_iteration: int = 0):
+                  outlier_at_s: float | None = None, ff_iteration: int = 0):
     """A perching attempt as the graph records it (mocap poses, controller states, events, the latched
     feedforward), flown along ``reference`` with a 2 mm Z error: learnable unless one defect is asked for."""
     import math
@@ -134,6 +134,8 @@ def _write_record(path, reference, *, sha: str, ff_samples: int, nan_poses: bool
         p.pose.orientation.y, p.pose.orientation.w = math.sin(-th / 2), math.cos(-th / 2)   # theta about -J
         if nan_poses and 1.7 <= t < 1.72:
             p.pose.position.x = math.nan
+        if outlier_at_s is not None and abs(t - outlier_at_s) < 1e-3:
+            p.pose.position.x += 0.005                # one frame 5 mm off (a marker swap / ghost)
         s = ControllerState(mode=4 if t >= T_PERCH_S else 3, ff_iteration=ff_iteration if t >= T_PERCH_S else 0)
         stamp(s, t)
         s.traj_time_s = (t - T_PERCH_S) if t >= T_PERCH_S else math.nan
@@ -185,6 +187,8 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
     for name, (kw, _) in cases.items():
         _write_record(root / name, reference, **{"sha": sha, "ff_samples": n, **kw})
     _write_record(root / "good", reference, sha=sha, ff_samples=n)
+    _write_record(root / "good_outlier", reference, sha=sha, ff_samples=n, outlier_at_s=T_PERCH_S + 0.3,
+                  ff_iteration=2)      # asked when the server holds iteration 2
     state = tmp_path / "ilc_state"
     node = launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
                   "-p", f"server.flights_root:={root}", "-p", f"server.state_dir:={state}",
@@ -203,9 +207,11 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
         r = ask(name)
         assert not r.accepted and r.iteration == 0, (name, r.reason)
         assert r.reason.startswith("record refused: ") and expect in r.reason, (name, r.reason)
+        assert r.mocap_outliers_rejected == -1, name         # not measured
     assert index.read_bytes() == before
     r = ask("good", flown_iteration=0)
     assert r.accepted and r.iteration == 1, r.reason
+    assert r.mocap_outliers_rejected == 0
     # the estimate in force is now iteration 1: a campaign that names another, or a record flown with another
     # (the same one again), is refused by name, state unchanged; the record flown with 1 is now learnt from
     after_1 = index.read_bytes()
@@ -219,4 +225,6 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
     assert index.read_bytes() == after_1
     r = ask("flown_with_1", flown_iteration=1)
     assert r.accepted and r.iteration == 2, r.reason
+    r = ask("good_outlier", flown_iteration=2)              # the same flight with one frame 5 mm off
+    assert r.accepted and r.iteration == 3 and r.mocap_outliers_rejected == 1, r.reason
     assert node.proc.poll() is None

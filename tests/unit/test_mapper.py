@@ -145,7 +145,7 @@ def test_ramp_down_to_mid_rail():
 
 
 def test_trims_and_reset():
-    mp = override(MapperParams(), trim_torque_nm=[0.0, 0.2e-6, 0.0], trim_bias_v=0.0)
+    mp = override(MapperParams(), trim_torque_n_m=[0.0, 0.2e-6, 0.0], trim_bias_v=0.0)
     trimmed = _const(DriveMapper(mp), (1.0e-3, 0.0, 0.0, 0.0))
     direct = _const(DriveMapper(), (1.0e-3, 0.0, 0.2e-6, 0.0))
     assert trimmed.bias_v[-1] == pytest.approx(direct.bias_v[-1])
@@ -182,7 +182,7 @@ def _random_limits(rng, rail: float) -> dict:
                 max_bias_v=rng.uniform(0.0, 500.0), max_split=rng.uniform(0.0, 1.0),
                 trim_amp_diff_v=rng.uniform(-100.0, 100.0), trim_bias_v=rng.uniform(-100.0, 100.0),
                 trim_split=rng.uniform(-1.0, 1.0), ramp_down_rate_vps=10 ** rng.uniform(0.0, 7.0),
-                trim_torque_nm=tuple(rng.uniform(-1e-5, 1e-5) for _ in range(3)))
+                trim_torque_n_m=tuple(rng.uniform(-1e-5, 1e-5) for _ in range(3)))
 
 
 def test_limits_outside_the_safe_envelope_are_refused_naming_the_parameter():
@@ -203,9 +203,9 @@ def test_limits_outside_the_safe_envelope_are_refused_naming_the_parameter():
 def test_property_the_drive_never_leaves_the_actuators_safe_envelope():
     """Property (seeded random sweep: hypothesis is not in the venv): for limits, trims, rails and mid-rails
     drawn over their declared ranges, either the limits are refused at construction (|max_bias_v| beyond the
-    rail headroom) or, for random command blocks -- huge, negative, NaN and inf included -- and the watchdog
-    ramp after them, every sample is finite and inside [0, v_rail_v], moves at most slew_limit_v_per_sample
-    (also across blocks), and its drive parameters honour every limit with the waveform they describe,
+    rail headroom) or, for random command blocks -- huge, negative, NaN and inf included -- with and without
+    the real-time look-ahead samples (hold_ahead) and the watchdog ramp after them, every sample is finite and
+    inside [0, v_rail_v], moves at most slew_limit_v_per_sample (also across blocks), and its drive parameters honour every limit with the waveform they describe,
     v_mid + bias +- A carrier_peak(split), inside the rail (tolerance: float rounding of the rail, 1e-12 x
     1000 V). Without the start-up refusal, a bias beyond the headroom gives A < 0: an inverted stroke."""
     import random
@@ -235,10 +235,13 @@ def test_property_the_drive_never_leaves_the_actuators_safe_envelope():
             cols = [[rng.choice(specials) if rng.random() < 0.1 else rng.uniform(-1, 1) * scale * unit
                      for _ in range(n)] for unit in (2e-3, 1e-6, 1e-6, 1e-6)]
             cols[0] = [abs(f) if rng.random() < 0.8 else f for f in cols[0]]       # mostly positive thrust
-            b = m.map_block(t0, DT, *cols) if blk < 7 else m.ramp_down_block(t0, DT, n)
+            ahead = rng.randint(0, 20) if blk < 7 and rng.random() < 0.5 else 0   # real time's look-ahead, played
+            b = m.map_block(t0, DT, *cols, hold_ahead=ahead) if blk < 7 else m.ramp_down_block(t0, DT, n)
             t0 += n * DT
-            samples += n
-            for k in range(n):
+            samples += n + ahead
+            for k in range(n + ahead):
+                if k == n:               # the look-ahead goes on from the block's last sample, as the next block
+                    last = prev
                 a_l, a_r, bias, split = b.amp_left_v[k], b.amp_right_v[k], b.bias_v[k], b.split[k]
                 assert all(map(math.isfinite, (a_l, a_r, bias, split))), (case, blk, k)
                 assert 0.0 <= a_l <= p.max_amplitude_v and 0.0 <= a_r <= p.max_amplitude_v, (case, blk, a_l, a_r)
@@ -250,4 +253,33 @@ def test_property_the_drive_never_leaves_the_actuators_safe_envelope():
                     assert math.isfinite(v) and 0.0 <= v <= rail, (case, blk, v, rail)
                     assert abs(v - prev[side]) <= p.slew_limit_v_per_sample * (1 + 1e-12) + 1e-9, (case, blk)
                 prev = (b.v_left_v[k], b.v_right_v[k])
+            if ahead:
+                prev = last
     assert refused > 50 and accepted > 100 and samples > 15_000, (refused, accepted, samples)
+
+
+def test_hold_ahead_appends_the_last_command_held_without_touching_the_mappers_state():
+    """Real time: the look-ahead samples are what the next block would give if it repeated the last
+    command, and the block and everything after it are exactly as without them."""
+    n, m, dt = 20, 15, 1e-4
+    rng = np.random.default_rng(5)
+    cmds = [(1e-3 + 1e-4 * rng.standard_normal(n), 1e-7 * rng.standard_normal(n),
+             1e-7 * rng.standard_normal(n), 1e-8 * rng.standard_normal(n)) for _ in range(3)]
+    plain, ahead = DriveMapper(), DriveMapper()
+    for b, c in enumerate(cmds):
+        t0 = b * n * dt
+        p = plain.map_block(t0, dt, *c)
+        a = ahead.map_block(t0, dt, *c, hold_ahead=m)
+        assert len(a.v_left_v) == n + m and a.v_left_v[:n] == p.v_left_v and a.v_right_v[:n] == p.v_right_v
+        assert (a.limit_flags, a.limit_hits) == (p.limit_flags, p.limit_hits)
+        assert ahead.total_limit_hits == plain.total_limit_hits and ahead._drive == plain._drive
+        # the look-ahead = the next m samples of a copy that is given the last command m times
+        held = DriveMapper()
+        for bb in range(b):
+            held.map_block(bb * n * dt, dt, *cmds[bb])
+        held.map_block(t0, dt, *c)
+        h = held.map_block(t0 + n * dt, dt, *([float(x[-1])] * m for x in c))
+        assert a.v_left_v[n:] == h.v_left_v and a.v_right_v[n:] == h.v_right_v
+        assert a.carrier_phase_rad[n:] == h.carrier_phase_rad
+    with pytest.raises(ValueError, match="hold_ahead"):
+        DriveMapper().map_block(0.0, dt, [], [], [], [], hold_ahead=3)

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import sys
 import time
@@ -106,6 +107,9 @@ def reject_unknown_parameters(node) -> None:
     declared = set(node._parameters)  # noqa: SLF001
     unknown = sorted(k for k in node._parameter_overrides  # noqa: SLF001
                      if k not in declared and not k.startswith("qos_overrides."))
+    renamed = schema.renamed_message(unknown)
+    if renamed:
+        raise ParameterError(f"{node.get_name()}: {renamed}")
     if unknown:
         raise ParameterError(
             f"{node.get_name()}: unknown parameter(s) {', '.join(repr(u) for u in unknown)} "
@@ -182,6 +186,13 @@ def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Grou
     code = 0
     try:
         node = factory()
+        warmed += jit.warm_up(again=False)   # the kernels of modules the node imported while it was built
+        # everything built so far (modules, numba, rclpy, the node) lives as long as the process: move it out
+        # of the cyclic collector's reach, so a full collection during a flight scans only what the flight
+        # allocated (with ~10^6 start-up objects one took 10-30 ms of a real-time loop's time)
+        gc.collect()
+        gc.freeze()
+        jit.report_late_compiles(node.get_logger().warning)
         if warmed:
             node.get_logger().info("compiled kernels ready: " + ", ".join(f"{n} {s:.2f} s" for n, s in warmed))
         executor = executor_factory()

@@ -10,11 +10,12 @@ window and answers with one WrenchBlock, plus one ControllerState (the window's 
 window's flight events. Nothing depends on arrival timing, so flights are reproducible.
 
 Real time (``node.realtime: true``): the loop runs on the wall clock in its own thread and wakes
-once per block of ``node.rt_block_samples`` 100 us samples, computing the block whose first sample
-is due ``node.rt_lead_s`` later (poses applied on arrival, the estimator predicting to each sample's
-due time); one WrenchBlock per block and a ControllerState every ``node.state_every_steps`` samples
-(see :mod:`bee_control.controller_realtime`; scheduler settings in the ``rt.`` group). /diagnostics
-then carries the wake-up rate, deadline misses, skipped blocks and the pipeline latency.
+when a pose arrives (at the latest ``node.rt_min_lead_s`` before the next sample is due), computing
+the samples up to ``node.rt_lead_s`` plus one block of ``node.rt_block_samples`` 100 us samples ahead
+(the estimator predicting to each sample's due time): one WrenchBlock per pose and a ControllerState
+every ``node.state_every_steps`` samples (see :mod:`bee_control.controller_realtime`; scheduler
+settings in the ``rt.`` group). /diagnostics then carries the wake-up rate, misses, skipped samples
+and the pipeline latency.
 
 Modes come from ``/bee/control/set_mode``; a request made before a flight is armed when the
 estimator first has a valid estimate (until then the robot gets the open-loop trim command:
@@ -62,7 +63,7 @@ class ControllerNodeParams:
     trim_file: str = param("", doc="trim estimates saved after / loaded before each flight ('' = none)")
     initial_t_o_mps2: float = param(0.0, -5.0, 5.0, "m/s^2", "T_o_hat of the first flight (open-loop trim result)")
     initial_eps: tuple = param((0.0, 0.0), -0.5, 0.5, "rad", "eps_i, eps_j estimates of the first flight")
-    initial_tau_o_nm: tuple = param((0.0, 0.0, 0.0), -2e-6, 2e-6, "N m",
+    initial_tau_o_n_m: tuple = param((0.0, 0.0, 0.0), -2e-6, 2e-6, "N m",
                                     "tau_o_hat of the first flight (open-loop trim result, sec. 5.2)")
     perch_origin_m: tuple = param((-0.01, 0.0, 0.08), -1.0, 1.0, "m",
                                   "world position of the perching reference's start (sec. 5.6: X = -1.0 cm)")
@@ -73,11 +74,13 @@ class ControllerNodeParams:
     realtime: bool = param(False, doc="true: 10 kHz loop on the wall clock in its own thread, poses on "
                            "arrival (mocap bridge or real-time emulator); false: lockstep with the simulator")
     rt_period_s: float = param(1e-4, 2e-5, 1e-2, "s", "real time: control period (10 kHz, sec. 5.1)")
-    rt_block_samples: int = param(10, 1, 1000, "", "real time: samples per WrenchBlock; the loop wakes once "
-                                  "per block (10 = 1 ms at 10 kHz; docs/interfaces.md, real-time block protocol)")
-    rt_lead_s: float = param(1e-3, 0.0, 0.1, "s", "real time: a block is computed this long before its first "
-                             "sample is due (covers compute, mapping and both DDS hops; the estimator "
-                             "predicts to each sample's due time)")
+    rt_block_samples: int = param(20, 1, 1000, "", "real time: samples per WrenchBlock, B (20 = 2 ms = one mocap "
+                                  "period: one block per pose; docs/interfaces.md, real-time block protocol)")
+    rt_lead_s: float = param(1.5e-3, 0.0, 0.1, "s", "real time: a block computed on a pose's arrival starts this "
+                             "long after it (the pipeline latency; covers compute, mapping and both DDS hops; "
+                             "the estimator predicts to each sample's due time)")
+    rt_min_lead_s: float = param(1e-3, 0.0, 0.1, "s", "real time: without a pose the next block is computed at "
+                                 "the latest this long before its first sample is due (<= rt_lead_s)")
     state_every_steps: int = param(20, 1, 10000, "", "one ControllerState every this many "
                                    "steps (20 = 500 Hz)")
 
@@ -102,10 +105,10 @@ class ControllerNode(Node):
             raise ParameterError(f"{self.get_name()}: parameter 'node.controller_type' must be "
                                  f"'single_loop' or 'cascaded', got {self.p.controller_type!r}")
         self.default_trim = AdaptiveEstimates(self.p.initial_t_o_mps2, self.p.initial_eps[0],
-                                              self.p.initial_eps[1], tuple(self.p.initial_tau_o_nm))
+                                              self.p.initial_eps[1], tuple(self.p.initial_tau_o_n_m))
         self.controller_type = self.p.controller_type
         self.next_controller_type = self.p.controller_type
-        self._trim_override: tuple | None = None   # SetMode.trim_tau_o_nm for the next flight
+        self._trim_override: dict = {}   # SetMode.trim_tau_o_n_m / trim_t_o_mps2 for the next flight
         self.loop = WindowLoop(lambda: self._new_manager(self.controller_type),
                                self.track_p.mass_kg, self.track_p.gravity_mps2)
         self.flight_id = None
@@ -124,8 +127,13 @@ class ControllerNode(Node):
         self.rt = None
         if self.p.realtime:
             from bee_control.controller_realtime import RealtimeRunner
+            if self.p.rt_min_lead_s > self.p.rt_lead_s:
+                from bee_common.node_support import ParameterError
+                raise ParameterError(f"{self.get_name()}: parameter 'node.rt_min_lead_s' ({self.p.rt_min_lead_s}) "
+                                     f"must not exceed 'node.rt_lead_s' ({self.p.rt_lead_s})")
             self.rt = RealtimeRunner(self, self.rt_p, self.p.rt_period_s, self.p.state_every_steps,
-                                     self.modes_p.abort_stale_s, self.p.rt_block_samples, self.p.rt_lead_s)
+                                     self.modes_p.abort_stale_s, self.p.rt_block_samples, self.p.rt_lead_s,
+                                     self.p.rt_min_lead_s)
             self._rt_wrench = WrenchBlock()
             self._rt_wrench.header.frame_id = "bee/base_link"
         else:
@@ -145,9 +153,9 @@ class ControllerNode(Node):
                 est = load_trim(self.p.trim_file)
             except TrimStoreError as exc:
                 self.get_logger().error(f"trim file refused, using the configured trim: {exc}")
-        if self._trim_override is not None:   # SetMode.trim_tau_o_nm: for the next flight, then saved
-            est = dataclasses.replace(est, tau_o_nm=self._trim_override)
-            self._trim_override = None
+        if self._trim_override:   # SetMode.trim_tau_o_n_m / trim_t_o_mps2: for the next flight, then saved
+            est = dataclasses.replace(est, **self._trim_override)
+            self._trim_override = {}
         return est
 
     def _new_manager(self, controller_type: str) -> FlightManager:
@@ -203,12 +211,18 @@ class ControllerNode(Node):
                 return resp
             f = self.feedforward
             ff = FeedforwardTable(f.t0_s, f.dt_s, list(f.thrust_mps2), list(f.tau_bar_radps2))
-        if len(req.trim_tau_o_nm) not in (0, 3) or not all(math.isfinite(v) for v in req.trim_tau_o_nm):
+        if len(req.trim_tau_o_n_m) not in (0, 3) or not all(math.isfinite(v) for v in req.trim_tau_o_n_m):
             resp.accepted = False
-            resp.reason = f"trim_tau_o_nm must be empty or 3 finite values [N m], got {list(req.trim_tau_o_nm)}"
+            resp.reason = f"trim_tau_o_n_m must be empty or 3 finite values [N m], got {list(req.trim_tau_o_n_m)}"
             return resp
-        if len(req.trim_tau_o_nm) == 3:
-            self._trim_override = tuple(float(v) for v in req.trim_tau_o_nm)
+        if len(req.trim_t_o_mps2) not in (0, 1) or not all(math.isfinite(v) for v in req.trim_t_o_mps2):
+            resp.accepted = False
+            resp.reason = f"trim_t_o_mps2 must be empty or 1 finite value [m/s^2], got {list(req.trim_t_o_mps2)}"
+            return resp
+        if len(req.trim_tau_o_n_m) == 3:
+            self._trim_override["tau_o_n_m"] = tuple(float(v) for v in req.trim_tau_o_n_m)
+        if len(req.trim_t_o_mps2) == 1:
+            self._trim_override["t_o_mps2"] = float(req.trim_t_o_mps2[0])
         self.next_controller_type = ctype
         mreq = ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
                            max(0.0, float(req.start_delay_s)))
@@ -297,8 +311,8 @@ class ControllerNode(Node):
         w.flight_id = self.flight_id or ""
         self.seq += 1
         w.dt_s = dt
-        w.thrust_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm = (r.thrust_n, r.torque_x_nm,
-                                                                   r.torque_y_nm, r.torque_z_nm)
+        w.thrust_n, w.torque_x_n_m, w.torque_y_n_m, w.torque_z_n_m = (r.thrust_n, r.torque_x_n_m,
+                                                                   r.torque_y_n_m, r.torque_z_n_m)
         w.armed = r.armed
         self.pub_wrench.publish(w)
         for j, step in r.kept:
@@ -315,8 +329,8 @@ class ControllerNode(Node):
         self.seq += 1
         w.flight_id = self.flight_id or ""
         w.dt_s = dt_s
-        w.thrust_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm = (r.thrust_n, r.torque_x_nm,
-                                                                   r.torque_y_nm, r.torque_z_nm)
+        w.thrust_n, w.torque_x_n_m, w.torque_y_n_m, w.torque_z_n_m = (r.thrust_n, r.torque_x_n_m,
+                                                                   r.torque_y_n_m, r.torque_z_n_m)
         w.armed = r.armed
         self.pub_wrench.publish(w)
 
@@ -361,9 +375,9 @@ class ControllerNode(Node):
         s.lyapunov_v = float(o.lyapunov_v)
         est = o.estimates
         s.eps_i, s.eps_j, s.t_o_mps2 = float(est.eps_i), float(est.eps_j), float(est.t_o_mps2)
-        _vec(s.tau_o_nm, est.tau_o_nm)
+        _vec(s.tau_o_n_m, est.tau_o_n_m)
         s.thrust_cmd_n = float(o.thrust_n)
-        _vec(s.torque_cmd_nm, o.torque_nm)
+        _vec(s.torque_cmd_n_m, o.torque_n_m)
         self.pub_state.publish(s)
 
     def _publish_event(self, kind: str, reason: str, t_s: float, step) -> None:

@@ -7,7 +7,8 @@ limits) and answered with one DriveSignal block of the same length and stamp.
 Watchdog (real-time mode, :class:`bee_control.watchdog.Watchdog`): when no command arrives for
 ``node.watchdog_timeout_s`` of wall time the drive ramps to zero and an ``aborted`` FlightEvent says why.
 The ramp goes out in blocks of ``watchdog_check_s`` samples flagged ``DriveSignal.WATCHDOG`` until a
-command arrives again. In lockstep the simulator cannot advance without a command, so the watchdog is
+command arrives again. A thread of its own sleeps until the trip time of the last command (then every
+``watchdog_check_s`` while tripped), so the node wakes ~once per timeout, not once per check period. In lockstep the simulator cannot advance without a command, so the watchdog is
 the simulator's stall detection instead.
 
 Bad input never stops this node (it owns the watchdog): a WrenchBlock that cannot be mapped (arrays of
@@ -20,17 +21,19 @@ are mapped and counted (``stamps_back_total``, ``stamps_repeated_total``).
 ``DriveSignal.limit_flags`` carries the message's own bits (rail, amplitude, bias, slew, thrust,
 watchdog), translated from the core's; the core's split, torque and non-finite limits have no bit
 in the message and show only in ``limit_hits_total``. Real time: a WrenchBlock of B samples is
-mapped as a whole into one DriveSignal of B samples with the same stamp (the due time of its first
-sample: the controller computes blocks ``rt_lead_s`` ahead); /diagnostics adds how far ahead of
+mapped as a whole into one DriveSignal with the same stamp (the due time of its first sample: the
+controller computes blocks ``rt_lead_s`` ahead) and ``node.rt_hold_ahead_s`` of look-ahead samples after
+them that hold the block's last command (``DriveSignal.lookahead_samples``; the drive output plays them
+only if the next block is late); /diagnostics adds how far ahead of
 that due time each drive block goes out (``flight_drive_headroom``: stamp - publish time, system
 clock) and how many went out already due (``flight_late_blocks``: the output will underrun).
 """
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from bee_control import mapper as core_bits
@@ -62,7 +65,11 @@ def msg_limit_flags(core_flags: int) -> int:
 class MapperNodeParams:
     realtime: bool = param(False, doc="true: wall-clock operation with the watchdog; false: lockstep")
     watchdog_timeout_s: float = param(5e-3, 1e-4, 1.0, "s", "no command for this long -> ramp the drive to zero (real time)")
-    watchdog_check_s: float = param(5e-4, 1e-4, 0.1, "s", "watchdog check period (real time)")
+    watchdog_check_s: float = param(1e-3, 1e-4, 0.1, "s", "real time: ramp block length and check period "
+                                    "while tripped (the trip itself is detected at the timeout)")
+    rt_hold_ahead_s: float = param(2e-3, 0.0, 0.05, "s", "real time: each drive block carries this much more, "
+                                   "holding the block's last command (DriveSignal.lookahead_samples), so a next "
+                                   "block that comes late finds the output still running the carrier (0 = none)")
     rt_fifo_priority: int = param(0, 0, 99, "", "real time: SCHED_FIFO priority of the node's threads "
                                   "(0 = normal scheduling; needs CAP_SYS_NICE)")
 
@@ -95,10 +102,13 @@ class DriveMapperNode(Node):
         # time a full ramp takes: the largest amplitude or bias at ramp_down_rate_vps
         full_ramp_s = max(self.mp.max_amplitude_v, self.mp.max_bias_v) / self.mp.ramp_down_rate_vps
         self.watchdog = Watchdog(self.p.watchdog_timeout_s, self.p.watchdog_check_s, full_ramp_s)
+        self._lock = threading.Lock()      # real time: the watchdog thread vs. the executor's callbacks
+        self._stop = threading.Event()
+        self._wd_thread = None
         if self.p.realtime:
-            self.create_timer(self.p.watchdog_check_s, self._watchdog,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
             notes = tune_thread(SchedulerParams()) + [tune_process(self.p.rt_fifo_priority)]
+            self._wd_thread = threading.Thread(target=self._watchdog_loop, name="watchdog", daemon=True)
+            self._wd_thread.start()        # after tune_process: it inherits the scheduling
             self.get_logger().info(f"real time: watchdog {self.p.watchdog_timeout_s * 1e3:.1f} ms; {'; '.join(notes)}")
         self.diag = Diagnostics(self, "drive_mapper", self._diag)
 
@@ -112,6 +122,10 @@ class DriveMapperNode(Node):
         return d
 
     def on_wrench(self, msg: WrenchBlock) -> None:
+        with self._lock:
+            self._on_wrench(msg)
+
+    def _on_wrench(self, msg: WrenchBlock) -> None:
         self.stats["blocks_in"] += 1
         if msg.flight_id != self._flight_id:
             # a new flight: the slew limiter and ramp start from rest (decided by the block itself,
@@ -122,7 +136,7 @@ class DriveMapperNode(Node):
             self.late_blocks = 0
             self._last_stamp_ns = None
         n = len(msg.thrust_n)
-        problem = wrench_block_problem(n, len(msg.torque_x_nm), len(msg.torque_y_nm), len(msg.torque_z_nm),
+        problem = wrench_block_problem(n, len(msg.torque_x_n_m), len(msg.torque_y_n_m), len(msg.torque_z_n_m),
                                        msg.dt_s, msg.header.stamp.sec, msg.header.stamp.nanosec)
         if problem:
             self._refuse(msg, problem)
@@ -133,10 +147,13 @@ class DriveMapperNode(Node):
         self._last_stamp_ns = stamp_ns
         self.watchdog.command(time.monotonic(), stamp_ns, n, msg.dt_s)
         t0_s = stamp_ns * 1e-9
+        ahead = 0
         if msg.armed and self._refused_flight != msg.flight_id:
+            if self.p.realtime and n:
+                ahead = int(round(self.p.rt_hold_ahead_s / msg.dt_s))
             try:
-                block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_nm,
-                                            msg.torque_y_nm, msg.torque_z_nm)
+                block = self.core.map_block(t0_s, msg.dt_s, msg.thrust_n, msg.torque_x_n_m,
+                                            msg.torque_y_n_m, msg.torque_z_n_m, hold_ahead=ahead)
             except (ValueError, ArithmeticError) as exc:     # never die on input: refuse it instead
                 self._refuse(msg, f"not mappable ({exc})")
                 return
@@ -144,7 +161,7 @@ class DriveMapperNode(Node):
         else:
             block = self.core.ramp_down_block(t0_s, msg.dt_s, n)
             flags = DriveSignal.WATCHDOG if self._refused_flight == msg.flight_id else 0
-        self._publish(msg.header.stamp, msg.dt_s, block, flags)
+        self._publish(msg.header.stamp, msg.dt_s, block, flags, ahead)
         if self.p.realtime:
             ahead = stamp_ns - time.time_ns()
             self.headroom.add_ns(ahead)    # a late block counts in the 0 bin and in late_blocks
@@ -170,7 +187,7 @@ class DriveMapperNode(Node):
             ev.flight_id = msg.flight_id
             self.pub_event.publish(ev)
 
-    def _publish(self, stamp, dt_s: float, block, extra_flags: int = 0) -> None:
+    def _publish(self, stamp, dt_s: float, block, extra_flags: int = 0, lookahead: int = 0) -> None:
         out = DriveSignal()
         out.header.stamp = stamp
         out.sequence = self.seq
@@ -182,10 +199,26 @@ class DriveMapperNode(Node):
         out.limit_flags = msg_limit_flags(int(block.limit_flags)) | extra_flags
         self.limit_hits += int(block.limit_hits)
         out.limit_hits_total = self.limit_hits
+        out.lookahead_samples = lookahead
         self.pub_drive.publish(out)
         self.stats["blocks_out"] += 1
-        self.stats["samples_out"] += len(out.voltage_left_v)
+        self.stats["samples_out"] += len(out.voltage_left_v) - lookahead
         self.stats["limit_hits_total"] = self.limit_hits
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._wd_thread is not None:
+            self._wd_thread.join(timeout=2.0)
+
+    def _watchdog_loop(self) -> None:
+        """Real time: sleep until the watchdog can act, check, repeat (until the node closes)."""
+        while not self._stop.is_set():
+            with self._lock:
+                wait_s = self.watchdog.next_check_s(time.monotonic()) - time.monotonic()
+            if wait_s > 0 and self._stop.wait(wait_s):
+                return
+            with self._lock:
+                self._watchdog()
 
     def _watchdog(self) -> None:
         step = self.watchdog.check(time.monotonic(), time.time_ns(), self.core.ramp_down_block)

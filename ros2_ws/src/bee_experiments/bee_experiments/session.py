@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Mapping
 
 from bee_common.graph_runner import Graph, GraphError, load_graph
+from bee_common.node_support import EXIT_PARAMETER_ERROR
 from bee_common.schema import param
 
 from bee_common.events import name_of
@@ -61,7 +62,7 @@ REALTIME_FIGURES = {
     "capture_to_drive_p50_us": ("controller", "flight_pose_age_p50_us"),
     "capture_to_drive_p99_us": ("controller", "flight_pose_age_p99_us"),
     "deadline_miss_share": ("controller", "flight_deadline_miss_share"),
-    "skipped_blocks": ("controller", "flight_skipped_blocks"),
+    "skipped_samples": ("controller", "flight_skipped_samples"),
     "block_samples": ("controller", "block_samples"),
     "lead_us": ("controller", "lead_us"),
     "compute_p99_us": ("controller", "flight_compute_p99_us"),
@@ -81,6 +82,17 @@ def realtime_figures(diags: Mapping[str, Mapping[str, str]]) -> dict:
         except ValueError:
             out[name] = math.nan
     return out
+
+
+def _parameter_error(log: Path) -> str:
+    """': <the refusal>' from a node's log when it exited refusing its parameters (node_support.run_node
+    writes one '[ERROR] ' line), else ''."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    errors = [x[len("[ERROR] "):] for x in lines if x.startswith("[ERROR] ")]
+    return f": {errors[-1]}" if errors else ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,11 +123,11 @@ class SimulatedFlights:
 
     def fly(self, s: "Session", flight_id: str, mode: str, *, setpoint, start_m, duration_s: float, seed: int,
             scatter_m: float, linger_s: float, reference_path: str, ff_iteration: int, controller_type: str,
-            start_delay_s: float, record: bool, trim_tau_o_nm) -> FlightOutcome:
+            start_delay_s: float, record: bool, trim_tau_o_n_m, trim_t_o_mps2=()) -> FlightOutcome:
         c = s.client
         c.refuse_shared_domain()
         c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
-                   alive=s.alive, trim_tau_o_nm=trim_tau_o_nm)
+                   alive=s.alive, trim_tau_o_n_m=trim_tau_o_n_m, trim_t_o_mps2=trim_t_o_mps2)
         if record and s.has_recorder:
             s.set_aside_record(flight_id)
             c.start_recording(flight_id, alive=s.alive)
@@ -203,8 +215,9 @@ class Session:
             return
         dead = self.graph.dead_required()
         if dead:
-            raise GraphError(f"required node '{dead[0]}' exited with code {dead[1]} "
-                             f"(see {self.out_dir / 'logs' / (dead[0] + '.log')})")
+            log = self.out_dir / "logs" / (dead[0] + ".log")
+            why = _parameter_error(log) if dead[1] == EXIT_PARAMETER_ERROR else ""
+            raise GraphError(f"required node '{dead[0]}' exited with code {dead[1]}{why} (see {log})")
 
     def __enter__(self) -> "Session":
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -237,13 +250,15 @@ class Session:
     def flight(self, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float,
                seed: int, scatter_m: float = 0.0, linger_s: float = 0.3, reference_path: str = "",
                ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
-               record: bool = True, trim_tau_o_nm=()) -> FlightOutcome:
-        """One flight; ``trim_tau_o_nm`` (3 values) sets the controller's torque offset estimates first.
+               record: bool = True, trim_tau_o_n_m=(), trim_t_o_mps2=()) -> FlightOutcome:
+        """One flight; ``trim_tau_o_n_m`` (3 values) sets the controller's torque offset estimates first,
+        ``trim_t_o_mps2`` (1 value) its thrust offset estimate.
         How it starts and how its outcome is known: ``self.flights`` (simulated or live)."""
         return self.flights.fly(self, flight_id, mode, setpoint=setpoint, start_m=start_m, duration_s=duration_s,
                                 seed=seed, scatter_m=scatter_m, linger_s=linger_s, reference_path=reference_path,
                                 ff_iteration=ff_iteration, controller_type=controller_type,
-                                start_delay_s=start_delay_s, record=record, trim_tau_o_nm=trim_tau_o_nm)
+                                start_delay_s=start_delay_s, record=record, trim_tau_o_n_m=trim_tau_o_n_m,
+                                trim_t_o_mps2=trim_t_o_mps2)
 
     def compute_feedforward(self, record_path: str, flown_iteration: int = -1):
         """The ILC server's update from ``record_path``, flown with estimate ``flown_iteration`` (the server

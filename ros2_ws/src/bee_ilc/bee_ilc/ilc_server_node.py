@@ -132,6 +132,7 @@ class IlcServerNode(Node):
         resp.iteration = int(self.iteration)
         resp.delta_norm = math.nan
         resp.delta_norm_previous = float(self.last_norm)
+        resp.mocap_outliers_rejected = -1
         if req.flown_iteration >= 0 and req.flown_iteration != self.iteration:
             return self._refuse(resp, f"request refused: it names iteration {req.flown_iteration}, this server "
                                       f"holds iteration {self.iteration} ({self.p.state_dir}): the caller's "
@@ -151,6 +152,7 @@ class IlcServerNode(Node):
         meas = flight_data.measured_2d(rec, self._ref_xz, self.problem.dt_s, self.p.smoothing_window_s)
         if meas is None:
             return self._refuse(resp, "record has no perching segment (no PERCH mode in the controller states)")
+        resp.mocap_outliers_rejected = int(meas.mocap_outliers)
         start = flight_data.start_conditions(rec, self.p.hover_setpoint_x_m, self.s_tau_weights)
         try:
             upd = self.problem.update(self.u_d, meas.t_ref_s, meas.x, meas.xdot, start)
@@ -191,7 +193,7 @@ class IlcServerNode(Node):
         resp.reason = reason
         resp.iteration = int(self.iteration)
         self.get_logger().info(f"{path.name}: {reason}; |delta| {upd.delta_norm:.4g}, "
-                               f"iteration {self.iteration}")
+                               f"iteration {self.iteration}; {meas.mocap_outliers} mocap outlier(s) dropped")
         return resp
 
     def _refuse(self, resp, reason: str):
