@@ -63,41 +63,20 @@ def test_unusable_flights_are_refused_by_name():
         residual_torque(t[:3], q[:3], st, mode, tau)
 
 
-def _group(name, node, group):
-    return yaml.safe_load((CFG / name).read_text())[node]["ros__parameters"][group]
-
-
-def _parts():
-    robot = from_mapping(RobotParams, _group("robot.yaml", "plant_simulator", "robot"))
-    wall = from_mapping(WallParams, _group("robot.yaml", "plant_simulator", "wall"))
-    floor = from_mapping(FloorParams, _group("robot.yaml", "plant_simulator", "floor"))
-    mocap = from_mapping(MocapParams, _group("mocap.yaml", "mocap_emulator", "mocap"))
-    ctrl = yaml.safe_load((CFG / "controller.yaml").read_text())["controller"]["ros__parameters"]
-    track = from_mapping(TrackingParams, ctrl["tracking"])
-    modes = from_mapping(FlightManagerParams, ctrl["modes"])
-    est_p = from_mapping(EstimatorParams, ctrl["estimator"])
-    mapper = from_mapping(MapperParams, _group("mapper.yaml", "drive_mapper", "mapper"))
-    nd = ctrl["node"]
-    trim = AdaptiveEstimates(nd["initial_t_o_mps2"], *nd["initial_eps"], tuple(nd["initial_tau_o_n_m"]))
-    return robot, wall, floor, mocap, track, modes, est_p, mapper, trim
-
-
 def _open_loop_flight(robot, trim, params, plant_seed, mocap_seed, repair_seed=None):
     """One open-loop flight of 0.2 s through the true plant: (result, the plant's true offsets)."""
-    _, wall, floor, mocap, track, modes, est_p, mapper, _ = _parts()
+    cs = configured_stack()
     setpoint = (0.0, 0.0, 0.08)
-    plant = Plant(robot, wall, floor, 1e-4, np.random.default_rng(plant_seed))
+    plant = Plant(robot, cs.wall, cs.floor, 1e-4, np.random.default_rng(plant_seed))
     if repair_seed is not None:
         plant.apply_repair(np.random.default_rng(repair_seed))
-    true = plant.true_offsets(track.mass_kg).torque_offset_n_m
+    true = plant.true_offsets(cs.track.mass_kg).torque_offset_n_m
     plant.reset(setpoint)
     spin_up_hover(plant, 0.0, 1e-4)
-    emu = MocapEmulator(mocap, np.random.default_rng(0))
-    emu.reseed(mocap_seed)
-    loop = WindowLoop(lambda t=trim: FlightManager(modes, lambda i: AdaptiveTrackingController(track, i),
-                                                    StateEstimator(est_p), t), track.mass_kg, track.gravity_mps2)
+    emu = cs.mocap_emulator(mocap_seed)
+    loop = cs.window_loop(trim)
     loop.request(ModeRequest("open_loop", setpoint))
-    tr = run_flight(plant, emu, loop, DriveMapper(mapper), duration_s=0.2, window_steps=20, wall_x_m=wall.x_m)
+    tr = run_flight(plant, emu, loop, DriveMapper(cs.mapper), duration_s=0.2, window_steps=20, wall_x_m=cs.wall.x_m)
     mt = np.array([m.capture_time_s for m in tr.mocap])
     mq = np.array([m.quat_xyzw for m in tr.mocap])
     st = np.asarray(tr.t_s) + 19e-4
@@ -110,7 +89,8 @@ def test_three_open_loop_flights_find_a_repaired_robots_offsets():
     repair that moved the offsets by ~1 uNm (closed-loop trimming alone tips over, sec. 6.1) is found
     to within 0.2 uNm (what closed-loop trimming needs, sec. 6.1: 0.2-0.3 uNm) after three flights,
     each starting from the previous estimate (over 5 repairs x 2 noise seeds: 0.014-0.17 uNm)."""
-    robot, *_, track, _, _, _, trim = _parts()
+    cs = configured_stack()
+    robot, track, trim = cs.robot, cs.track, cs.trim
     params = OpenLoopTrimParams(inertia_kgm2=tuple(track.inertia_kgm2[:2]))
     errors = []
     for flight in range(3):
@@ -129,8 +109,9 @@ def test_yaw_trimming_lets_the_next_flights_fit_roll_and_pitch_over_a_longer_win
     flights 2 and 3 fit 23-51 samples (without: 14-16). Measured over these noise seeds 1-3: errors after three
     flights yaw 0.007-0.039 uNm (untrimmed: 0.333), roll/pitch <= 0.058 uNm (without yaw trimming 0.089-0.182);
     bounds 0.1 uNm for yaw and roll/pitch (closed-loop trimming needs 0.2-0.3, sec. 6.1)."""
-    robot, *_, track, _, _, _, trim0 = _parts()
-    robot = dataclasses.replace(robot, drag_asymmetry_error=(-0.03, 0.015))
+    cs = configured_stack()
+    track, trim0 = cs.track, cs.trim
+    robot = dataclasses.replace(cs.robot, drag_asymmetry_error=(-0.03, 0.015))
     params = OpenLoopTrimParams(inertia_kgm2=tuple(track.inertia_kgm2[:2]), inertia_yaw_kgm2=track.inertia_kgm2[2])
     for seed in (1, 2, 3):
         trim, samples = trim0, []
