@@ -6,31 +6,28 @@ description: >
   event; the operator hook (python3 -m bee_sim.rehearsal_operator) puts the robot back on its stand
   between attempts, and the ILC server ignores the simulator's events in the records (its learning window
   ends at the campaign's mocap-derived contact, as on the real robot). On the real-time graph the same switch: ./bee up config/graphs/sim_realtime.yaml
-  --set plant_simulator.sim.hold_until_drive=true.
+  --set plant_simulator.sim.hold_until_drive=true. No SCHED_FIFO here (unlike sim_lockstep.yaml): the live
+  campaign's steps run on the wall clock and assume a flight takes at least its own duration; at ~2x
+  real time a short flight ended before its record started.
 nodes:
   - name: plant_simulator
     package: bee_sim
     executable: plant_simulator_node
-    fifo: 10                     # the chain SCHED_FIFO: its 4 serial hops per window never wait for
-                                 # other processes (docs/performance.md); refused: normal scheduling
     params: [config/robot.yaml, config/sim.yaml]
     set: {sim.hold_until_drive: true}
   - name: mocap_emulator
     package: bee_sim
     executable: mocap_emulator_node
-    fifo: 10
     params: [config/mocap.yaml]
     set: {use_sim_time: true}
   - name: controller
     package: bee_control
     executable: controller_node
-    fifo: 10
     params: [config/controller.yaml]
     set: {use_sim_time: true}
   - name: drive_mapper
     package: bee_control
     executable: drive_mapper_node
-    fifo: 10
     params: [config/mapper.yaml]
     set: {use_sim_time: true}
   - name: flight_recorder
