@@ -203,7 +203,7 @@ def main() -> int:
     print(f"  underruns            {f(s, 'rt_underruns'):.0f} of {blocks:.0f} blocks = "
           f"{100 * f(s, 'flight_underrun_share'):.3f} % (goal < 0.1 %); blocks played late {f(s, 'rt_late_blocks'):.0f}")
     print(f"  played from look-ahead samples (the next block late) {100 * f(s, 'rt_lookahead_steps') / max(steps, 1):.2f} % "
-          f"of steps")
+          f"of steps; longest run without a sample {f(s, 'rt_longest_hold_steps'):.0f} steps")
     print(f"  held steps {100 * f(s, 'rt_held_steps') / max(steps, 1):.2f} %, ramped {f(s, 'rt_ramp_steps'):.0f}, "
           f"late samples {f(s, 'rt_late_samples'):.0f}, superseded {f(s, 'rt_superseded'):.0f}; integrator wake-ups "
           f"{f(s, 'flight_rate_hz'):.0f} Hz, misses {100 * f(s, 'flight_deadline_miss_share'):.2f} %")

@@ -279,7 +279,8 @@ def test_hover_10s_at_10khz_stays_up_unless_the_drive_output_reports_it_was_star
     g = {k: float(v) for k, v in s.items() if k.startswith(("rt_", "flight_"))}
     print(f"outcome {ended.reason}; crashed {crashed}; sample clock {g['flight_step_rate_hz']:.0f} Hz, played on "
           f"time {g['flight_played_rate_hz']:.0f} samples/s; underruns {g['rt_underruns']:.0f} of "
-          f"{g['rt_blocks_in']:.0f} blocks ({100 * g['flight_underrun_share']:.2f} %); pipeline latency p50 "
+          f"{g['rt_blocks_in']:.0f} blocks ({100 * g['flight_underrun_share']:.2f} %), longest hold "
+          f"{g['rt_longest_hold_steps']:.0f} steps; pipeline latency p50 "
           f"{c['flight_pipeline_latency_p50_us']} p99 {c['flight_pipeline_latency_p99_us']} us; skipped samples "
           f"{c['flight_skipped_samples']}; controller aborts {aborted}")
     assert all(p.proc.poll() is None for p in procs.values()), {n: p.proc.poll() for n, p in procs.items()}
@@ -293,6 +294,9 @@ def test_hover_10s_at_10khz_stays_up_unless_the_drive_output_reports_it_was_star
     assert 0 <= g["rt_underruns"] <= g["rt_blocks_in"] > 0
     # /diagnostics values are text with 6 significant digits: rel 1e-5 covers their rounding
     assert g["flight_underrun_share"] == pytest.approx(g["rt_underruns"] / g["rt_blocks_in"], rel=1e-5)
-    starved = g["flight_underrun_share"] >= 0.05 or slipped > 0 or any("mocap" in a for a in aborted)
+    # starved: the drive output went 2 ms (a quarter wingbeat) without a sample of its own at least once (a
+    # stall the look-ahead did not cover), or 5 % of blocks came late, or mocap was lost
+    starved = (g["rt_longest_hold_steps"] >= 20 or g["flight_underrun_share"] >= 0.05 or slipped > 0
+               or any("mocap" in a for a in aborted))
     if not starved:
         assert ended.reason == "timeout" and not crashed, (ended.reason, crashed, aborted)

@@ -114,6 +114,11 @@ def test_starved_output_holds_for_the_bounded_time_then_ramps_to_the_zero_level_
     assert h.counts["ramp_steps"] == 3
     _block(h, 8, [160.0], arrival_step=7)                                  # samples again: played
     assert h.sample(8) == (160.0, 140.0)
+    assert h.counts["longest_hold_steps"] == 7                             # steps 1..7 without a sample
+    late_start = _hold()
+    _block(late_start, 30, [155.0])                                       # nothing before step 30: the start
+    late_start.sample(32)
+    assert late_start.counts["held_steps"] == 32 and late_start.counts["longest_hold_steps"] == 2
 
 
 def test_samples_beyond_the_ring_and_skipped_steps_are_counted_not_played():
@@ -137,7 +142,7 @@ def test_compiled_and_interpreted_kernels_play_a_random_stream_identically():
         ring_ahead = np.zeros(64, dtype=np.int64)
         ist = np.array([0, 0, T0], dtype=np.int64)
         fst = np.array([*MID, *MID])
-        counts = np.zeros(12, dtype=np.int64)
+        counts = np.zeros(13, dtype=np.int64)
         outs = []
         r = np.random.default_rng(7)
         for k in range(200):

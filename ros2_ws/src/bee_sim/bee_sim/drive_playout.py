@@ -23,7 +23,8 @@ Counts (``counts``): ``steps`` played, ``on_time`` (with a sample of a block's o
 (with a look-ahead sample), ``applied`` (either), ``held_steps``,
 ``ramp_steps``, ``late`` (steps whose voltages in force are older than ``late_after_ns``), ``late_samples``,
 ``superseded`` (a block's own sample replaced by a newer one for the same step before it played), ``blocks`` /
-``late_blocks`` (blocks put; those whose first sample came after its step began), ``pre_flight`` and
+``late_blocks`` (blocks put; those whose first sample came after its step began), ``longest_hold_steps``
+(the longest run of steps without a sample of their own after the first one played), ``pre_flight`` and
 ``beyond_ring`` (dropped), ``slipped_steps`` (the caller's: steps skipped without playing). ``age`` (a
 :class:`bee_common.realtime.Histogram`) gets, per step, the step start - the stamp of the voltages in
 force (0 when on time, growing while held).
@@ -37,9 +38,9 @@ from bee_common.jit import kernel
 
 # counters (int64 array) shared by the kernels
 (_STEPS, _ON_TIME, _HELD, _RAMP, _LATE, _LATE_SAMPLES, _SUPERSEDED, _BLOCKS, _LATE_BLOCKS, _PRE, _BEYOND,
- _LOOKAHEAD) = range(12)
+ _LOOKAHEAD, _LONGEST_HOLD) = range(13)
 _COUNT_NAMES = ("steps", "on_time", "held_steps", "ramp_steps", "late", "late_samples", "superseded", "blocks",
-                "late_blocks", "pre_flight", "beyond_ring", "lookahead_steps")
+                "late_blocks", "pre_flight", "beyond_ring", "lookahead_steps", "longest_hold_steps")
 # integer state: next step to play, steps held in a row, stamp of the voltages in force
 _NEXT, _STARVED, _STAMP = range(3)
 
@@ -105,6 +106,8 @@ def play_steps(ring_step, ring_stamp, ring_v, ring_ahead, istate, fstate, counts
         else:
             counts[_HELD] += 1
             istate[_STARVED] += 1
+            if istate[_STARVED] > counts[_LONGEST_HOLD] and counts[_ON_TIME] + counts[_LOOKAHEAD] > 0:
+                counts[_LONGEST_HOLD] = istate[_STARVED]     # runs after the first sample (not the start)
             if istate[_STARVED] > hold_steps:
                 moved = False
                 for c in range(2):
