@@ -345,8 +345,8 @@ def test_foxglove_layout_file_is_the_generated_one_and_plots_existing_fields():
         assert f"`{topic}` | {type_name.replace('/msg/', '/')}" in doc    # the graph's topics and types
 
 
-def test_graph_nodes_run_at_their_niceness_and_bad_values_are_refused(tmp_path, monkeypatch):
-    from bee_common.graph_runner import Graph, GraphError, load_graph
+def _sleeper_package(tmp_path, monkeypatch) -> None:
+    """An installed package 'fakepkg' whose executable 'sleeper' sleeps 30 s (graphs of plain processes)."""
     prefix = tmp_path / "prefix"
     (prefix / "share" / "ament_index" / "resource_index" / "packages").mkdir(parents=True)
     (prefix / "share" / "ament_index" / "resource_index" / "packages" / "fakepkg").write_text("")
@@ -355,40 +355,44 @@ def test_graph_nodes_run_at_their_niceness_and_bad_values_are_refused(tmp_path, 
     exe.write_text("#!/bin/sh\nexec sleep 30\n")
     exe.chmod(0o755)
     monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+
+
+def _sleeper_graph(tmp_path, monkeypatch, nodes: str):
+    """A started Graph of sleepers from the node lines ``nodes`` (its output in tmp_path/out.txt)."""
+    from bee_common.graph_runner import Graph, load_graph
+    _sleeper_package(tmp_path, monkeypatch)
     g = tmp_path / "g.yaml"
-    g.write_text("nodes:\n  - {name: chain, package: fakepkg, executable: sleeper}\n"
-                 "  - {name: recorder, package: fakepkg, executable: sleeper, nice: 7}\n")
+    g.write_text("nodes:\n" + nodes)
     _, specs = load_graph(g)
     graph = Graph(specs, tmp_path, out=open(tmp_path / "out.txt", "w"))
     graph.start()
+    return graph
+
+
+def _refused(tmp_path, key: str, bads, message: str) -> None:
+    from bee_common.graph_runner import GraphError, load_graph
+    g = tmp_path / "bad.yaml"
+    for bad in bads:
+        g.write_text(f"nodes:\n  - {{name: a, package: fakepkg, executable: sleeper, {key}: {bad}}}\n")
+        with pytest.raises(GraphError, match=message):
+            load_graph(g)
+
+
+def test_graph_nodes_run_at_their_niceness_and_bad_values_are_refused(tmp_path, monkeypatch):
+    graph = _sleeper_graph(tmp_path, monkeypatch, "  - {name: chain, package: fakepkg, executable: sleeper}\n"
+                           "  - {name: recorder, package: fakepkg, executable: sleeper, nice: 7}\n")
     try:
         own = os.getpriority(os.PRIO_PROCESS, 0)
         assert os.getpriority(os.PRIO_PROCESS, graph.procs["chain"].pid) == own
         assert os.getpriority(os.PRIO_PROCESS, graph.procs["recorder"].pid) == 7   # absolute (setpriority), whatever the runner runs at
     finally:
         graph.stop(timeout_s=5.0)
-    for bad in ("-1", "20", "high", "true"):
-        g.write_text(f"nodes:\n  - {{name: a, package: fakepkg, executable: sleeper, nice: {bad}}}\n")
-        with pytest.raises(GraphError, match="'nice' must be an integer 0-19"):
-            load_graph(g)
+    _refused(tmp_path, "nice", ("-1", "20", "high", "true"), "'nice' must be an integer 0-19")
 
 
 def test_graph_nodes_get_their_fifo_priority_or_run_normally_and_say_so(tmp_path, monkeypatch):
-    from bee_common.graph_runner import Graph, GraphError, load_graph
-    prefix = tmp_path / "prefix"
-    (prefix / "share" / "ament_index" / "resource_index" / "packages").mkdir(parents=True)
-    (prefix / "share" / "ament_index" / "resource_index" / "packages" / "fakepkg").write_text("")
-    exe = prefix / "lib" / "fakepkg" / "sleeper"
-    exe.parent.mkdir(parents=True)
-    exe.write_text("#!/bin/sh\nexec sleep 30\n")
-    exe.chmod(0o755)
-    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
-    g = tmp_path / "g.yaml"
-    g.write_text("nodes:\n  - {name: chain, package: fakepkg, executable: sleeper, fifo: 3}\n"
-                 "  - {name: recorder, package: fakepkg, executable: sleeper}\n")
-    _, specs = load_graph(g)
-    graph = Graph(specs, tmp_path, out=open(tmp_path / "out.txt", "w"))
-    graph.start()
+    graph = _sleeper_graph(tmp_path, monkeypatch, "  - {name: chain, package: fakepkg, executable: sleeper, fifo: 3}\n"
+                           "  - {name: recorder, package: fakepkg, executable: sleeper}\n")
     try:
         chain, rec = graph.procs["chain"].pid, graph.procs["recorder"].pid
         assert os.sched_getscheduler(rec) == os.sched_getscheduler(0)     # unchanged without 'fifo'
@@ -402,7 +406,4 @@ def test_graph_nodes_get_their_fifo_priority_or_run_normally_and_say_so(tmp_path
             assert "SCHED_FIFO 3 refused" in (tmp_path / "out.txt").read_text()
     finally:
         graph.stop(timeout_s=5.0)
-    for bad in ("-1", "100", "high", "true"):
-        g.write_text(f"nodes:\n  - {{name: a, package: fakepkg, executable: sleeper, fifo: {bad}}}\n")
-        with pytest.raises(GraphError, match="'fifo' must be an integer 0-99"):
-            load_graph(g)
+    _refused(tmp_path, "fifo", ("-1", "100", "high", "true"), "'fifo' must be an integer 0-99")
