@@ -25,8 +25,12 @@ def test_restores_what_it_changed():
 def test_a_test_that_leaves_stop_signals_changed_fails_by_name(tmp_path):
     (tmp_path / "test_cases.py").write_text(CASES)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
+    from bee_common.graph_runner import accept_stop_signals
+    # the inner run starts with SIGINT/SIGTERM at their defaults whatever this run inherited (a suite started as
+    # a shell's background job ignores SIGINT: then "ignoring it" would change nothing)
     r = subprocess.run([sys.executable, "-m", "pytest", "-p", "conftest", "-q", "-p", "no:cacheprovider",
-                        "test_cases.py"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+                        "test_cases.py"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120,
+                       preexec_fn=accept_stop_signals)
     out = r.stdout
     assert r.returncode == 1, out + r.stderr
     assert "ERROR test_cases.py::test_ignores_sigint" in out and "ERROR test_cases.py::test_blocks_sigterm" in out
