@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 
+import numpy as np
 import pytest
 from conftest import ROOT, _all_procs, _kill
 
@@ -65,6 +66,11 @@ def test_live_campaign_learns_and_perches_judged_like_the_simulator_on_the_rehea
                                              [(e.kind, e.reason) for e in sim])
         # ... and the campaign closed every flight itself (ARMED / ENDED of its own)
         assert {e.kind for e in rec.events if e.source == "campaign"} >= {"armed"}
+        # ... on the graph's clock, as every event in the record (sim time here; not the campaign's wall clock)
+        span = (rec.mocap_t_s.min(), rec.mocap_t_s.max())       # within the poses' span, widened by its length
+        width = span[1] - span[0]
+        assert all(span[0] - width <= e.t_s <= span[1] + width for e in rec.events), (
+            a["record_path"], span, [(e.source, e.kind, e.t_s) for e in rec.events])
         _check_mocap_truncation(rec, a["record_path"])
 
 
@@ -72,14 +78,15 @@ def _check_mocap_truncation(rec, path: str) -> None:
     """The ILC's truncation on a real robot: the campaign's CONTACT event (first pose at the wall or the
     floor, from mocap alone) against the simulator's first wall/floor event in the same record.
 
-    Tolerance: the classifier's own bound (surface_time_tolerance_s: early by 8 sigma of reach / speed +
-    one sample spacing, late by one spacing) widened on the early side by one lockstep window
-    (sim.window_steps x sim.dt_s = 4 ms), because the simulator stamps its events at the end of the
-    window in which the contact step fell, not at the step."""
+    Tolerance: the classifier's own bounds. Late by one sample spacing; early by its steady-approach
+    bound (surface_time_tolerance_s: 8 sigma of reach / speed + one spacing) widened by one lockstep
+    window (sim.window_steps x sim.dt_s = 4 ms: the simulator stamps its events at the end of the window
+    in which the contact step fell, not at the step) -- or, for an approach that slowed after the sample
+    (a robot rotating into the wall), the true gap there within surface_gap_bound_m."""
     import yaml
 
     from bee_experiments.experiments import live_judgement
-    from bee_experiments.mocap_outcome import classify, surface_time_tolerance_s
+    from bee_experiments.mocap_outcome import classify, surface_gap_bound_m, surface_time_tolerance_s
     sim_doc = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())["plant_simulator"]["ros__parameters"]["sim"]
     window_s = sim_doc["window_steps"] * sim_doc["dt_s"]
     sim = [e for e in rec.events if e.source == "plant_simulator" and e.kind in flight_data.TERMINAL_KINDS]
@@ -98,23 +105,28 @@ def _check_mocap_truncation(rec, path: str) -> None:
         # a near miss read as a touch: allowed only within the classifier's resolution (the true gap
         # within the band a touch is read in: 8 sigma of reach + speed x spacing) and before the
         # simulator's floor event (the window then ends at the closest approach: early, the safe side)
-        assert _true_min_gap_m(rec, geom) <= 8 * m.sigma_reach_m + m.surface_speed_mps * m.surface_spacing_s, (
-            path, m.evidence())
+        t_true, gap_true = _true_gap_m(rec, geom)
+        assert gap_true.min() <= surface_gap_bound_m(m), (path, m.evidence())
         assert dt < 0, (path, dt)
         return
     assert (m.surface == "wall") == sim_wall, (path, m.surface, sim[0].kind, m.evidence())
-    assert -early - window_s - 1e-6 <= dt <= late + 1e-6, (path, sim[0].kind, dt, early, late, m.evidence())
+    assert dt <= late + 1e-6, (path, sim[0].kind, dt, late, m.evidence())
+    if dt < -early - window_s - 1e-6 and m.surface == "wall":
+        t_true, gap_true = _true_gap_m(rec, geom)       # linear between truth samples: over, not under, a
+        gap_there = float(np.interp(mocap[0].t_s, t_true, gap_true))   # convex approach's gap
+        assert gap_there <= surface_gap_bound_m(m), (path, dt, early, gap_there, m.evidence())
+    else:
+        assert -early - window_s - 1e-6 <= dt, (path, sim[0].kind, dt, early, late, m.evidence())
     # the ILC server (server.ignored_event_sources: plant_simulator) truncates there
     live = flight_data.without_event_sources(rec, ["plant_simulator"])
     assert flight_data.usable_end_s(live) <= mocap[0].t_s + 1e-9
 
 
-def _true_min_gap_m(rec, geom) -> float:
-    """Smallest true gap of any contact point to the wall (the simulator's /bee/truth/odom in the record)."""
-    import numpy as np
-
+def _true_gap_m(rec, geom):
+    """(t, gap): the true gap of the contact point nearest the wall at each of the simulator's
+    /bee/truth/odom samples in the record."""
     from bee_common.rotations import rotations_from_quats
     r = rotations_from_quats(rec.truth_quat)
     pts = np.vstack([geom.pads_m, geom.body_points_m])
     reach = rec.truth_pos[:, 0] + np.max(np.einsum("nj,kj->nk", r[:, 0, :], pts), axis=1)
-    return float(geom.wall_x_m - reach.max())
+    return np.asarray(rec.truth_t_s, float), geom.wall_x_m - reach

@@ -181,6 +181,35 @@ def test_first_sample_at_the_wall_is_within_its_bound_of_the_true_contact(v, see
     assert abs(out.surface_speed_mps - v) <= 0.3 * v + 0.05, out.surface_speed_mps   # the bound's speed is v's
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_braking_approach_is_within_the_gap_bound_where_the_time_bound_fails(seed):
+    """A robot that brakes into the wall, its gap shrinking exponentially (time constant 10 ms, 0.3 m/s until
+    2.8 mm from it; a rehearsal flight's reach did this as the robot rotated into the wall): the first sample
+    at the wall comes earlier than the steady-approach bound allows, yet the true gap there is within
+    surface_gap_bound_m, the bound that holds whatever the robot does next."""
+    from bee_common.rotations import rotations_from_quats
+    from bee_experiments.mocap_outcome import surface_gap_bound_m, surface_time_tolerance_s
+    g = _geom()
+    h, tau, c, v_far = _pad_depth(g), 0.01, 2e-4, 0.3
+    s_far = tau * math.log(v_far * tau / c)          # where the exponential's speed is v_far
+    t_hit = 0.6 + 0.00037 * seed
+
+    def gap_of(t):                          # pads' gap to the wall plane, pads flush (90 deg)
+        s = t_hit - t
+        return c * math.expm1(min(s, s_far) / tau) + v_far * max(0.0, s - s_far)
+
+    def path(t):
+        return (WALL_X - h - (gap_of(t) if t < t_hit else 0.0), 0.0, 0.08), math.radians(90.0)
+    out = classify(*_stream(path, seed), g, _noise())
+    assert out.surface == "wall" and out.perched, out.evidence()
+    pos, th = path(out.t_surface_s)
+    r = rotations_from_quats(np.array([_quat_pitch(th)]))[0]
+    true_gap = WALL_X - (pos[0] + float(np.max(np.vstack([g.pads_m, g.body_points_m]) @ r[0])))
+    assert 0.0 < true_gap <= surface_gap_bound_m(out), (true_gap, surface_gap_bound_m(out), out.evidence())
+    early, _ = surface_time_tolerance_s(out)
+    assert t_hit - out.t_surface_s > early, (t_hit - out.t_surface_s, early)   # why the gap bound is the one
+
+
 @pytest.mark.parametrize("seed", [1, 2])
 def test_first_sample_at_the_floor_is_within_its_bound_of_the_true_landing(seed):
     """An upright robot dropped from 3 cm (0.8 m/s at the floor), after a near miss of the wall: the

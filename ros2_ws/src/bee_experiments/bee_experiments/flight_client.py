@@ -38,6 +38,7 @@ class LiveWatch:
     KIND_CODES = events.CODES
 
     def __init__(self) -> None:
+        self.newest_capture_s: float | None = None   # kept across flights: the graph's clock for our events
         self.reset()
 
     def reset(self) -> None:
@@ -52,6 +53,7 @@ class LiveWatch:
         p, q = msg.pose.position, msg.pose.orientation
         self.poses.append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, (p.x, p.y, p.z),
                            (q.x, q.y, q.z, q.w)))
+        self.newest_capture_s = self.poses[-1][0]
         self.last_pose_wall = time.monotonic()
 
     def on_state(self, msg) -> None:
@@ -137,11 +139,12 @@ class FlightClient:
 
     def publish_event(self, kind: str, flight_id: str, reason: str, t_s: float | None = None,
                       position_m=None, tilt_rad: float = 0.0, normal_speed_mps: float = 0.0) -> None:
-        """Stamped ``t_s`` (capture time) or with the newest pose's capture time (the graph's clock: sim
-        time in lockstep)."""
+        """Stamped ``t_s`` (capture time) or with the newest pose's capture time, of this flight or the one
+        before (the graph's clock: sim time in lockstep; this node's own clock is the wall clock there, and a
+        record's events share one clock). The node's clock only before any pose arrived."""
         ev = FlightEvent()
-        if t_s is None and self.live is not None and self.live.poses:
-            t_s = self.live.poses[-1][0]
+        if t_s is None and self.live is not None:
+            t_s = self.live.newest_capture_s
         if t_s is not None:
             sec = int(math.floor(t_s))
             nsec = int(round((t_s - sec) * 1e9))

@@ -40,7 +40,7 @@ from bee_common.schema import from_mapping, param
 from bee_ilc import flight_data
 from bee_experiments.flight_client import FlightGraphError
 from bee_experiments.mocap_outcome import (Geometry, NoiseModel, classify, still_tolerance_m,
-                                           surface_time_tolerance_s)
+                                           surface_gap_bound_m, surface_time_tolerance_s)
 from bee_experiments.session import FlightOutcome
 
 OUTCOME_KEYS = {"p": "perched", "b": "bounced", "c": "crashed", "f": "fell_short", "a": "aborted",
@@ -258,8 +258,9 @@ class LiveFlights:
         k = min(k, len(t) - 1)
         early, late = surface_time_tolerance_s(m)
         c.publish_event("contact", flight_id,
-                        f"mocap: {m.surface} reached ({m.surface_speed_mps:.2f} m/s into it; within "
-                        f"-{early * 1e3:.1f}/+{late * 1e3:.1f} ms of the true contact)",
+                        f"mocap: {m.surface} reached ({m.surface_speed_mps:.2f} m/s into it, true gap <= "
+                        f"{surface_gap_bound_m(m) * 1e3:.2f} mm; a steady approach touches within "
+                        f"-{early * 1e3:.1f}/+{late * 1e3:.1f} ms of this sample)",
                         t_s=m.t_surface_s, position_m=tuple(p[k]), normal_speed_mps=m.surface_speed_mps,
                         tilt_rad=tilt_from_quat(q[k]))
 

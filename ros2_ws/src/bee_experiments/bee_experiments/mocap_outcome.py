@@ -138,14 +138,25 @@ def still_tolerance_m(noise: NoiseModel) -> float:
     return 5.0 * noise.position_noise_m + 1e-6
 
 
+def surface_gap_bound_m(m: MocapOutcome) -> float:
+    """The true gap to the surface at the mocap's first sample there (``m.t_surface_s``) is at most this.
+
+    A sample counts as 'at the surface' when its measured gap is within 4 sigma of reach plus one sample
+    spacing of travel (speed x spacing); the measured gap lies within 4 sigma of the true one, so the true
+    gap is at most 8 sigma + speed x spacing. This holds whatever the robot does next."""
+    if not math.isfinite(m.t_surface_s):
+        return math.nan
+    return 8.0 * m.sigma_reach_m + max(m.surface_speed_mps, 0.0) * m.surface_spacing_s
+
+
 def surface_time_tolerance_s(m: MocapOutcome) -> tuple[float, float]:
     """How far the mocap's first sample at a surface (``m.t_surface_s``) can lie from the true first
-    contact: (early, late) bounds in seconds.
+    contact in a steady approach: (early, late) bounds in seconds.
 
-    Early: a sample counts as 'at the surface' when its measured gap is within 4 sigma of reach plus one
-    sample spacing of travel (speed x spacing); the measured gap lies within 4 sigma of the true one, so
-    the true gap is at most 8 sigma + speed x spacing: at the speed into the surface ``v`` that is
-    ``8 sigma_reach / v + spacing`` before the contact (a slow touch is ambiguous for longer).
+    Early: the true gap there is at most :func:`surface_gap_bound_m` (8 sigma + speed x spacing); at the
+    speed into the surface ``v``, kept to the contact, that is ``8 sigma_reach / v + spacing`` before it
+    (a slow touch is ambiguous for longer). An approach that slows down after the sample (the reach of a
+    robot that rotates into the wall, a controller braking) touches later: only the gap bound holds then.
     Late: the previous sample was not within reach, so the contact came after it had travelled about one
     spacing: at most one sample spacing before this sample. (The 5-sample running median does not lag a
     monotonic approach.)
