@@ -14,7 +14,7 @@ SRC_FILES := $(shell find ros2_ws/src -type f \( -name '*.msg' -o -name '*.srv' 
 help:
 	@echo "make perch   - simulated perching campaign through the node graph (./bee perch)"
 	@echo "make test    - the test suite"
-	@echo "make test-fast - the tests that start no DDS processes (-m \"not graph\")"
+	@echo "make test-fast - the in-process cores only (-m \"not graph and not process\"; < 1 min on two idle cores)"
 	@echo "make setup   - only create .venv and build ros2_ws"
 	@echo "make bench   - print the benchmarks' figures"
 
@@ -36,8 +36,11 @@ setup build: $(BUILD_STAMP)
 test: $(BUILD_STAMP)
 	@source tools/env.sh && python -m pytest tests
 
+# the fast lane: tests that start no process (tests/conftest.py fails an unmarked test that does); `make test`
+# runs them and the two other lanes, graph (node processes over DDS) and process (./bee end to end, installed
+# executables, a second interpreter)
 test-fast: $(BUILD_STAMP)
-	@source tools/env.sh && python -m pytest tests -m "not graph" -q
+	@source tools/env.sh && python -m pytest tests -m "not graph and not process" -q
 
 perch: $(BUILD_STAMP)
 	@./bee perch

@@ -16,7 +16,16 @@ import time
 from pathlib import Path
 from typing import Callable
 
-import pytest
+# One BLAS thread for the tests and every process they start (set before numpy is imported; an explicit
+# setting wins). The suite's matrices are small (the largest, the trajectory optimiser's Gauss-Newton
+# product, 58509 x 19): OpenBLAS's second thread spins waiting for work, which on a loaded machine cost 10x
+# the CPU time of one thread (make_trajectory: 8.9 s user vs 0.9 s, and 35 s wall vs 7 s). Results differ
+# from threaded BLAS only in the last bits, as between machines (the tolerances already allow that); all
+# processes of a run use the same setting, so byte-identity within one run holds.
+for _blas in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_blas, "1")
+
+import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -222,6 +231,49 @@ def pytest_collection_modifyitems(config, items):
                 and i.get_closest_marker("graph") is None]
     if unmarked:
         raise pytest.UsageError("tests using DDS fixtures without @pytest.mark.graph: " + ", ".join(unmarked))
+
+
+# Child processes started while a test runs (its setup, call and teardown, module fixtures included): a test
+# that starts one carries @pytest.mark.graph (DDS nodes) or @pytest.mark.process (./bee, an installed
+# executable, a second interpreter), so `make test-fast` (-m "not graph and not process") is the in-process
+# cores only. Recorded in this process, not in the children (their own starts are theirs).
+_children: list[str] = []
+_PARENT_PID = os.getpid()
+_popen_execute_child = subprocess.Popen._execute_child
+_os_fork = os.fork
+
+
+def _recording_execute_child(self, args, *rest, **kw):
+    if os.getpid() == _PARENT_PID:
+        _children.append(args if isinstance(args, (str, bytes)) else " ".join(map(str, args)))
+    return _popen_execute_child(self, args, *rest, **kw)
+
+
+def _recording_fork():
+    if os.getpid() == _PARENT_PID:
+        _children.append("os.fork()")
+    return _os_fork()
+
+
+subprocess.Popen._execute_child = _recording_execute_child
+os.fork = _recording_fork
+
+
+def pytest_runtest_setup(item):
+    _children.clear()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """An unmarked test that started a child process fails at teardown, naming the first child."""
+    outcome = yield
+    rep = outcome.get_result()
+    if (rep.when == "teardown" and _children and rep.passed and item.get_closest_marker("graph") is None
+            and item.get_closest_marker("process") is None):
+        rep.outcome = "failed"
+        rep.longrepr = (f"{item.nodeid} started {len(_children)} child process(es) (first: {_children[0][:200]}) "
+                        f"without @pytest.mark.process or @pytest.mark.graph: `make test-fast` runs in-process "
+                        f"tests only")
 
 
 def assert_record_on_one_clock(record_path, flight_wall_s: float) -> None:

@@ -60,6 +60,7 @@ BAD_ARGUMENTS = [
 ]
 
 
+@pytest.mark.process
 def test_bad_arguments_are_refused_in_one_line_before_anything_starts(tmp_path):
     """Through the real ./bee: non-zero exit, one stderr line naming the option, no output folder (no graph)."""
     first = subprocess.run([BEE, "hover", "--duration", "2"], capture_output=True, text=True, timeout=300,
@@ -93,6 +94,7 @@ UNWRITABLE = {
 }
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("kind", sorted(UNWRITABLE))
 def test_an_output_folder_that_cannot_be_written_is_refused_before_any_flight(tmp_path, kind):
     """Records, ILC state and progress go to the output folder: read-only or full, ./bee refuses it in one line
@@ -117,6 +119,7 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_flight(tm
     assert not (tmp_path / "runs.changed").exists()
 
 
+@pytest.mark.process
 def test_a_campaign_reference_the_ilc_server_does_not_learn_for_is_refused(tmp_path):
     """campaign.reference_path is what the controller flies; the ILC server loads its own file: another
     reference there (same format, other numbers) would have every record refused, or learnt for the wrong one."""

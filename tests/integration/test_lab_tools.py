@@ -142,6 +142,7 @@ def test_preflight_table_and_exit_status_on_a_live_graph(launch, ros_env, tmp_pa
     one_line_error(bee(ros_env, "preflight", "--set", "no_such_threshold=1"))
 
 
+@pytest.mark.process
 def test_bag_info_cli_on_clean_crashed_and_non_bags(tmp_path):
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import serialize_message

@@ -29,6 +29,7 @@ def entry_points(pkg: str) -> dict[str, str]:
     return names
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("pkg", PACKAGES)
 def test_every_entry_point_is_installed_and_answers_help(pkg):
     install = ROOT / "ros2_ws" / "install" / pkg / "lib" / pkg
@@ -42,6 +43,7 @@ def test_every_entry_point_is_installed_and_answers_help(pkg):
             assert f"{group.prefix}" in out.stdout, f"{exe} --help does not list the {group.prefix} parameters"
 
 
+@pytest.mark.process
 def test_bee_run_resolves_through_the_ament_index():
     out = subprocess.run([str(ROOT / "bee"), "run", "bee_control", "drive_mapper_node", "--help"],
                          capture_output=True, text=True, timeout=120)

@@ -95,6 +95,7 @@ def recovered(crashed):
     return recover(copy)
 
 
+@pytest.mark.process
 def test_killed_writer_leaves_no_metadata_and_an_unreadable_bag(crashed):
     bag_dir, report, _ = crashed
     assert report["flushed"] == FLUSHED
@@ -104,6 +105,7 @@ def test_killed_writer_leaves_no_metadata_and_an_unreadable_bag(crashed):
         open_bag(bag_dir)
 
 
+@pytest.mark.process
 def test_recover_keeps_every_message_up_to_the_last_flush(crashed, recovered):
     _, _, crashed_sha = crashed
     bag_dir = recovered.path
@@ -120,6 +122,7 @@ def test_recover_keeps_every_message_up_to_the_last_flush(crashed, recovered):
     assert [m.data for _, m in got["/status"]] == [f"mode {i}" for i in range(1_000)]
 
 
+@pytest.mark.process
 def test_recovered_bag_is_read_by_mcap_ros2_and_bag_read(recovered):
     bag_dir = recovered.path
     with open(recovered.mcap_path, "rb") as f:
@@ -137,6 +140,7 @@ def test_recovered_bag_is_read_by_mcap_ros2_and_bag_read(recovered):
     assert (first.log_time_ns, first.publish_time_ns) == (T0_NS, T0_NS - 1000)
 
 
+@pytest.mark.process
 def test_recover_is_idempotent(recovered):
     bag_dir = recovered.path
     before = {p.name: sha(p) for p in bag_dir.iterdir()}

@@ -378,6 +378,7 @@ def _refused(tmp_path, key: str, bads, message: str) -> None:
             load_graph(g)
 
 
+@pytest.mark.process
 def test_graph_nodes_run_at_their_niceness_and_bad_values_are_refused(tmp_path, monkeypatch):
     graph = _sleeper_graph(tmp_path, monkeypatch, "  - {name: chain, package: fakepkg, executable: sleeper}\n"
                            "  - {name: recorder, package: fakepkg, executable: sleeper, nice: 7}\n")
@@ -390,6 +391,7 @@ def test_graph_nodes_run_at_their_niceness_and_bad_values_are_refused(tmp_path, 
     _refused(tmp_path, "nice", ("-1", "20", "high", "true"), "'nice' must be an integer 0-19")
 
 
+@pytest.mark.process
 def test_graph_nodes_get_their_fifo_priority_or_run_normally_and_say_so(tmp_path, monkeypatch):
     graph = _sleeper_graph(tmp_path, monkeypatch, "  - {name: chain, package: fakepkg, executable: sleeper, fifo: 3}\n"
                            "  - {name: recorder, package: fakepkg, executable: sleeper}\n")

@@ -26,6 +26,7 @@ def test_unknown_controller_is_refused_by_name(text):
         parse_controllers(text)
 
 
+@pytest.mark.process
 def test_bee_hover_refuses_an_unknown_controller_before_the_graph_starts(tmp_path):
     out = subprocess.run([str(ROOT / "bee"), "hover", "--controller", "pid", "--out", str(tmp_path / "h")],
                          capture_output=True, text=True, timeout=120)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from bee_common import jit
 
@@ -23,6 +24,7 @@ def test_kernel_agrees_with_its_interpreted_source():
         assert abs(a[0] - b[0]) <= 4 * np.spacing(2.0) and abs(a[1] - b[1]) <= 4 * np.spacing(2.0)
 
 
+@pytest.mark.process
 def test_kernels_are_compiled_unless_disabled():
     assert jit.ENABLED == (os.environ.get("BEE_JIT", "1") != "0")
     if jit.ENABLED:
@@ -107,6 +109,7 @@ for line in late:
 '''
 
 
+@pytest.mark.process
 def test_a_flight_after_the_warm_up_compiles_nothing():
     """Every call a node makes in flight (the real-time controller's blocks of any length, both control
     laws, the abort paths, the mapper's look-ahead, the drive output buffer) uses argument types a

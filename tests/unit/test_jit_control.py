@@ -81,6 +81,7 @@ def other(tmp_path_factory) -> dict:
     return json.loads(out.read_text())
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("kind", list(FLIGHTS))
 def test_compiled_flight_matches_the_interpreted_kernels(other, kind):
     """Same IEEE operations in the same order; only libm (exp, expm1, sin, cos, atan2) may differ in the

@@ -110,6 +110,7 @@ def run() -> dict[str, np.ndarray]:
     return rec
 
 
+@pytest.mark.process
 def test_compiled_and_interpreted_mappers_agree(tmp_path):
     here = run()
     env = dict(os.environ, BEE_JIT="0" if jit.ENABLED else "1")
@@ -150,6 +151,7 @@ def test_a_calibration_the_inverse_cannot_use_drives_nothing_and_says_so():
             m.solve(1e-3, 0.0, 0.0, 0.0)
 
 
+@pytest.mark.process
 def test_python_m_bee_common_jit_compiles_the_mapper_kernels():
     """`python -m bee_common.jit` (run after make setup, before real-time flight) warms the mapper group."""
     out = subprocess.run([sys.executable, "-m", "bee_common.jit"], env=dict(os.environ, BEE_JIT="1"),

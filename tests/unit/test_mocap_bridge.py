@@ -261,6 +261,7 @@ def test_dead_reader_is_replaced_and_a_missing_subject_is_named():
 
 
 # ---------------------------------------------------------------- the reader child, for real
+@pytest.mark.process
 def test_bounded_connect_to_the_real_mock_delivers_the_configured_pose():
     reader = connect_bounded(mock_params(), timeout_s=30.0)
     try:
@@ -278,6 +279,7 @@ def test_bounded_connect_to_the_real_mock_delivers_the_configured_pose():
     assert not reader.alive()
 
 
+@pytest.mark.process
 def test_unreachable_vicon_fails_within_the_timeout_naming_host_and_port():
     port = free_port()
     started = []
@@ -292,6 +294,7 @@ def test_unreachable_vicon_fails_within_the_timeout_naming_host_and_port():
     assert started[0].exit_code() is not None  # the hung child was killed, not left behind
 
 
+@pytest.mark.process
 def test_a_library_error_is_reported_with_the_address():
     port = free_port()
     p = from_mapping(BridgeParams, {"type": "qualisys", "hostname": "127.0.0.1", "port": port})

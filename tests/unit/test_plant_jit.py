@@ -13,6 +13,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from bee_sim.actuation import drive_voltages
 from bee_sim.contact import FloorParams, WallParams
@@ -71,6 +72,7 @@ def _interpreted():
     return json.loads(out)
 
 
+@pytest.mark.process
 def test_compiled_plant_flies_the_interpreted_flight():
     rows, ev = flight()
     rows_i, ev_i = _interpreted()

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 TESTS = Path(__file__).resolve().parents[1]
 
 CASES = '''
@@ -22,6 +24,7 @@ def test_restores_what_it_changed():
 '''
 
 
+@pytest.mark.process
 def test_a_test_that_leaves_stop_signals_changed_fails_by_name(tmp_path):
     (tmp_path / "test_cases.py").write_text(CASES)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
