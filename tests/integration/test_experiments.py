@@ -57,6 +57,20 @@ def test_trimming_flights_converge_and_error_falls(ros_env, tmp_path):
     assert abs(flights[-1]["tau_o_y_end_n_m"] - true_offsets().torque_offset_n_m[1]) < 0.05e-6
 
 
+def _ilc_server(launch, rclpy_node, flights_root, state_dir, reference_path):
+    """An ILC server on ``flights_root`` / ``state_dir``, its service ready and its state index written;
+    returns (node, client, index path)."""
+    from bee_msgs.srv import ComputeFeedforward
+    node = launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
+                  "-p", f"server.flights_root:={flights_root}", "-p", f"server.state_dir:={state_dir}",
+                  "-p", f"server.reference_path:={reference_path}")
+    cli = rclpy_node.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
+    wait_for(cli.service_is_ready, 60, "ILC service", spin=rclpy_node.spin_once)
+    index = state_dir / "index.json"
+    wait_for(index.exists, 10, "ILC state index")
+    return node, cli, index
+
+
 def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, tmp_path):
     from bee_msgs.srv import ComputeFeedforward
     root = tmp_path / "flights"
@@ -78,14 +92,8 @@ def test_ilc_server_refuses_bad_records_and_keeps_its_state(launch, rclpy_node, 
         with BagWriter(root / name) as w:                            # complete, valid bags
             w.add_topic(topic, "std_msgs/msg/String", [qos_profile_dict()])
             w.write(topic, hi, 10, 10)
-    state = tmp_path / "ilc_state"
-    node = launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
-                  "-p", f"server.flights_root:={root}", "-p", f"server.state_dir:={state}",
-                  "-p", f"server.reference_path:={ROOT / 'config' / 'perch_reference.npz'}")
-    cli = rclpy_node.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
-    wait_for(cli.service_is_ready, 60, "ILC service", spin=rclpy_node.spin_once)
-    index = state / "index.json"
-    wait_for(index.exists, 10, "ILC state index")
+    node, cli, index = _ilc_server(launch, rclpy_node, root, tmp_path / "ilc_state",
+                                   ROOT / "config" / "perch_reference.npz")
     before = index.read_bytes()
     cases = {"../outside": "'..'", str(outside): "outside the flights root", "link": "outside the flights root",
              "missing": "does not exist", "empty": "record refused", "truncated": "record refused",
@@ -189,14 +197,7 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
     _write_record(root / "good", reference, sha=sha, ff_samples=n)
     _write_record(root / "good_outlier", reference, sha=sha, ff_samples=n, outlier_at_s=T_PERCH_S + 0.3,
                   ff_iteration=2)      # asked when the server holds iteration 2
-    state = tmp_path / "ilc_state"
-    node = launch("bee_ilc", "ilc_server_node", "--ros-args", "--params-file", str(ROOT / "config" / "ilc.yaml"),
-                  "-p", f"server.flights_root:={root}", "-p", f"server.state_dir:={state}",
-                  "-p", f"server.reference_path:={ref_file}")
-    cli = rclpy_node.create_client(ComputeFeedforward, "/bee/ilc/compute_feedforward")
-    wait_for(cli.service_is_ready, 60, "ILC service", spin=rclpy_node.spin_once)
-    index = state / "index.json"
-    wait_for(index.exists, 10, "ILC state index")
+    node, cli, index = _ilc_server(launch, rclpy_node, root, tmp_path / "ilc_state", ref_file)
     before = index.read_bytes()
 
     def ask(name, flown_iteration=-1):
