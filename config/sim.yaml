@@ -15,6 +15,9 @@ plant_simulator:
       world_frame: world
       hold_until_drive: false        # true (config/graphs/sim_rehearsal.yaml): each flight starts with the robot held
                                      # on its stand until the drive leaves mid-rail (hardware-like rehearsal)
-      hold_drive_v: 1.0              # ... by more than this
+      hold_drive_v: 1.0              # ... by more than this; duration_s runs from then on
+      hold_timeout_s: 60.0           # a robot held this long without a drive ends its flight
+      max_real_time_factor: 0.0      # lockstep: sim time at most this x the wall clock in a flight (0 = no cap;
+                                     # config/graphs/sim_rehearsal.yaml: 1, a rehearsal as long as the real flight)
       drift_between_flights: false   # true: random walk of the true actuator errors before each flight
                                      # but the first (robot.drift_*, sec. 5.6 hinge fatigue); seeded per flight

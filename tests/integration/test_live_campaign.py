@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 
 import numpy as np
@@ -48,6 +49,10 @@ def test_live_campaign_learns_and_perches_judged_like_the_simulator_on_the_rehea
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + (tmp_path / "graph.log").read_text()[-3000:]
     assert "SUCCESS" in r.stdout, r.stdout[-3000:]
+    # paced as the real robot (sim.max_real_time_factor 1): a flight's sim time at most its wall time, plus the
+    # one window (4 ms) the simulator may run ahead of the cap, plus the log's rounding to 0.01
+    paced = re.findall(r"ended: .*\(([0-9.]+) s sim, real-time factor ([0-9.]+)\)", (tmp_path / "graph.log").read_text())
+    assert paced and all(float(f) <= 1.0 + 0.004 / float(t) + 0.005 for t, f in paced), paced
     summary = json.loads((out / "summary.json").read_text())
     attempts = summary["attempts"]
     assert summary["trim"] and summary["open_loop_trim"]       # trimming flew (open loop, then closed loop)
@@ -71,10 +76,10 @@ def test_live_campaign_learns_and_perches_judged_like_the_simulator_on_the_rehea
         width = span[1] - span[0]
         assert all(span[0] - width <= e.t_s <= span[1] + width for e in rec.events), (
             a["record_path"], span, [(e.source, e.kind, e.t_s) for e in rec.events])
-        _check_mocap_truncation(rec, a["record_path"])
+        _check_mocap_truncation(rec, a["record_path"], a["mocap_poses_lost"])
 
 
-def _check_mocap_truncation(rec, path: str) -> None:
+def _check_mocap_truncation(rec, path: str, poses_lost: int) -> None:
     """The ILC's truncation on a real robot: the campaign's CONTACT event (first pose at the wall or the
     floor, from mocap alone) against the simulator's first wall/floor event in the same record.
 
@@ -96,7 +101,14 @@ def _check_mocap_truncation(rec, path: str) -> None:
     assert len(mocap) == 1 and mocap[0].reason.startswith("mocap: "), (path, [(e.kind, e.source) for e in rec.events])
     geom, noise = live_judgement("config/robot.yaml", 0.104)
     m = classify(rec.mocap_t_s, rec.mocap_pos, rec.mocap_quat, geom, noise)
-    # the campaign judged the poses it received; the record holds the same stream
+    # the campaign judged the poses it received; the record holds the same stream unless the campaign's
+    # process was starved past its reader's depth (then it says how many it lacked, and its mark, a recorded
+    # pose's stamp, is from a gappy stream: the bounds below are the classifier's on a complete one; the CI
+    # machine keeps up, one loaded to 20-50 by other work did not)
+    assert poses_lost is not None, path
+    assert np.min(np.abs(rec.mocap_t_s - mocap[0].t_s)) < 1e-6, (path, mocap[0].t_s)
+    if poses_lost:
+        return
     assert abs(mocap[0].t_s - m.t_surface_s) <= noise.period_s + 1e-6, (path, mocap[0].t_s, m.t_surface_s)
     early, late = surface_time_tolerance_s(m)
     dt = mocap[0].t_s - sim[0].t_s

@@ -397,3 +397,24 @@ def test_open_loop_mode_cancels_the_offset_estimate_without_feedback_then_idles(
     fm.set_mode("hover", 0.06, (0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="only from idle"):
         fm.set_mode("open_loop", 0.07)
+
+
+def test_a_pending_idle_request_never_drives_and_a_pending_flight_request_spins_up():
+    """WindowLoop before the first pose of a flight (no valid estimate yet): a pending hover request
+    outputs the open-loop trim command (thrust m (g + T_o_hat), armed); a pending idle request is
+    taken at once and outputs nothing (the live campaign's 'idle' left pending when its flight ended
+    first spun the next flight's robot off its stand at hover thrust)."""
+    from bee_control.window_loop import ModeRequest, WindowLoop
+    g, mass = 9.81, 1e-4
+    for mode, drives in (("hover", True), ("idle", False)):
+        loop = WindowLoop(lambda: FlightManager(None, AdaptiveTrackingController(), StateEstimator()), mass, g)
+        loop.request(ModeRequest(mode, (0.0, 0.0, 0.08)))
+        r = loop.run(0.0, 40, 1e-4, [])                  # a window without any pose
+        assert r.armed == drives, mode
+        if drives:
+            e = loop.manager.trim_estimates
+            assert r.thrust_n == pytest.approx([mass * (g + e.t_o_mps2)] * 40, rel=1e-12)
+            assert loop.pending is not None               # still waiting for the estimate
+        else:
+            assert max(map(abs, (*r.thrust_n, *r.torque_x_n_m, *r.torque_y_n_m, *r.torque_z_n_m))) == 0.0
+            assert loop.pending is None and loop.manager.mode == "idle"

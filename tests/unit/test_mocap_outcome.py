@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from bee_experiments.live import Operator, OperatorQuit, _read_key
+from bee_experiments.live import Operator, OperatorQuit, _read_key, poses_lost
 from bee_experiments.mocap_outcome import Geometry, NoiseModel, classify
 from bee_sim.mocap_emulator import MocapEmulator, MocapParams
 from bee_sim.plant import RobotParams
@@ -305,3 +305,12 @@ def test_a_live_flight_flown_again_after_an_interrupted_try_records_under_a_new_
             raise FlightGraphError(f"recorder refused '{name}': cannot open record: No space left on device")
     with pytest.raises(FlightGraphError, match="No space left"):
         start_record(Full(), "iter01/attempt01", 30.0, said.append)
+
+
+def test_poses_lost_counts_the_records_poses_the_campaign_did_not_receive():
+    """Within the span the campaign received (the record starts earlier and ends later); stamps as the
+    messages carry them (s + ns)."""
+    rec = [k * 0.002 + 11.0 for k in range(100)]
+    got = rec[10:40] + rec[45:90]
+    assert poses_lost(rec, got) == 5
+    assert poses_lost(rec, rec[10:90]) == 0 and poses_lost(rec, []) == 0

@@ -196,3 +196,21 @@ def test_block_planner_rejects_bad_arguments():
     for args in ((0, 10, 0, 0), (P, 0, 0, 0), (P, 10, 1, 2), (P, 10, 0, -1)):
         with pytest.raises(ValueError):
             BlockPlanner(*args)
+
+
+def test_the_pacer_holds_sim_time_to_its_cap_and_does_not_catch_up_after_a_stall():
+    """sim.max_real_time_factor: a simulation faster than the cap waits exactly until sim/cap of wall
+    time has passed; one that fell behind by more than the slack goes on at once and is then held to the
+    cap from there (no burst to make up for the stall); 0 = no cap."""
+    from bee_common.realtime import Pacer
+    p = Pacer(2.0, slack_s=0.004)
+    p.start(wall_s=100.0, sim_s=5.0)
+    assert p.delay_s(100.0, 5.004) == pytest.approx(0.002, abs=1e-12)     # 4 ms of sim at 2x: 2 ms of wall
+    assert p.delay_s(100.001, 5.004) == pytest.approx(0.001, abs=1e-12)
+    assert p.delay_s(100.003, 5.004) == 0.0                                # already late, within the slack
+    assert p.delay_s(101.0, 5.008) == 0.0                                  # a 1-s stall: re-anchored ...
+    assert p.delay_s(101.0, 5.012) == pytest.approx(0.002, abs=1e-12)     # ... held to the cap from there
+    assert Pacer(0.0, 0.004).delay_s(0.0, 1e6) == 0.0
+    for bad in ((-1.0, 0.0), (math.nan, 0.0), (math.inf, 0.0), (1.0, -1.0)):
+        with pytest.raises(ValueError):
+            Pacer(*bad)

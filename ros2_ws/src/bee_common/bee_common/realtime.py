@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -173,6 +174,33 @@ class BlockPlanner:
         if n:
             self.blocks += 1
         return first, n
+
+
+class Pacer:
+    """A cap on how fast simulated time runs against the wall clock: ``delay_s`` says how long to wait
+    before simulated time ``sim_s`` may go on, so that sim time never runs more than ``max_factor`` x the
+    wall clock since :meth:`start` (0 = no cap). Behind the cap no debt builds up: a simulation that fell
+    behind by more than ``slack_s`` of wall time is not then run faster than the cap to catch up."""
+
+    def __init__(self, max_factor: float, slack_s: float) -> None:
+        if not (max_factor >= 0.0 and math.isfinite(max_factor)) or not slack_s >= 0.0:
+            raise ValueError(f"need max_factor >= 0 and slack_s >= 0, got {max_factor!r}, {slack_s!r}")
+        self.max_factor = float(max_factor)
+        self.slack_s = float(slack_s)
+        self._wall0 = self._sim0 = 0.0
+
+    def start(self, wall_s: float, sim_s: float) -> None:
+        self._wall0, self._sim0 = wall_s, sim_s
+
+    def delay_s(self, wall_s: float, sim_s: float) -> float:
+        """Wall seconds to wait before going on from ``sim_s`` at wall time ``wall_s`` (>= 0)."""
+        if self.max_factor <= 0.0:
+            return 0.0
+        due = self._wall0 + (sim_s - self._sim0) / self.max_factor
+        if wall_s > due + self.slack_s:      # behind: re-anchor here, no catching up
+            self.start(wall_s, sim_s)
+            return 0.0
+        return max(0.0, due - wall_s)
 
 
 def sleep_until_ns(deadline_ns: int, spin_ns: int, clock_ns: Callable[[], int] = time.perf_counter_ns,

@@ -4,12 +4,15 @@ Used by the controller node (one lockstep window per MocapSync) and by the in-pr
 loop (``bee_sim.closed_loop``), so both run exactly the same sequence per 100 us step:
 
 1. deliver the mocap poses due at this step to the estimator;
-2. arm a pending mode request as soon as the estimate is valid;
+2. arm a pending mode request as soon as the estimate is valid (an ``idle`` request at once: it
+   needs no estimate);
 3. ``FlightManager.step`` -> one thrust/torque sample.
 
-While a request waits for a valid estimate (the first ~50 ms of a flight) the output is the
+While a flying request waits for a valid estimate (the first ~50 ms of a flight) the output is the
 open-loop trim command: thrust m (g + T_o_hat) and torque tau_o_hat, the command whose net effect
-on the controller's model is zero (tau = tau_c - tau_o, Gamma = T_c - T_o).
+on the controller's model is zero (tau = tau_c - tau_o, Gamma = T_c - T_o). A pending ``idle``
+never drives: a live campaign's 'idle' that its flight ended before could take otherwise spun the
+next flight's robot off its stand (sim_rehearsal: drive on at 0 s, 124 V, robot on the floor).
 
 While the manager is on its compiled path with nothing pending, the samples up to the next pose
 delivery (or deferred request) run as one block (``FlightManager.run_block``); a sample at which
@@ -94,7 +97,7 @@ class WindowLoop:
                 _, cap, pos, quat = deliveries[di]
                 m.on_mocap(cap, pos, quat)
                 di += 1
-            if self.pending is not None and m.estimator.estimate(t).valid:
+            if self.pending is not None and (self.pending.mode == "idle" or m.estimator.estimate(t).valid):
                 pm, self.pending = self.pending, None
                 if pm.mode == "trajectory" and pm.start_delay_s > 0.0:
                     # hover at the trajectory's first point first (sec. 5.3: "initially set to hover

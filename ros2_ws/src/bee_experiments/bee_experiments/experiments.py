@@ -513,7 +513,8 @@ class PerchCampaign(Experiment):
             contact_speed_mps=o.contact_speed_mps, delta_norm=delta, ilc_accepted=accepted,
             ilc_reason=reason or o.aborted_reason, start_x_m=start_x, duration_s=duration,
             end_wall_clock_s=self.elapsed(), delta_rms=delta_rms, mocap_outliers_rejected=outliers, traj=traj,
-            outcome_source=o.outcome_source, mocap_outcome=o.mocap_outcome, mocap_evidence=o.mocap_evidence)
+            outcome_source=o.outcome_source, mocap_outcome=o.mocap_outcome, mocap_evidence=o.mocap_evidence,
+            mocap_poses_lost=o.mocap_poses_lost)
         self.state.attempts.append(res)
         self.say(report.attempt_line(res, p.wall_x_m))
         self._save_progress()

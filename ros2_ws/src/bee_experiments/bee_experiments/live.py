@@ -66,6 +66,17 @@ def start_record(c, flight_id: str, timeout_s: float, log=print) -> str:
     raise FlightGraphError(f"recorder refused '{flight_id}': 98 earlier tries of it are recorded")
 
 
+def poses_lost(record_t_s, received_t_s) -> int:
+    """Poses of the record within the span of the ones this client received that it did not receive
+    (capture stamps; the record holds every pose the graph delivered)."""
+    got = np.asarray(received_t_s, float)
+    rec = np.asarray(record_t_s, float)
+    if got.size == 0:
+        return 0
+    span = rec[(rec >= got.min()) & (rec <= got.max())]
+    return int(np.setdiff1d(np.round(span * 1e9).astype(np.int64), np.round(got * 1e9).astype(np.int64)).size)
+
+
 class FlightSkipped(Exception):
     """The operator skipped this flight (it was not flown)."""
 
@@ -333,12 +344,18 @@ class LiveFlights:
     def _outcome(self, c, flight_id: str, path: str, mode: str, end_reason: str, wall: float) -> FlightOutcome:
         w = c.live
         t = p = q = None
+        lost = None
         if path:
             try:
                 rec = flight_data.read_flight(path)
                 t, p, q = rec.mocap_t_s, rec.mocap_pos, rec.mocap_quat
             except (ValueError, OSError) as exc:
                 self.log(f"  record {path} unreadable ({exc}); classifying the poses this client received")
+            else:
+                lost = poses_lost(t, [x[0] for x in w.poses])
+                if lost:
+                    self.log(f"  WARNING: this campaign's pose stream lacked {lost} of the record's poses (a starved "
+                             f"process: its CONTACT mark was judged without them; the outcome is the record's)")
         if t is None or len(t) == 0:
             t = np.array([x[0] for x in w.poses])
             p = np.array([x[1] for x in w.poses]).reshape(-1, 3)
@@ -360,4 +377,5 @@ class LiveFlights:
             contact_speed_mps=m.approach_speed_mps if m.touched else math.nan,
             perch_started=w.perch_started, aborted_reason=w.aborted_reason, wall_s=wall,
             sim_s=float(t[-1] - t[0]) if len(t) > 1 else math.nan,
-            outcome_source="operator" if override else "mocap", mocap_outcome=outcome, mocap_evidence=evidence)
+            outcome_source="operator" if override else "mocap", mocap_outcome=outcome, mocap_evidence=evidence,
+            mocap_poses_lost=lost)

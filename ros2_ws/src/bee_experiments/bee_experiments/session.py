@@ -40,6 +40,7 @@ class FlightOutcome:
     outcome_source: str = "simulator"   # simulator (contact events) | mocap (bee_experiments.mocap_outcome) | operator
     mocap_outcome: str = ""      # live: the classifier's outcome (kept when the operator corrects it)
     mocap_evidence: str = ""     # live: the classifier's evidence line
+    mocap_poses_lost: int | None = None   # live: poses in the record the campaign's own stream lacked; None: no record
     loop: Mapping = dataclasses.field(default_factory=dict)   # real time: realtime_figures() of the flight
 
     @property

@@ -40,7 +40,7 @@ from bee_common.rotations import tilt_from_quat
 from bee_common.qos import EVENT_QOS, STREAM_QOS
 from bee_common.node_support import (Diagnostics, Group, consumer_missing, declare_groups, discovery_pending,
                                       reject_unknown_parameters, run_node)
-from bee_common.realtime import SchedulerParams
+from bee_common.realtime import Pacer, SchedulerParams
 from bee_common.schema import param
 from bee_msgs.msg import DriveSignal, FlightEvent, RecorderProgress, SimTick
 from bee_msgs.srv import StartFlight
@@ -92,6 +92,12 @@ class SimParams:
                                    "operator's robot waits for the controller to fly it")
     hold_drive_v: float = param(1.0, 0.0, 300.0, "V", "hold_until_drive: the robot leaves the stand at the first drive "
                                 "sample this far from the mid-rail voltage (robot.v_mid_v: the drive's 'off')")
+    hold_timeout_s: float = param(60.0, 0.1, 3600.0, "s", "hold_until_drive: a robot never driven off its stand in this "
+                                  "long ends its flight ('timeout: never driven'); the flight's duration_s runs from "
+                                  "the moment it leaves the stand, as nothing times out on a real robot's stand")
+    max_real_time_factor: float = param(0.0, 0.0, 1000.0, "", "lockstep: simulated time runs at most this many "
+                                        "times the wall clock during a flight (0 = as fast as the graph goes; "
+                                        "1 = a rehearsal that takes as long as the real robot's flight)")
     drift_between_flights: bool = param(False, doc="random walk of the true actuator errors before every flight "
                                         "but the first (robot.drift_*; seeded by the flight seed)")
 
@@ -145,6 +151,8 @@ class PlantSimulatorNode(Node):
         self._rtf_wall0 = time.perf_counter()
         self._rtf_sim0 = 0
         self.rtf = 0.0
+        # at most one window ahead of the cap, no catching up after a stall of more than one window
+        self._pacer = Pacer(self.p.max_real_time_factor, self.p.window_steps * self.p.dt_s)
         self._clock_period_ns = msg_util.s_to_ns(self.p.clock_period_s)
         self._clock_ns: int | None = None   # sim time last published on /clock
 
@@ -220,6 +228,7 @@ class PlantSimulatorNode(Node):
         self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m{change}")
         self._last_progress = time.monotonic()
         self._rtf_wall0, self._rtf_sim0 = time.perf_counter(), self.t_ns
+        self._pacer.start(self._rtf_wall0, self.t_ns * 1e-9)
         self._truth = [self._truth_sample()]
         self._publish_clock()
         self._send_tick()
@@ -279,6 +288,8 @@ class PlantSimulatorNode(Node):
         self.stats["windows_total"] += 1
         self._last_progress = time.monotonic()
         if self._after_steps(f, events):
+            if (wait_s := self._pacer.delay_s(time.perf_counter(), self.t_ns * 1e-9)) > 0.0:
+                time.sleep(wait_s)    # pacing (sim.max_real_time_factor): at most one window, nothing else is due
             if self._recorder_lags():
                 self._held_since = time.monotonic()   # sent by on_recorder_progress or _check_stall
             else:
@@ -290,8 +301,11 @@ class PlantSimulatorNode(Node):
         mid, lim = self.robot.v_mid_v, self.p.hold_drive_v
         if f.held and any(abs(v - mid) > lim for v in (*v_left_v, *v_right_v)):
             f.held = False
+            f.end_ns += self.t_ns - f.t0_ns      # duration_s from leaving the stand
+            dev = max(abs(v - mid) for v in (*v_left_v, *v_right_v))
             self.get_logger().info(f"flight '{f.flight_id}': drive on, the robot leaves its stand at "
-                                   f"{(self.t_ns - f.t0_ns) * 1e-9:.3f} s")
+                                   f"{(self.t_ns - f.t0_ns) * 1e-9:.3f} s (up to {dev:.1f} V from mid-rail "
+                                   f"in the block at {self.t_ns * 1e-9:.4f} s)")
 
     def _recorder_lags(self) -> bool:
         """Lockstep backpressure: the recorder of this flight is more than recorder_max_lag_windows behind."""
@@ -353,7 +367,10 @@ class PlantSimulatorNode(Node):
                 outcome = f"fell after perching ({st.status})"
             self._end_flight(outcome)
             return False
-        if self.t_ns >= f.end_ns:
+        if f.held and self.t_ns - f.t0_ns >= msg_util.s_to_ns(self.p.hold_timeout_s):
+            self._end_flight("timeout: never driven off its stand")
+            return False
+        if not f.held and self.t_ns >= f.end_ns:
             self._end_flight("timeout" if st.status != "perched" else "perched")
             return False
         return True

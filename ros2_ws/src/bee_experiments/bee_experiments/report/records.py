@@ -119,6 +119,7 @@ class AttemptResult:
     outcome_source: str = "simulator"   # who said the outcome: simulator | mocap | operator (an override)
     mocap_outcome: str = ""   # live: the mocap classifier's outcome (differs from outcome on an override)
     mocap_evidence: str = ""  # live: the classifier's evidence line
+    mocap_poses_lost: int | None = None   # live: poses in the record the campaign's own stream lacked; None: no record
     traj: AttemptTrajectory | None = None
 
     def __post_init__(self) -> None:
