@@ -109,10 +109,12 @@ def _rows(table: str) -> dict[str, str]:
 @pytest.mark.graph
 def test_preflight_table_and_exit_status_on_a_live_graph(launch, ros_env, tmp_path):
     launch("bee_control", "mocap_bridge_node", *MOCK, name="mocap_bridge")
+    # SCHED_FIFO as the lab runs them (config/graphs/sim_realtime.yaml): a loaded machine then slows the loop
+    # less (at load 25-50 without it, the controller's rate stayed below 9 kHz for the 90 s below)
     launch("bee_control", "controller_node", "--ros-args", "--params-file", str(ROOT / "config" / "controller.yaml"),
-           "-p", "node.realtime:=true", name="controller")
+           "-p", "node.realtime:=true", "-p", "rt.fifo_priority:=50", name="controller")
     launch("bee_control", "drive_mapper_node", "--ros-args", "--params-file", str(ROOT / "config" / "mapper.yaml"),
-           "-p", "node.realtime:=true", name="drive_mapper")
+           "-p", "node.realtime:=true", "-p", "node.rt_fifo_priority:=48", name="drive_mapper")
     # thresholds for the mock (100 Hz) on a shared 2-core machine, the records root in tmp; the controller
     # computes its 10 kHz samples whatever the pose rate (blocks at the deadline between poses): 10 % slack
     relaxed = ["--set", "mocap_rate_min_hz=50", "--set", "mocap_rate_max_hz=150", "--set", "mocap_stale_max_s=0.1",
