@@ -1,4 +1,4 @@
-"""./bee: start nodes and graphs without the ros2 CLI, and run the lab's flight experiments."""
+"""./bee: start nodes and graphs without the ros2 CLI, run the lab's flight experiments and in-process studies."""
 from __future__ import annotations
 
 import argparse
@@ -13,6 +13,10 @@ FLIGHT_COMMANDS = {
     "hover": "hover flights, single-loop vs cascaded baseline (figure 8)",
     "track": "trajectory following, 1.5 s three-setpoint trajectory (figures 9-11)",
     "trim": "closed-loop trimming flights until the adaptive estimates settle (figure 16)",
+}
+
+STUDY_COMMANDS = {
+    "study": "in-process ILC campaigns over seeds x robots x settings on Dask (table, plots; resumable)",
 }
 
 LAB_COMMANDS = {
@@ -34,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:      # noqa: BLE001 - the last line of defence; details in the log
         from bee_experiments.experiments import report_internal_error
         out = None
-        if argv and argv[0] in FLIGHT_COMMANDS:
+        if argv and (argv[0] in FLIGHT_COMMANDS or argv[0] in STUDY_COMMANDS):
             for flag in ("--out", "--resume"):
                 if flag in argv[:-1]:
                     out = argv[argv.index(flag) + 1]
@@ -47,6 +51,9 @@ def _main(argv: list[str]) -> int:
     if argv and argv[0] in FLIGHT_COMMANDS:
         from bee_experiments import experiments
         return experiments.main(argv)
+    if argv and argv[0] in STUDY_COMMANDS:
+        from bee_experiments import study
+        return study.main(argv[1:])
     if argv and argv[0] in LAB_COMMANDS:
         from bee_tools import cli
         return cli.main(argv)
@@ -64,7 +71,7 @@ def _main(argv: list[str]) -> int:
     p_up.add_argument("--domain-check-s", type=float, default=2.0, metavar="S",
                       help="listen this long for nodes with the graph's names already on ROS_DOMAIN_ID "
                            "and refuse to start if there are (0 = no check; default 2)")
-    for name, help_text in {**FLIGHT_COMMANDS, **LAB_COMMANDS}.items():
+    for name, help_text in {**FLIGHT_COMMANDS, **STUDY_COMMANDS, **LAB_COMMANDS}.items():
         sub.add_parser(name, help=help_text, add_help=False)
     args = parser.parse_args(argv)
     if args.cmd == "up":
