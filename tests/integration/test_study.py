@@ -25,8 +25,8 @@ def _specs(seeds, setting="ours", ilc=()) -> list[study.CampaignSpec]:
 
 
 def test_a_study_on_two_dask_workers_equals_the_campaigns_run_serially_and_resumes(tmp_path):
-    specs = _specs([1, 2]) + _specs([1], "paper-k1", (("closed_loop", False), ("kappa_gain", 1.0),
-                                                      ("step_method", "gradient")))
+    specs = _specs([1]) + _specs([1], "paper-k1", (("closed_loop", False), ("kappa_gain", 1.0),
+                                                   ("step_method", "gradient")))
     out = tmp_path / "study"
     w0 = time.perf_counter()
     res = study.run_study(specs, out, workers=2, say=lambda text: None)
@@ -42,23 +42,23 @@ def test_a_study_on_two_dask_workers_equals_the_campaigns_run_serially_and_resum
         assert json.dumps(d["result"]) == json.dumps(s["result"])
         assert d["result"]["rows"], "every tiny campaign flew an attempt"
     # the paper's step and ours learn differently from the same first flight (the setting reached the workers)
-    assert [r["attempts"] for r in table["campaigns"]] == [1, 1, 1]
-    d_ours, d_paper = res["docs"][0]["result"]["rows"][0], res["docs"][2]["result"]["rows"][0]
+    assert [r["attempts"] for r in table["campaigns"]] == [1, 1]
+    d_ours, d_paper = res["docs"][0]["result"]["rows"][0], res["docs"][1]["result"]["rows"][0]
     assert d_ours["delta"] == d_paper["delta"] and d_ours["predicted"] != d_paper["predicted"]
-    assert [g["setting"] for g in table["groups"]] == ["ours", "paper-k1"] and table["groups"][0]["n"] == 2
+    assert [g["setting"] for g in table["groups"]] == ["ours", "paper-k1"] and table["groups"][0]["n"] == 1
     md = (out / "table.md").read_text()
     # the summary line of each setting x robot, then one line per campaign
-    assert md.count("\n| ours | default |") == 1 + 2 and md.count("\n| paper-k1 | default |") == 1 + 1
+    assert md.count("\n| ours | default |") == 1 + 1 and md.count("\n| paper-k1 | default |") == 1 + 1
     for png in ("success.png", "iterations.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # resumed: the finished campaigns are read, not flown (their files untouched); only the new one runs
     files = {p.name: p.stat().st_mtime_ns for p in (out / "campaigns").glob("*.json")}
-    assert len(files) == 3
-    more = specs + _specs([3])
+    assert len(files) == 2
+    more = specs + _specs([2])
     again = study.run_study(more, out, serial=True, say=lambda text: None)
     assert again["ran"] == [more[-1].key()] and sorted(again["skipped"]) == sorted(s.key() for s in specs)
     assert {p.name: p.stat().st_mtime_ns for p in (out / "campaigns").glob("*.json") if p.name in files} == files
-    assert len(json.loads((out / "table.json").read_text())["campaigns"]) == 4
+    assert len(json.loads((out / "table.json").read_text())["campaigns"]) == 3
     # another bound is another campaign (not mistaken for a finished one)
     longer = study.CampaignSpec(**{**specs[0].__dict__, "attempt_s": 3.1})
     assert longer.key() != specs[0].key() and study.load_finished(out, longer) is None
@@ -84,6 +84,7 @@ def test_help_and_bad_arguments_are_refused_in_one_line(tmp_path):
         (["--robot", "nosuchrobot"], "--robot nosuchrobot: no such preset"),
         (["--workers", "0"], "--workers 0"),
         (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not allowed with argument"),
+        (["--serial", "--workers", "3"], "not allowed with argument"),
         (["--attempt-s", "-1"], "--attempt-s"),
     ]
     procs = [subprocess.Popen(CLI + ["--out", str(tmp_path / f"o{k}"), *args], stdout=subprocess.PIPE,

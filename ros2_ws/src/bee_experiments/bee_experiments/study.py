@@ -455,8 +455,9 @@ def _client(scheduler: str | None, workers: int):
         except (OSError, TimeoutError, ValueError) as exc:
             raise StudyError(f"--scheduler {scheduler}: cannot connect ({type(exc).__name__}: "
                              f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    # no dashboard; the scheduler's HTTP routes (health, metrics) on a free port, not 8787 (other clusters)
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           scheduler_port=0, silence_logs=40)
+                           scheduler_port=0, scheduler_kwargs=dict(dashboard_address=":0"), silence_logs=40)
     return Client(cluster), cluster
 
 
@@ -600,7 +601,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--repair-after", type=int, default=-1, help="sec. 5.6 repair before this iteration (-1: never)")
     ap.add_argument("--repair-shrink", type=float, default=1.0, help="U_d_hat scaled by this at the repair")
     where = ap.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=2, help="local cluster of N worker processes, one thread "
+    where.add_argument("--workers", type=int, default=None, help="local cluster of N worker processes, one thread "
                        "each (default 2)")
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="a running Dask scheduler (tcp://HOST:PORT) instead of a local cluster")
@@ -619,7 +620,8 @@ def specs_of(args) -> list[CampaignSpec]:
         if not robot_path(r).is_file():
             raise StudyError(f"--robot {r}: no such preset or file ({robot_path(r)})")
     for name, v, lo in (("--max-iterations", args.max_iterations, 0),
-                        ("--attempts-per-iteration", args.attempts_per_iteration, 1), ("--workers", args.workers, 1)):
+                        ("--attempts-per-iteration", args.attempts_per_iteration, 1),
+                        ("--workers", 2 if args.workers is None else args.workers, 1)):
         if v < lo:
             raise StudyError(f"{name} {v}: must be >= {lo}")
     for name, v in (("--attempt-s", args.attempt_s), ("--trim-s", args.trim_s)):
@@ -641,7 +643,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         specs = specs_of(args)
         w0 = time.perf_counter()
-        res = run_study(specs, Path(args.out), args.scheduler, args.workers, args.serial)
+        res = run_study(specs, Path(args.out), args.scheduler, 2 if args.workers is None else args.workers,
+                        args.serial)
     except StudyError as exc:
         print(f"./bee study: {exc}", file=sys.stderr)
         return 2
