@@ -72,28 +72,44 @@ def test_a_half_written_campaign_file_is_run_again(tmp_path):
     assert study.load_finished(out, spec) is None
 
 
-def test_help_and_bad_arguments_are_refused_in_one_line(tmp_path):
+def test_help_and_bad_arguments_are_refused_in_one_line(tmp_path, capsys):
+    """Through the real command line (tools/bee_cli.py, what ./bee execs): --help, and bad arguments refused with
+    exit status 2 and one stderr line naming the problem, no traceback, nothing started; the other refusals
+    in-process through the same main()."""
     h = subprocess.run(CLI + ["--help"], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert h.returncode == 0 and "--scheduler" in h.stdout and "--robot-seeds" in h.stdout, h.stderr
-    bad = [
+    through_cli = [
         (["--robot-seeds", "x"], "argument --robot-seeds"),
-        (["--seeds", "5-2"], "empty range"),
-        (["--setting", "nope"], "--setting 'nope': not in config/study.yaml"),
         (["--setting", "k:kappa_gain=-1"], "kappa_gain"),
-        (["--setting", "k:no_such_key=1"], "no_such_key"),
-        (["--robot", "nosuchrobot"], "--robot nosuchrobot: no such preset"),
-        (["--workers", "0"], "--workers 0"),
-        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not allowed with argument"),
-        (["--serial", "--workers", "3"], "not allowed with argument"),
-        (["--attempt-s", "-1"], "--attempt-s"),
+        ([], "--out"),
     ]
-    procs = [subprocess.Popen(CLI + ["--out", str(tmp_path / f"o{k}"), *args], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, cwd=ROOT) for k, (args, _) in enumerate(bad)]
-    for (args, want), proc in zip(bad, procs):
+    procs = [subprocess.Popen(CLI + ([] if not args else ["--out", str(tmp_path / f"o{k}")]) + args,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+             for k, (args, _) in enumerate(through_cli)]
+    for (args, want), proc in zip(through_cli, procs):
         stdout, stderr = proc.communicate(timeout=120)
         lines = stderr.strip().splitlines()
         assert proc.returncode == 2, (args, proc.returncode, stdout, stderr)
         assert len(lines) == 1 and want in lines[0], (args, stderr)
         assert "Traceback" not in stdout + stderr, (args, stderr)
-    missing = subprocess.run(CLI, capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert missing.returncode == 2 and len(missing.stderr.strip().splitlines()) == 1 and "--out" in missing.stderr
+    in_process = [
+        (["--seeds", "5-2"], "empty range"),
+        (["--setting", "nope"], "--setting 'nope': not in config/study.yaml"),
+        (["--setting", "k:no_such_key=1"], "no_such_key"),
+        (["--setting", "k:kappa_gain"], "expected KEY=VALUE"),
+        (["--robot", "nosuchrobot"], "--robot nosuchrobot: no such preset"),
+        (["--workers", "0"], "--workers 0"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not allowed with argument"),
+        (["--serial", "--workers", "3"], "not allowed with argument"),
+        (["--attempt-s", "-1"], "--attempt-s"),
+        (["--max-iterations", "-1"], "--max-iterations -1"),
+    ]
+    for k, (args, want) in enumerate(in_process):
+        out = tmp_path / f"p{k}"
+        try:
+            rc = study.main(["--out", str(out), *args])
+        except SystemExit as exc:        # argparse's refusals
+            rc = exc.code
+        err = capsys.readouterr().err
+        assert rc == 2 and len(err.strip().splitlines()) == 1 and want in err, (args, rc, err)
+        assert "Traceback" not in err and not out.exists(), (args, err)
