@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from bee_experiments import study
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -24,6 +26,7 @@ def _specs(seeds, setting="ours", ilc=()) -> list[study.CampaignSpec]:
     return [study.CampaignSpec(setting=setting, ilc=ilc, robot="default", seed=s, **TINY) for s in seeds]
 
 
+@pytest.mark.process
 def test_a_study_on_two_dask_workers_equals_the_campaigns_run_serially_and_resumes(tmp_path):
     specs = _specs([1]) + _specs([1], "paper-k1", (("closed_loop", False), ("kappa_gain", 1.0),
                                                    ("step_method", "gradient")))
@@ -72,6 +75,7 @@ def test_a_half_written_campaign_file_is_run_again(tmp_path):
     assert study.load_finished(out, spec) is None
 
 
+@pytest.mark.process
 def test_help_and_bad_arguments_are_refused_in_one_line(tmp_path, capsys):
     """Through the real command line (tools/bee_cli.py, what ./bee execs): --help, and bad arguments refused with
     exit status 2 and one stderr line naming the problem, no traceback, nothing started; the other refusals
