@@ -51,6 +51,9 @@ class Trace:
     mode_reason: list = dataclasses.field(default_factory=list)
     traj_time_s: list = dataclasses.field(default_factory=list)
     s_tau: list = dataclasses.field(default_factory=list)
+    # the mapper's DriveBlock per window: samples limited and the OR of its LIMIT_* bits
+    limit_hits: list = dataclasses.field(default_factory=list)
+    limit_flags: list = dataclasses.field(default_factory=list)
     events: list = dataclasses.field(default_factory=list)
     status: str = ""
     # delivered motion-capture samples (bee_sim.mocap_emulator.MocapSample) and the plant's
@@ -110,6 +113,8 @@ def run_flight(plant: Plant, emulator: MocapEmulator, loop, mapper, *, duration_
         trace.mode_reason.append(last.mode_reason if last is not None else "")
         trace.traj_time_s.append(last.traj_time_s if last is not None else 0.0)
         trace.s_tau.append(tuple(last.output.s_tau) if last is not None else (0.0,) * 3)
+        trace.limit_hits.append(int(block.limit_hits))
+        trace.limit_flags.append(int(block.limit_flags))
         trace.mocap.extend(due)
         trace.contacts.extend(events)
         trace.events.extend([(kind, reason, tt) for kind, reason, tt in r.events])
