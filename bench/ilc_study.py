@@ -56,9 +56,24 @@ def repaired(s: ps.Setup, seed: int) -> ps.Setup:
 def _trim_summary(ph: ps.TrimPhase | None) -> dict:
     if ph is None:
         return dict(trimmed=False, stop="not trimmed (--no-trim)", flights=[], margin_n_m=math.nan)
-    return dict(trimmed=not ph.stop, stop=ph.stop, margin_n_m=ph.margin_n_m, flights=ph.flights,
+    return dict(trimmed=not ph.stop or ph.stop.startswith("perch refused"), stop=ph.stop, margin_n_m=ph.margin_n_m,
+                flights=ph.flights,
+                perch_share=ph.perch_share, perch_authority=ph.perch_authority,
                 tau_uNm=[v * 1e6 for v in ph.trim.tau_o_n_m], t_o_mps2=ph.trim.t_o_mps2,
                 open_loop_usable=sum(r is not None for r in ph.open_loop))
+
+
+def limited_in_perch(tr, window_steps: int = ps.WINDOW_STEPS) -> dict:
+    """The mapper's limits in the perching segment of a flight (windows whose controller state is 'perching'):
+    share of samples limited, share of windows with the rail / amplitude / bias / torque bit."""
+    from bee_control.mapper import LIMIT_AMPLITUDE, LIMIT_BIAS, LIMIT_RAIL, LIMIT_TORQUE
+    sel = [i for i, why in enumerate(tr.mode_reason) if why == "perching"]
+    if not sel:
+        return dict(limited=math.nan, rail=math.nan, amplitude=math.nan, bias=math.nan, torque=math.nan)
+    fl = [tr.limit_flags[i] for i in sel]
+    share = lambda bit: sum(1 for f in fl if f & bit) / len(fl)   # noqa: E731
+    return dict(limited=sum(tr.limit_hits[i] for i in sel) / (len(sel) * window_steps), rail=share(LIMIT_RAIL),
+                amplitude=share(LIMIT_AMPLITUDE), bias=share(LIMIT_BIAS), torque=share(LIMIT_TORQUE))
 
 
 def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration: int, attempt_s: float,
@@ -126,11 +141,12 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
         row = dict(seed=seed, attempt=attempt, iteration=iteration, max_x=summ["max_x"],
                    outcome=summ["outcome"], contact=summ["contact_kind"], contact_tilt=summ["contact_tilt"],
                    contact_vn=summ["contact_vn"], delta=norm, predicted=pred, accepted=acc, action=action,
-                   reason=reason, repaired=repaired_done)
+                   reason=reason, repaired=repaired_done, mapper=limited_in_perch(tr))
         rows.append(row)
         if not quiet:
             print(f"{seed:4d} {attempt:3d} {iteration:3d} {summ['max_x'] * 100:6.2f} {summ['outcome']:8s} "
-                  f"{norm:6.2f} {pred:6.2f} {action:9s} {reason[:90]}", flush=True)
+                  f"{norm:6.2f} {pred:6.2f} {row['mapper']['limited'] * 100:5.0f} {action:9s} {reason[:80]}",
+                  flush=True)
         attempt += 1
         in_iter += 1
         if perched and repair_after >= 0 and not repaired_done:
@@ -196,11 +212,17 @@ def main() -> None:
                     "initial estimates")
     ap.add_argument("--no-thrust-trim", action="store_true", help="the first closed-loop flight starts from "
                     "controller.yaml's T_o_hat, not the open-loop flights' (as ./bee perch before SetMode.trim_t_o_mps2)")
+    ap.add_argument("--no-perch-check", action="store_true", help="fly the perch even when the drive cannot give "
+                    "the reference's pitch torque need (campaign.perch_min_need_share = 0)")
     ap.add_argument("--trim-s", type=float, default=None, help="one closed-loop trimming flight [s] (default: "
                     "campaign.yaml's trim_flight_s)")
     ap.add_argument("--hover-s", type=float, default=0.0, help="a hover of this length after trimming, its RMS "
                     "reported (figure 8; 0: none)")
     ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--mapper", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config/mapper.yaml setting of the stack's mapper, e.g. saturation_priority=1")
+    ap.add_argument("--reference", default=None, help="perching reference .npz (default config/perch_reference.npz; "
+                    "the ILC problem is built on it)")
     ap.add_argument("--robot", default=None, help="robot preset file (default config/robot.yaml), "
                     "e.g. config/robots/paper.yaml")
     ap.add_argument("--robot-seed", type=int, default=None,
@@ -225,8 +247,22 @@ def main() -> None:
         preset = family_preset(args.robot_seed, base, ps.CFG / "robots" / "family.yaml")
     else:
         preset = load_preset(base)
+    if args.reference:
+        ps.REF_PATH = Path(args.reference).resolve()
     s = ps.Setup(overrides, preset)
+    if args.mapper:
+        from bee_common.schema import from_mapping
+        from bee_control.mapper import MapperParams
+        over = {}
+        for item in args.mapper:
+            key, sep, value = item.partition("=")
+            if not sep:
+                ap.error(f"--mapper expects KEY=VALUE, got {item!r}")
+            over[key] = yaml.safe_load(value)
+        s.mapper_p = from_mapping(MapperParams, {**dataclasses.asdict(s.mapper_p), **over})
     s.trim_thrust = not args.no_thrust_trim
+    if args.no_perch_check:
+        s.campaign_p = dataclasses.replace(s.campaign_p, perch_min_need_share=0.0)
     if args.trim_s is not None:
         s.campaign_p = dataclasses.replace(s.campaign_p, trim_flight_s=args.trim_s)
     bound = s.problem.convergence_bound()
@@ -234,7 +270,7 @@ def main() -> None:
     if args.radius:
         plant = IlcProblem.from_reference(s.reference, dataclasses.replace(s.ilc_p, closed_loop=True))
         print(f"spectral radius of I - S F_model^T kappa F_closed-loop: {iteration_radius(s.problem, plant):.4f}")
-    print("seed att  it maxX_cm outcome  |delta| pred  action    reason")
+    print("seed att  it maxX_cm outcome  |delta| pred  lim%  action    reason")
     w0 = time.perf_counter()
     attempt_s = s.campaign_p.attempt_timeout_s if args.attempt_s is None else args.attempt_s
     results = [campaign(s, seed, args.max_iterations, args.attempts_per_iteration, attempt_s, not args.no_trim,

@@ -178,6 +178,17 @@ def authority(s: Setup, trim: AdaptiveEstimates, when: str) -> tuple[bool, str, 
     return ok, msg, (m.smallest()[0] if m.feasible else 0.0)
 
 
+def perch_authority(s: Setup, trim: AdaptiveEstimates, t_o_mps2: float, when: str) -> tuple[bool, str, float]:
+    """./bee perch's check after trimming (bee_control.authority.reference_perch_authority): can the drive give the
+    pitch torque the reference's approach needs with ``trim``'s tau_o_hat and ``t_o_mps2``? (perch?, message,
+    share of the need that fits at the worst sample)."""
+    from bee_control.authority import perch_verdict, reference_perch_authority
+    pa = reference_perch_authority(s.mapper_p, s.track_p.mass_kg, s.track_p.inertia_kgm2[1], t_o_mps2,
+                                   trim.tau_o_n_m, s.reference)
+    ok, msg = perch_verdict(pa, s.campaign_p.perch_min_need_share, when)
+    return ok or s.campaign_p.perch_min_need_share <= 0.0, msg, pa.share
+
+
 @dataclasses.dataclass
 class TrimPhase:
     """What one trimming phase of ./bee perch gave (sec. 5.2): the estimates the attempts start from, or why
@@ -185,6 +196,8 @@ class TrimPhase:
     trim: AdaptiveEstimates
     stop: str = ""                                  # "" = trimmed
     margin_n_m: float = math.nan                     # the stack's margin after open-loop trimming
+    perch_share: float = math.nan                    # share of the reference's pitch torque need the drive gives
+    perch_authority: str = ""
     authority: str = ""
     open_loop: list = dataclasses.field(default_factory=list)     # bee_ilc.open_loop_trim results (None: unusable)
     flights: list = dataclasses.field(default_factory=list)       # closed loop: outcome, rms_cm, tau_uNm, moved_n_m
@@ -235,6 +248,15 @@ def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior
     if ph.flights and not held:
         ph.stop = (f"trimming failed: none of {len(ph.flights)} trimming flights held the hover; the robot is not "
                    f"flyable with these estimates")
+        return ph
+    if ph.flights:
+        # as the campaign: T_o_hat of the last usable open-loop flight (else the initial one), tau_o_hat trimmed
+        t_o = next((r.thrust_offset_mps2 for r in reversed(ph.open_loop)
+                    if r is not None and math.isfinite(r.thrust_offset_mps2)), s.trim0.t_o_mps2)
+        ok, ph.perch_authority, ph.perch_share = perch_authority(s, trim, t_o, "after trimming (trimmed estimates)")
+        say(f"  {ph.perch_authority}")
+        if not ok:
+            ph.stop = ph.perch_authority
     return ph
 
 

@@ -92,7 +92,9 @@ def table(rows: list[dict]) -> str:
             trim = r["flights"]
         else:
             trim = ("refused" if r["stop"].startswith("refused") else "failed: " + r["flights"]) if r["stop"] else "-"
-        res = str(r["perched_at"]) if r["perched_at"] is not None else ("-" if not r["trimmed"] else "no")
+        res = str(r["perched_at"]) if r["perched_at"] is not None else ("-" if not r["trimmed"] else
+                                                                     "refused" if r["stop"].startswith("perch refused")
+                                                                     else "no")
         best = f"{r['best'][0]:.1f} ({r['best'][1]})" if math.isfinite(r["best"][0]) else "-"
         why = ", ".join(f"{k} {v}" for k, v in sorted(r["why"].items(), key=lambda kv: -kv[1])) or "-"
         lines.append(f"| {r['robot']} | {r['seed']} | {o[0]:+.2f} / {o[1]:+.2f} / {o[2]:+.2f} | {r['true_margin']:.2f} ({r['plus_pitch']:.2f}) | "
@@ -107,12 +109,13 @@ def spread(rows: list[dict], label: str) -> str:
     its = [r["perched_at"] for r in trimmed if r["perched_at"] is not None]
     refused = sum(r["stop"].startswith("refused") for r in rows)
     failed = sum(bool(r["stop"]) and not r["stop"].startswith("refused") and not r["trimmed"] for r in rows)
+    perch_refused = sum(r["stop"].startswith("perch refused") for r in rows)
     med = lambda v: float(np.median(v)) if v else math.nan  # noqa: E731
     inf = [r["perched_at"] if r["perched_at"] is not None else math.inf for r in trimmed]
     hov = [float(r["hover"]) for r in trimmed if r["hover"] not in ("-",) and "crashed" not in r["hover"]]
     hov_crashed = sum("crashed" in r["hover"] for r in trimmed)
     return (f"**{label}**: {n} campaigns; refused {refused}, trimming failed {failed}, trimmed {len(trimmed)}; "
-            f"of the trimmed: perched within 8 iterations {sum(i <= 8 for i in its)}/{len(trimmed)}, within 12 "
+            f"of the trimmed: perch refused {perch_refused}, perched within 8 iterations {sum(i <= 8 for i in its)}/{len(trimmed)}, within 12 "
             f"{sum(i <= 12 for i in its)}/{len(trimmed)} ({100 * len(its) / max(1, len(trimmed)):.0f} %); iterations "
             f"to perch median {med(inf):g} (of the trimmed, no perch = inf), {med(its):g} of those that perched, "
             f"range {min(its) if its else '-'}-{max(its) if its else '-'}; hover RMS median {med(hov):.2f} cm "

@@ -11,6 +11,10 @@ campaign:
       min_torque_margin_n_m: 2.0e-7        # refuse before closed-loop trimming below this roll/pitch torque left at the
                                            # hover amplitude with the open-loop offsets cancelled (bee_control.authority;
                                            # sec. 6.1: hover needs < +-0.3 uNm; measured: docs/robots.md)
+      perch_min_need_share: 0.75           # refuse the perch (not the hover) after trimming when the drive gives less than
+                                           # this share of the pitch torque the reference's approach needs (J theta_ddot +
+                                           # wing drag moment) at some sample (bee_control.authority; 0: never; measured:
+                                           # docs/robots.md, perching builds >= 0.85, falling short <= 0.60)
       trim_flights_max: 4                  # figure 16 used 9 flights (> 30 s); the sim settles sooner
       trim_flights_min: 2
       trim_flight_s: 3.0

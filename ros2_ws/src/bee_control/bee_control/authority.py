@@ -16,12 +16,22 @@ and must be refused before a closed-loop flight, not flown into the floor.
   with the estimated offsets tau_o_hat cancelled (tau_c = tau_o_hat, eq. 30 text).
 * the plant's TRUE margins use the same search with the true calibration
   (bee_sim.robot_family.true_margins).
+* :func:`perch_pitch_need_n_m` and :func:`perch_authority`: what the perching REFERENCE needs. Hovering is not
+  enough: on the approach the wing drag b_w (v + w x r_w) acts h_w above the CoM, and its moment, h_w b_w (v_i -
+  h_w theta_dot) about +j, grows with the approach speed (0.7 uNm at the reference's 0.47 m/s with b_w = xi m =
+  2e-4 N s/m, h_w = 1 cm), on top of J theta_ddot. A build whose offset cancelling has eaten that direction (a
+  positive pitch offset spends the +pitch authority) runs the mapper into its rail on the approach, loses thrust,
+  and falls short of the wall every iteration; the ILC's feedforward adds no drive authority. The check flies the
+  reference through the mapper's nominal model with the trimmed estimates and refuses the perch (not the hover)
+  when the drive cannot give enough of that torque (``perch_verdict``).
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 from typing import Callable, Sequence
+
+import numpy as np
 
 from bee_control.mapper import (LIMIT_AMPLITUDE, LIMIT_BIAS, LIMIT_RAIL, LIMIT_SPLIT, LIMIT_TORQUE, DriveMapper,
                                 MapperParams)
@@ -136,3 +146,113 @@ def authority_verdict(margins: TorqueMargins, min_margin_n_m: float, when: str) 
         return False, (f"refused {when}: {line}, below the {min_margin_n_m * 1e6:.2f} uNm needed to hover; "
                        f"not flown")
     return True, f"torque authority {when}: {line} (>= {min_margin_n_m * 1e6:.2f} uNm needed)"
+
+
+def perch_pitch_need_n_m(state2d: np.ndarray, u_ff: np.ndarray, inertia_j_kgm2: float, h_w_m: float,
+                         drag_nspm: float) -> np.ndarray:
+    """Body pitch torque (about +j) [N m] the planar reference (eq. 43-44: state [X, X_dot, Z, Z_dot, theta,
+    theta_dot, Gamma], input [T, tau_bar]; theta about -J) needs beyond the cancelled offset, per sample:
+    J_j omega_dot_j plus the moment of the wing drag that acts h_w above the CoM (the plant's drag law, F = -b_w
+    (v + w x r_w), r_w = h_w k: its moment about +j is -h_w b_w (v_i - h_w theta_dot)), with omega_j = -theta_dot,
+    v_i = X_dot cos theta + Z_dot sin theta the body-i velocity."""
+    st = np.asarray(state2d, dtype=float)
+    u = np.asarray(u_ff, dtype=float)
+    xd, zd, th, thd = st[:, 1], st[:, 3], st[:, 4], st[:, 5]
+    v_i = xd * np.cos(th) + zd * np.sin(th)
+    return -inertia_j_kgm2 * u[:, 1] + h_w_m * drag_nspm * (v_i - h_w_m * thd)
+
+
+def approach_samples(state2d: np.ndarray) -> int:
+    """Samples of the reference's approach: up to its largest speed towards the wall (X_dot). After it the
+    reference brakes and swings up at low thrust, a rotation that no build's drive follows in the nominal model
+    (the contact ends it); the drag moment that decides whether the robot reaches the wall peaks here."""
+    return int(np.argmax(np.asarray(state2d, dtype=float)[:, 1])) + 1
+
+
+@dataclasses.dataclass(frozen=True)
+class PerchAuthority:
+    """The reference's pitch torque need against the drive, at the sample where the smallest share of it fits:
+    ``share`` (1 = all of it at every sample checked), at reference time ``t_s``, with ``need_n_m`` (signed, +j)
+    there, ``available_n_m`` the part of it the drive gives (same sign), at ``thrust_n``; ``samples`` checked,
+    ``short_samples`` of them where not all of the need fits."""
+    share: float
+    t_s: float
+    need_n_m: float
+    available_n_m: float
+    thrust_n: float
+    samples: int
+    short_samples: int
+    peak_need_n_m: float
+
+    def diagnosis(self) -> str:
+        if self.short_samples == 0:
+            sign = "+" if self.peak_need_n_m >= 0.0 else "-"
+            return (f"the perch needs at most {abs(self.peak_need_n_m) * 1e6:.2f} uNm of {sign}pitch torque beyond "
+                    f"the offset on the approach; the drive gives all of it at all {self.samples} samples checked")
+        sign = "+" if self.need_n_m >= 0.0 else "-"
+        return (f"the perch needs {abs(self.need_n_m) * 1e6:.2f} uNm of {sign}pitch torque beyond the offset at "
+                f"{self.t_s:.2f} s of the reference (J theta_ddot and the wing drag's moment at the approach speed), "
+                f"the drive gives {abs(self.available_n_m) * 1e6:.2f} uNm there ({self.share * 100:.0f} %, at "
+                f"{self.thrust_n * 1e3:.2f} mN); short on {self.short_samples} of {self.samples} samples checked")
+
+
+def perch_authority(params: MapperParams, mass_kg: float, t_o_hat_mps2: float, tau_o_hat_n_m: Sequence[float],
+                    t_s: np.ndarray, thrust_mps2: np.ndarray, need_n_m: np.ndarray, stride: int = 100,
+                    tol: float = 1e-3) -> PerchAuthority:
+    """For every ``stride``-th sample of the reference: thrust m (T + T_o_hat), pitch torque tau_o_hat + need in
+    the mapper's nominal model (:func:`mapper_feasible`); where the drive cannot give it all, the largest share
+    of the need it can give (bisection to ``tol``). Returns the worst sample (the first of equal ones)."""
+    t_s, thrust_mps2, need_n_m = (np.asarray(a, dtype=float) for a in (t_s, thrust_mps2, need_n_m))
+    if not (len(t_s) == len(thrust_mps2) == len(need_n_m)) or len(t_s) == 0:
+        raise ValueError("t_s, thrust_mps2 and need_n_m must be equally long and not empty")
+    off = tuple(float(v) for v in tau_o_hat_n_m)
+    idx = list(range(0, len(t_s), max(1, int(stride))))
+    if idx[-1] != len(t_s) - 1:
+        idx.append(len(t_s) - 1)
+    worst, short = None, 0
+    for i in idx:
+        thrust = mass_kg * (float(thrust_mps2[i]) + t_o_hat_mps2)
+        feasible = mapper_feasible(params, thrust)
+        need = float(need_n_m[i])
+
+        def ok(frac: float) -> bool:
+            return feasible((off[0], off[1] + frac * need, off[2]))
+        if ok(1.0):
+            share = 1.0
+        else:
+            short += 1
+            lo, hi = 0.0, 1.0
+            if not ok(0.0):
+                hi = 0.0                 # not even the hover with the offset cancelled, at this thrust
+            while hi - lo > tol:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+            share = lo
+        if worst is None or share < worst[0]:
+            worst = (share, i, thrust)
+    share, i, thrust = worst
+    k = int(np.argmax(np.abs(need_n_m)))
+    return PerchAuthority(share, float(t_s[i]), float(need_n_m[i]), share * float(need_n_m[i]), thrust, len(idx),
+                          short, float(need_n_m[k]))
+
+
+def reference_perch_authority(params: MapperParams, mass_kg: float, inertia_j_kgm2: float, t_o_hat_mps2: float,
+                              tau_o_hat_n_m: Sequence[float], reference, stride: int = 100) -> PerchAuthority:
+    """:func:`perch_authority` over the approach (:func:`approach_samples`) of a perching reference (an object
+    with ``t_s``, ``state2d``, ``u_ff`` and ``meta['xi_per_s']``, bee_ilc.trajectory.ReferenceTrajectory), the drag
+    b_w = xi m of the model the reference was made with, h_w of the mapper's model, J_j of the controller's."""
+    n = approach_samples(reference.state2d)
+    need = perch_pitch_need_n_m(reference.state2d[:n], reference.u_ff[:n], inertia_j_kgm2, params.h_w_m,
+                                float(reference.meta["xi_per_s"]) * mass_kg)
+    return perch_authority(params, mass_kg, t_o_hat_mps2, tau_o_hat_n_m, reference.t_s[:n], reference.u_ff[:n, 0],
+                           need, stride)
+
+
+def perch_verdict(pa: PerchAuthority, min_share: float, when: str) -> tuple[bool, str]:
+    """(perch?, message): the perch is refused (the robot may still hover) when less than ``min_share`` of the
+    reference's pitch torque need fits the drive at some sample."""
+    line = pa.diagnosis()
+    if pa.share < min_share:
+        return False, (f"perch refused {when}: {line}, below the {min_share * 100:.0f} % needed to reach the wall; "
+                       f"the robot hovers but cannot fly this reference (the ILC adds no drive authority)")
+    return True, f"perch authority {when}: {line} (>= {min_share * 100:.0f} % needed)"

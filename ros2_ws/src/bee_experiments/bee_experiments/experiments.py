@@ -60,6 +60,12 @@ class CampaignParams:
                                         "left at the hover amplitude, with the open-loop offsets cancelled, is below "
                                         "this in one direction (bee_control.authority; measured threshold: "
                                         "docs/robots.md)")
+    perch_min_need_share: float = param(0.75, 0.0, 1.0, "",
+                                        "refuse the perch (not the hover) after trimming when the drive gives less "
+                                        "than this share of the pitch torque the reference's approach needs (J "
+                                        "theta_ddot + the wing drag's moment) at some sample, with the trimmed "
+                                        "estimates (bee_control.authority.reference_perch_authority; 0: never; "
+                                        "measured threshold: docs/robots.md)")
     trim_flights_max: int = param(4, 0, 50, "", "closed-loop trimming flights at most (figure 16: 9)")
     trim_flights_min: int = param(2, 0, 50, "", "trimming flights at least")
     trim_flight_s: float = param(3.0, 0.5, 60.0, "s", "duration of one trimming flight")
@@ -309,9 +315,9 @@ class PerchCampaign(Experiment):
         self.state.trim_phase_start = self.state.trim_flown
         self.state.open_loop_left = self.p.open_loop_trim_flights
 
-    def _authority(self, tau_o_hat_n_m, when: str) -> tuple[bool, str]:
-        """The stack's torque authority at hover with ``tau_o_hat_n_m`` cancelled (bee_control.authority)."""
-        from bee_control.authority import authority_verdict, stack_margins
+    def _stack_model(self):
+        """(mapper params with the run's --set, controller.yaml's tracking and node groups, T_o_hat: the open-loop
+        flights' measured one, else the initial one)."""
         from bee_control.mapper import MapperParams
         doc = yaml.safe_load((config.config_dir() / "mapper.yaml").read_text())
         mvals = dict(doc["drive_mapper"]["ros__parameters"]["mapper"])
@@ -322,9 +328,33 @@ class PerchCampaign(Experiment):
         tr, nd = c["tracking"], c["node"]
         t_o = self._measured_t_o()
         t_o = float(nd["initial_t_o_mps2"]) if not math.isfinite(t_o) else t_o
+        return mp, tr, nd, t_o
+
+    def _authority(self, tau_o_hat_n_m, when: str) -> tuple[bool, str]:
+        """The stack's torque authority at hover with ``tau_o_hat_n_m`` cancelled (bee_control.authority)."""
+        from bee_control.authority import authority_verdict, stack_margins
+        mp, tr, _, t_o = self._stack_model()
         m = stack_margins(mp, float(tr["mass_kg"]), float(tr["gravity_mps2"]), t_o,
                           tuple(float(v) for v in tau_o_hat_n_m))
         return authority_verdict(m, self.p.min_torque_margin_n_m, when)
+
+    def _perch_authority(self, when: str) -> tuple[bool, str]:
+        """Whether the drive can give the pitch torque the reference's approach needs with the trimmed estimates
+        (the last trimming flight's roll / pitch tau_o_hat, yaw as the open-loop trimming left it;
+        bee_control.authority.reference_perch_authority)."""
+        from bee_control.authority import perch_verdict, reference_perch_authority
+        if self.p.perch_min_need_share <= 0.0 or not self.trim:
+            return True, ""
+        mp, tr, nd, t_o = self._stack_model()
+        yaw = float(nd["initial_tau_o_n_m"][2])
+        for r in self.state.open_loop_results:          # the last usable open-loop flight's yaw (the closed loop
+            if r.get("usable"):                          # does not record yaw in the trim records)
+                yaw = float(r["tau_o_hat_new_n_m"][2])
+        last = self.trim[-1]
+        tau = (float(last.tau_o_x_n_m[-1]), float(last.tau_o_y_n_m[-1]), float(yaw))
+        pa = reference_perch_authority(mp, float(tr["mass_kg"]), float(tr["inertia_kgm2"][1]), t_o, tau,
+                                       self.reference)
+        return perch_verdict(pa, self.p.perch_min_need_share, when)
 
     def _initial_tau_o_n_m(self) -> list:
         c = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())["controller"]["ros__parameters"]
@@ -381,8 +411,16 @@ class PerchCampaign(Experiment):
             self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
             self._save_progress()
             return
-        self.state.trim_done = True
         self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
+        ok, msg = self._perch_authority("after trimming (trimmed estimates)")
+        if msg:
+            self.say(msg)
+        if not ok:
+            self.stop_reason = msg
+            self._new_trim_phase()                       # --resume trims again (and checks again)
+            self._save_progress()
+            return
+        self.state.trim_done = True
         self._save_progress()
 
     def _open_loop_trim(self, s: Session) -> None:
