@@ -49,6 +49,56 @@ def _descendant_running(pid: int, needle: bytes) -> int:
     return 0
 
 
+def _perch_keeping_progress_before(args, ros_env, record_dir, timeout_s=900):
+    """_perch, and progress.json as it was when ``record_dir`` appeared (the recorder opens an attempt's record
+    after the last save before it; the next save follows the ILC server's answer, seconds of flight later)."""
+    env = dict(os.environ)
+    env.update(ros_env)
+    progress = record_dir.parents[2] / "progress.json"
+    proc = subprocess.Popen([str(ROOT / "bee"), "perch", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, cwd=ROOT)
+    try:
+        wait_for(record_dir.exists, timeout_s, f"{record_dir} opened", poll_s=0.02)
+        before = progress.read_bytes()
+        stdout, stderr = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr), before
+
+
+def _lost_answer_is_adopted(out, short, ros_env, progress_before: bytes) -> None:
+    """The campaign died after the ILC server committed iteration 1 from iter00/attempt01 and before it noted
+    that in progress.json (made through the real files: progress.json put back to what it was while that attempt
+    flew; the record and the server's ILC state are those it left). --resume asks the server again, which answers
+    from its committed state: the campaign adopts iteration 1 and notes the attempt as the first run did,
+    nothing flown again (no record set aside, none added) and nothing computed again (ILC state byte-identical)."""
+    noted = json.loads((out / "progress.json").read_text())
+    ilc = _digests(out / "ilc_state")
+    records = sorted(p.relative_to(out) for p in (out / "flights").rglob("*") if p.is_dir())
+    (out / "progress.json").write_bytes(progress_before)
+    lost = json.loads(progress_before)
+    assert lost["iteration"] == 0 and lost["attempts"] == [] and lost["trim_done"], lost
+    r = _perch(["--resume", str(out), "--max-iterations", "0", *short], ros_env)
+    assert r.returncode == 1 and "no success within 0 iterations" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "iter00/attempt01: the ILC server committed iteration 1 from this attempt's record" in r.stdout, r.stdout
+    assert _digests(out / "ilc_state") == ilc                      # not recomputed: index.json and ud_0001 as left
+    assert sorted(p.relative_to(out) for p in (out / "flights").rglob("*") if p.is_dir()) == records  # not re-flown
+    resumed = json.loads((out / "progress.json").read_text())
+    index = json.loads((out / "ilc_state" / "index.json").read_text())
+    committed = index["entries"][-1]
+    assert resumed["iteration"] == committed["result_iteration"] == 1      # the server's committed iteration
+    assert committed["u_d_sha256"] == hashlib.sha256((out / "ilc_state" / "ud_0001.npz").read_bytes()).hexdigest()
+    (a,), (b,) = noted["attempts"], resumed["attempts"]
+    assert b["ilc_reason"] == f"answered before (ILC state attempt 1, flown with iteration 0), not computed " \
+                              f"again: {a['ilc_reason']}", (a["ilc_reason"], b["ilc_reason"])
+    # as text (NaN, e.g. a contact speed without contact, never equals itself)
+    same = lambda d, drop: json.dumps({k: v for k, v in d.items() if k not in drop}, sort_keys=True)  # noqa: E731
+    assert same(b, ("ilc_reason", "end_wall_clock_s")) == same(a, ("ilc_reason", "end_wall_clock_s"))  # outcome,
+    assert same(resumed, ("attempts",)) == same(noted, ("attempts",))    # |delta|, its RMS, ...: as first noted
+
+
 def _digests(d) -> dict:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.iterdir()) if p.is_file()}
 
@@ -87,7 +137,8 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     out = tmp_path / "campaign"
     short = ["--set", "campaign.trim_flights_max=1", "--set", "campaign.trim_flights_min=1"]
     # 1. a campaign allowed only iteration 0 (no feedforward): it falls short, learns once -> exit 1
-    first = _perch(["--out", str(out), "--max-iterations", "0", *short], ros_env)
+    first, progress_before = _perch_keeping_progress_before(["--out", str(out), "--max-iterations", "0", *short],
+                                                            ros_env, out / "flights" / "iter00" / "attempt01")
     assert first.returncode == 1, first.stdout[-3000:] + first.stderr[-3000:]
     assert "no success within 0 iterations" in first.stdout
     progress = json.loads((out / "progress.json").read_text())
@@ -95,10 +146,12 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     flown = [(a["iteration"], a["outcome"]) for a in progress["attempts"]]
     assert flown == [(0, "crashed")], flown                 # iteration 0 falls short of the wall
     assert progress["iteration"] == 1                       # the estimate in force after one update
-    # 2. a node killed during iteration 1's attempt stops the campaign, naming it
+    # 2. the ILC server's answer to that attempt lost (the campaign died before noting it): --resume adopts it
+    _lost_answer_is_adopted(out, short, ros_env, progress_before)
+    # 3. a node killed during iteration 1's attempt stops the campaign, naming it
     ud_1 = np.load(out / "ilc_state" / "ud_0001.npz")["u_d"]
     _killed_mid_attempt(out, short, ros_env)
-    # 3. --resume continues from the saved ILC state (never resets) until it perches; the attempt cut short is
+    # 4. --resume continues from the saved ILC state (never resets) until it perches; the attempt cut short is
     # flown again under its name (its partial record set aside) with exactly iteration 1's estimate
     second = _perch(["--resume", str(out), *short], ros_env)
     assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
@@ -122,7 +175,7 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     # every failed attempt went to the ILC (accepted or discarded with a reason), the perch did not
     assert len(ilc_index["entries"]) == sum(a["outcome"] != "perched" for a in attempts)
     assert sum(e["accepted"] for e in ilc_index["entries"]) == summary["attempts"][-1]["iteration"]
-    # 4. every attempt's record is a readable bag with every lockstep window recorded once
+    # 5. every attempt's record is a readable bag with every lockstep window recorded once
     for a in attempts:
         bag = open_bag(a["record_path"])
         counts = bag.counts()
@@ -131,7 +184,7 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
         windows = {counts[t] for t in LOCKSTEP_TOPICS}
         assert len(windows) == 1, (a["record_path"], {t: counts[t] for t in LOCKSTEP_TOPICS})
         assert counts["/bee/control/state"] == 2 * windows.pop()     # 500 Hz in 4 ms windows
-    # 5. open-loop trimming (sec. 5.2) found the default robot's roll/pitch offsets (Plant.true_offsets)
+    # 6. open-loop trimming (sec. 5.2) found the default robot's roll/pitch offsets (Plant.true_offsets)
     ol = summary["open_loop_trim"]
     assert [o["usable"] for o in ol] == [True, True, True], ol
     tau_o = true_offsets().torque_offset_n_m

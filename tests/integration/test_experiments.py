@@ -212,6 +212,7 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
     r = ask("good", flown_iteration=0)
     assert r.accepted and r.iteration == 1, r.reason
     assert r.mocap_outliers_rejected == 0
+    good = r
     # the estimate in force is now iteration 1: a campaign that names another, or a record flown with another
     # (the same one again), is refused by name, state unchanged; the record flown with 1 is now learnt from
     after_1 = index.read_bytes()
@@ -223,8 +224,19 @@ def test_ilc_server_refuses_records_it_cannot_learn_from_naming_why(launch, rclp
         r = ask(name, flown)
         assert not r.accepted and r.iteration == 1 and expect in r.reason, (name, flown, r.reason)
     assert index.read_bytes() == after_1
+    # ... but the same request again (a campaign that died before noting the answer) gets the committed answer,
+    # not computed again: ilc_state.committed_answer
+    r = ask("good", 0)
+    assert r.accepted and r.iteration == 1, r.reason
+    assert r.reason == f"answered before (ILC state attempt 1, flown with iteration 0), not computed again: " \
+                       f"{good.reason}", r.reason
+    assert (r.delta_norm, list(r.delta_rms), r.samples_used, r.truncated, r.mocap_outliers_rejected) == \
+        (good.delta_norm, list(good.delta_rms), good.samples_used, good.truncated, good.mocap_outliers_rejected)
+    assert index.read_bytes() == after_1
     r = ask("flown_with_1", flown_iteration=1)
     assert r.accepted and r.iteration == 2, r.reason
+    r = ask("good", 0)            # the server has moved on from that answer: a stale request again
+    assert not r.accepted and r.iteration == 2 and "it names iteration 0, this server holds iteration 2" in r.reason
     r = ask("good_outlier", flown_iteration=2)              # the same flight with one frame 5 mm off
     assert r.accepted and r.iteration == 3 and r.mocap_outliers_rejected == 1, r.reason
     assert node.proc.poll() is None

@@ -177,3 +177,30 @@ def test_guard_state_is_stored_with_its_estimate_and_restored_after_a_restart(tm
     assert (back.base_iteration, back.fraction, back.backtracks, back.remeasure) == (1, 0.5, 1, False)
     with pytest.raises(ValueError, match="u_d"):
         _commit(third, np.ones((10, 2)), extra_arrays={"u_d": np.zeros((10, 2))})
+
+
+def test_an_answer_asked_for_again_is_the_committed_one_while_it_is_in_force(tmp_path):
+    """committed_answer: the server's rule for a caller that lost its answer (it died after the commit) and asks
+    again for the same record flown with the same estimate: the committed entry while it is the state in force,
+    else None (compute it, or refuse the stale request). The rest of the answer is kept in the index for it."""
+    store = IlcStore(str(tmp_path), SHA_A)
+    u1 = np.ones((4, 2))
+    rms = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]
+    _commit(store, u1, record_path="/rec/a", delta_rms=rms, mocap_outliers_rejected=2)   # 0 -> 1 from a
+    hist = IlcStore(str(tmp_path), SHA_A).history()                                        # as read back
+    e = ilc_state.committed_answer(hist, "/rec/a", 0, 1)
+    assert e is not None and e.attempt == 1 and e.result_iteration == 1
+    assert e.delta_rms == rms and e.mocap_outliers_rejected == 2 and e.delta_norm == 1.5
+    assert ilc_state.committed_answer(hist, "/rec/a", 1, 1) is None     # not asked with the estimate it flew
+    assert ilc_state.committed_answer(hist, "/rec/b", 0, 1) is None     # another record: never committed
+    _commit(store, None, accepted=False, reason="discarded", record_path="/rec/b", delta_norm=float("nan"),
+            delta_rms=[], mocap_outliers_rejected=0)                   # b flown with 1: refused
+    hist = store.history()
+    assert ilc_state.committed_answer(hist, "/rec/b", 1, 1).reason == "discarded"   # refusal still in force
+    assert ilc_state.committed_answer(hist, "/rec/a", 0, 1).attempt == 1            # ... and a's update
+    _commit(store, u1 * 2, record_path="/rec/c")                                     # 1 -> 2 from c
+    hist = store.history()
+    assert ilc_state.committed_answer(hist, "/rec/a", 0, 2) is None     # a's answer is no longer the state
+    assert ilc_state.committed_answer(hist, "/rec/b", 1, 2) is None     # nor b's refusal at iteration 1
+    assert ilc_state.committed_answer(hist, "/rec/c", 1, 2).result_iteration == 2
+    assert store.history()[0].delta_rms == rms and store.history()[2].delta_rms is None   # not given: not kept

@@ -44,7 +44,7 @@ from bee_common import config
 from bee_common.atomic_io import check_writable
 from bee_ilc.ilc_state import sha256_file
 from bee_experiments.live import FlightSkipped, OperatorQuit
-from bee_experiments.session import FlightGraphError, Session, SessionParams
+from bee_experiments.session import FlightGraphError, Session, SessionParams, outcome_from_record
 from bee_ilc.trajectory import load_reference
 
 @dataclasses.dataclass(frozen=True)
@@ -274,6 +274,8 @@ class PerchCampaign(Experiment):
             self.say(report.table_header())
             for a in self.state.attempts:
                 self.say(report.attempt_line(a, p.wall_x_m))
+            if self.resumed_from and self.state.trim_done:
+                self._adopt_lost_answer(s)
             while True:
                 if self.state.perches_this_iteration >= p.perches_required:
                     return self._finish(True, f"perched {self.state.perches_this_iteration}x at iteration "
@@ -476,6 +478,43 @@ class PerchCampaign(Experiment):
             self.say(f"  {flight_id}: skipped by the operator")
             return
         self.say_loop(o)
+        # A failed attempt feeds the ILC (a new iteration when accepted); a perched one keeps the
+        # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
+        answer = None if o.perched else s.compute_feedforward(o.record_path, flown_iteration=it)
+        self._note_attempt(o, it, a_no, answer)
+
+    def _adopt_lost_answer(self, s: Session) -> None:
+        """--resume of a campaign that died after the ILC server committed the update from its last attempt and
+        before progress.json noted it: the server holds iteration N+1, progress.json N, and the record of the
+        attempt N's next one is complete in the campaign. The server is asked again for that record, flown with
+        N; it answers what it committed (ilc_state.committed_answer: nothing recomputed) and the campaign notes
+        the attempt as it would have, then flies N+1. Anything else (the server further ahead, no such record, or
+        the server never committed an answer for it) is refused before flying, naming both states."""
+        it = self.state.iteration
+        if not s.flights.starts_graph or s.held_feedforward() != it + 1:   # live: the records are not ours
+            return
+        a_no = self.state.attempt_in_iteration + 1
+        flight_id = f"iter{it:02d}/attempt{a_no:02d}"
+        path = s.out_dir / "flights" / flight_id
+        if not path.is_dir():
+            return
+        answer = s.compute_feedforward(str(path), flown_iteration=it)
+        if not (answer.accepted and answer.iteration == it + 1):
+            return        # not the answer to this record: wait_feedforward refuses with its line
+        try:
+            o = outcome_from_record(flight_id, str(path))
+        except (ValueError, OSError) as exc:      # BagError is a ValueError
+            self.say(f"  {flight_id}: the ILC server learnt from this record, which is unreadable now ({exc})")
+            return
+        self.say(f"  {flight_id}: the ILC server committed iteration {it + 1} from this attempt's record before "
+                 f"the campaign stopped; adopted (not flown or computed again)")
+        self.state.attempt_in_iteration = a_no
+        self._note_attempt(o, it, a_no, answer)
+
+    def _note_attempt(self, o, it: int, a_no: int, answer) -> None:
+        """Note attempt ``a_no`` of iteration ``it`` (outcome ``o``, the ILC server's ``answer`` or None when it
+        perched) in the campaign state and save progress.json."""
+        p = self.p
         self.state.trim_tau_next_n_m = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
@@ -488,14 +527,12 @@ class PerchCampaign(Experiment):
                 duration = flight_data.usable_end_s(rec) - tm[0]
         except (ValueError, OSError) as exc:
             self.say(f"  record {o.record_path} unreadable: {exc}")
-        # A failed attempt feeds the ILC (a new iteration when accepted); a perched one keeps the
-        # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
         accepted, reason, delta, delta_rms, outliers = False, "", math.nan, (), None
-        if o.perched:
+        if answer is None:
             self.state.perches_this_iteration += 1
             reason = "perched: estimate kept"
         else:
-            r = s.compute_feedforward(o.record_path, flown_iteration=it)
+            r = answer
             accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
             delta_rms = tuple(r.delta_rms)
             outliers = int(r.mocap_outliers_rejected) if r.mocap_outliers_rejected >= 0 else None

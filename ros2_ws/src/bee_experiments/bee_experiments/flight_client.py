@@ -332,6 +332,11 @@ class FlightClient:
             return ff is not None and ff.iteration == iteration
         self.spin_until(arrived, timeout_s, f"feedforward iteration {iteration}", alive)
 
+    def held_feedforward(self, timeout_s: float = 30.0, alive=None) -> int:
+        """The iteration of the estimate the ILC server holds (its latched /bee/ilc/feedforward)."""
+        self.spin_until(lambda: self.feedforward is not None, timeout_s, "the ILC server's feedforward", alive)
+        return int(self.feedforward.iteration)
+
     def close(self) -> None:
         import rclpy
         self.executor.shutdown()

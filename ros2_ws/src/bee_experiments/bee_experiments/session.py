@@ -269,6 +269,21 @@ class Session:
     def wait_feedforward(self, iteration: int) -> None:
         self.client.wait_feedforward(iteration, alive=self.alive, timeout_s=self.flights.feedforward_timeout_s)
 
+    def held_feedforward(self) -> int:
+        """The iteration the ILC server holds (its latched estimate)."""
+        return self.client.held_feedforward(alive=self.alive, timeout_s=self.flights.feedforward_timeout_s)
+
+
+def outcome_from_record(flight_id: str, record_path: str) -> FlightOutcome:
+    """What :meth:`SimulatedFlights.fly` learnt of a flight, read back from its record's /bee/flight/event (the
+    flight's events, as the client keeps them); the wall time is not in a record (NaN). BagError (a ValueError)
+    when the record is unreadable."""
+    from rclpy.serialization import deserialize_message
+    from bee_msgs.msg import FlightEvent
+    from bee_record.bag_read import open_bag
+    events = [deserialize_message(m.data, FlightEvent) for m in open_bag(record_path).messages(["/bee/flight/event"])]
+    return summarise_events(flight_id, record_path, [e for e in events if e.flight_id in (flight_id, "")], math.nan)
+
 
 def summarise_events(flight_id: str, record_path: str, events, wall_s: float) -> FlightOutcome:
     by_kind = {}
@@ -290,4 +305,5 @@ def summarise_events(flight_id: str, record_path: str, events, wall_s: float) ->
         wall_s=wall_s, sim_s=(t(ended) - t(armed)) if ended and armed else math.nan)
 
 
-__all__ = ["Session", "SessionParams", "SimulatedFlights", "FlightOutcome", "FlightGraphError", "GraphError"]
+__all__ = ["Session", "SessionParams", "SimulatedFlights", "FlightOutcome", "FlightGraphError", "GraphError",
+           "outcome_from_record"]

@@ -5,7 +5,9 @@ the bag is read (a missing, truncated or wrong-topic record is refused, state un
 cannot learn from is refused naming why (``flight_data.unlearnable``: no ENDED event, aborted before its
 free flight ended, non-finite poses, flown for another reference; ``flight_data.not_flown_with``: flown with
 another estimate than the one in force), as is a request naming another iteration than the server holds
-(``flown_iteration``: a stale campaign); the mocap
+(``flown_iteration``: a stale campaign), unless the server committed the answer to that very request before
+(``ilc_state.committed_answer``: a campaign that died before noting the answer asks again and gets it again,
+nothing computed twice); the mocap
 trajectory is turned into the eq. 43 state and its derivative (``bee_ilc.flight_data``); the
 section 4.4 discard rule and the eq. 57 update run in the ``bee_ilc.ilc`` core; the result is
 committed atomically with its provenance to the campaign's ILC state (``bee_ilc.ilc_state``) and
@@ -33,7 +35,7 @@ from bee_msgs.srv import ComputeFeedforward
 from bee_ilc import flight_data
 from bee_record.bag_read import BagError
 from bee_ilc.ilc import DivergenceGuard, GuardState, IlcParams, IlcProblem
-from bee_ilc.ilc_state import IlcStateError, IlcStore, sha256_file
+from bee_ilc.ilc_state import IlcStateError, IlcStore, committed_answer, sha256_file
 from bee_ilc.trajectory import load_reference
 
 
@@ -102,7 +104,7 @@ class IlcServerNode(Node):
         self.guard_state = GuardState.restore(snap.provenance.guard if snap.provenance else None,
                                               self.store.latest_arrays())
         self.bound = self.problem.convergence_bound()
-        self.stats = {"calls": 0, "accepted": 0, "refused": 0}
+        self.stats = {"calls": 0, "accepted": 0, "refused": 0, "replayed": 0}
         self.pub = self.create_publisher(Feedforward, "/bee/ilc/feedforward", LATCHED_QOS)
         self.create_service(ComputeFeedforward, "/bee/ilc/compute_feedforward", self.on_compute)
         self.diag = Diagnostics(self, "ilc_server", lambda: dict(self.stats, iteration=self.iteration))
@@ -133,13 +135,20 @@ class IlcServerNode(Node):
         resp.delta_norm = math.nan
         resp.delta_norm_previous = float(self.last_norm)
         resp.mocap_outliers_rejected = -1
-        if req.flown_iteration >= 0 and req.flown_iteration != self.iteration:
-            return self._refuse(resp, f"request refused: it names iteration {req.flown_iteration}, this server "
-                                      f"holds iteration {self.iteration} ({self.p.state_dir}): the caller's "
-                                      f"campaign state and this ILC state disagree (a stale campaign after a "
-                                      f"restart?)")
         try:
             path = resolve_record(Path(self.p.flights_root), req.record_path)
+        except (ValueError, OSError) as exc:
+            return self._refuse(resp, f"record refused: {exc}")
+        if req.flown_iteration >= 0:
+            done = committed_answer(self.store.history(), str(path), req.flown_iteration, self.iteration)
+            if done is not None:       # asked again (the caller lost the answer): the same answer, not recomputed
+                return self._replay(resp, done)
+            if req.flown_iteration != self.iteration:
+                return self._refuse(resp, f"request refused: it names iteration {req.flown_iteration}, this server "
+                                          f"holds iteration {self.iteration} ({self.p.state_dir}): the caller's "
+                                          f"campaign state and this ILC state disagree (a stale campaign after a "
+                                          f"restart?)")
+        try:
             rec = flight_data.read_flight(path)
         except (ValueError, OSError) as exc:  # BagError is a ValueError
             return self._refuse(resp, f"record refused: {exc}")
@@ -177,7 +186,8 @@ class IlcServerNode(Node):
                               reason=reason, record_path=str(path), delta_norm=upd.delta_norm,
                               n_used=upd.n_used, truncated=upd.truncated, time_s=time.time(),
                               reference_path=self.p.reference_path, flown_iteration=self.iteration,
-                              guard=guard, extra_arrays=arrays)
+                              guard=guard, extra_arrays=arrays, delta_rms=resp.delta_rms,
+                              mocap_outliers_rejected=resp.mocap_outliers_rejected)
         except (IlcStateError, ValueError, OSError) as exc:
             return self._refuse(resp, f"ILC state not updated: {exc}")
         if upd.accepted:
@@ -194,6 +204,23 @@ class IlcServerNode(Node):
         resp.iteration = int(self.iteration)
         self.get_logger().info(f"{path.name}: {reason}; |delta| {upd.delta_norm:.4g}, "
                                f"iteration {self.iteration}; {meas.mocap_outliers} mocap outlier(s) dropped")
+        return resp
+
+    def _replay(self, resp, e):
+        """The committed answer ``e`` (ilc_state.Provenance) again, from the index: nothing computed or committed."""
+        self.stats["replayed"] += 1
+        prior = [p for p in self.store.history() if p.accepted and p.attempt < e.attempt]
+        resp.accepted = bool(e.accepted)
+        resp.reason = (f"answered before (ILC state attempt {e.attempt}, flown with iteration {e.flown_iteration}), "
+                       f"not computed again: {e.reason}")
+        resp.iteration = int(self.iteration)
+        resp.delta_norm = float(e.delta_norm)
+        resp.delta_norm_previous = float(prior[-1].delta_norm) if prior else math.nan
+        resp.delta_rms = [math.nan if v is None else float(v) for v in (e.delta_rms or [])]
+        resp.samples_used = int(e.n_used)
+        resp.truncated = bool(e.truncated)
+        resp.mocap_outliers_rejected = -1 if e.mocap_outliers_rejected is None else int(e.mocap_outliers_rejected)
+        self.get_logger().info(resp.reason)
         return resp
 
     def _refuse(self, resp, reason: str):

@@ -96,6 +96,9 @@ class Provenance:
     u_d_sha256: str | None
     guard: dict | None = None       # divergence guard: action, |delta| vs base, step fraction (bee_ilc.ilc);
                                     # None in campaigns stored before the guard existed
+    delta_rms: list | None = None   # RMS per delta component (ComputeFeedforward.delta_rms), [] if not computed;
+                                    # None in campaigns stored before it was kept
+    mocap_outliers_rejected: int | None = None   # mocap frames dropped as outliers; None: not computed / not kept
 
 
 class Snapshot(NamedTuple):
@@ -211,10 +214,13 @@ class IlcStore:
     def commit(self, u_d: np.ndarray | None, *, accepted: bool, reason: str, record_path: str,
                delta_norm: float, n_used: int, truncated: bool, time_s: float,
                reference_path: str = "", flown_iteration: int | None = None, guard: dict | None = None,
-               extra_arrays: Mapping[str, np.ndarray] | None = None) -> Provenance:
+               extra_arrays: Mapping[str, np.ndarray] | None = None, delta_rms=None,
+               mocap_outliers_rejected: int | None = None) -> Provenance:
         """Record one attempt; if ``accepted``, store ``u_d`` (N, 2) as the next iteration.
 
-        ``guard`` (JSON-able scalars) goes into the index entry, ``extra_arrays`` into the estimate's file."""
+        ``guard`` (JSON-able scalars) goes into the index entry, ``extra_arrays`` into the estimate's file;
+        ``delta_rms`` and ``mocap_outliers_rejected`` (the rest of the answer) into the entry, so that the
+        answer can be given again without computing it again (:func:`committed_answer`)."""
         if not np.isfinite(time_s):
             raise ValueError(f"time_s must be finite, got {time_s!r}")
         if _index_checksum(self._read_index()) != _index_checksum(self._body):
@@ -230,6 +236,10 @@ class IlcStore:
             "n_used": int(n_used), "truncated": bool(truncated), "time_s": float(time_s),
             "result_iteration": None, "u_d_file": None, "u_d_sha256": None,
         }
+        if delta_rms is not None:
+            entry["delta_rms"] = [float(v) if np.isfinite(v) else None for v in delta_rms]     # strict JSON
+        if mocap_outliers_rejected is not None:
+            entry["mocap_outliers_rejected"] = int(mocap_outliers_rejected)
         if guard is not None:
             entry["guard"] = {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
                               for k, v in guard.items()}                                   # strict JSON
@@ -250,3 +260,18 @@ class IlcStore:
         self._body = dict(self._body, entries=self._body["entries"] + [entry])
         self._write_index()
         return _provenance(entry)
+
+
+def committed_answer(history, record_path: str, flown_iteration: int, iteration: int) -> Provenance | None:
+    """The answer already committed for ``record_path`` flown with estimate ``flown_iteration``, if it is still
+    the answer in force for a server holding ``iteration``; else None (compute it, or refuse the request).
+
+    A caller that lost the answer (it died after the commit, before it noted the result) asks again and gets the
+    same answer instead of a refusal or a second update from the same flight: an accepted update counts when it
+    produced ``iteration`` (the latest estimate), a refusal when the server still holds the estimate flown.
+    ``history``: :meth:`IlcStore.history`, oldest first; ``record_path`` as committed (resolved)."""
+    for e in reversed(tuple(history)):
+        if e.record_path == str(record_path) and e.flown_iteration == int(flown_iteration):
+            current = e.result_iteration == iteration if e.accepted else e.flown_iteration == iteration
+            return e if current else None
+    return None
