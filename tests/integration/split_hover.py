@@ -1,4 +1,4 @@
-"""Fly one lockstep flight with some graph nodes started in another network namespace.
+"""Fly lockstep flights with some graph nodes started in another network namespace.
 
 Run by tests/integration/test_multihost.py inside the "control host" namespace
 (``ip netns exec CTRL python split_hover.py OUT NS_OTHER NODE,NODE... SEED DURATION [MODE]``): the named
