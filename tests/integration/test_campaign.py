@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import time
 
 import numpy as np
 
@@ -80,7 +81,9 @@ def _lost_answer_is_adopted(out, short, ros_env, progress_before: bytes) -> None
     (out / "progress.json").write_bytes(progress_before)
     lost = json.loads(progress_before)
     assert lost["iteration"] == 0 and lost["attempts"] == [] and lost["trim_done"], lost
+    t0 = time.monotonic()
     r = _perch(["--resume", str(out), "--max-iterations", "0", *short], ros_env)
+    print(f"the lost answer adopted in {time.monotonic() - t0:.1f} s (./bee perch --resume, no flight)")
     assert r.returncode == 1 and "no success within 0 iterations" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
     assert "iter00/attempt01: the ILC server committed iteration 1 from this attempt's record" in r.stdout, r.stdout
     assert _digests(out / "ilc_state") == ilc                      # not recomputed: index.json and ud_0001 as left
