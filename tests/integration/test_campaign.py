@@ -83,7 +83,8 @@ def _lost_answer_is_adopted(out, short, ros_env, progress_before: bytes) -> None
     assert lost["iteration"] == 0 and lost["attempts"] == [] and lost["trim_done"], lost
     t0 = time.monotonic()
     r = _perch(["--resume", str(out), "--max-iterations", "0", *short], ros_env)
-    print(f"the lost answer adopted in {time.monotonic() - t0:.1f} s (./bee perch --resume, no flight)")
+    up = [ln for ln in r.stdout.splitlines() if ln.startswith("graph up in")]
+    print(f"the lost answer adopted in {time.monotonic() - t0:.1f} s (./bee perch --resume, no flight; {up})")
     assert r.returncode == 1 and "no success within 0 iterations" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
     assert "iter00/attempt01: the ILC server committed iteration 1 from this attempt's record" in r.stdout, r.stdout
     assert _digests(out / "ilc_state") == ilc                      # not recomputed: index.json and ud_0001 as left
