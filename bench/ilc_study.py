@@ -48,6 +48,8 @@ def main() -> None:
                     "initial estimates")
     ap.add_argument("--no-thrust-trim", action="store_true", help="the first closed-loop flight starts from "
                     "controller.yaml's T_o_hat, not the open-loop flights' (as ./bee perch before SetMode.trim_t_o_mps2)")
+    ap.add_argument("--no-perch-check", action="store_true", help="fly the perch even when the drive cannot give "
+                    "the reference's pitch torque need (campaign.perch_min_need_share = 0)")
     ap.add_argument("--trim-s", type=float, default=None, help="one closed-loop trimming flight [s] (default: "
                     "campaign.yaml's trim_flight_s)")
     ap.add_argument("--hover-s", type=float, default=0.0, help="a hover of this length after trimming, its RMS "
@@ -77,13 +79,14 @@ def main() -> None:
                                 attempts_per_iteration=args.attempts_per_iteration, attempt_s=args.attempt_s,
                                 trim=not args.no_trim, trim_s=args.trim_s, hover_s=args.hover_s,
                                 repair_after=args.repair_after, repair_shrink=args.repair_shrink,
-                                thrust_trim=not args.no_thrust_trim) for seed in args.seeds]
+                                thrust_trim=not args.no_thrust_trim, perch_check=not args.no_perch_check)
+             for seed in args.seeds]
     s = study.setup_of(specs[0])
     print(f"ILC grid {s.problem.n} x {s.problem.dt_s * 1e3:.1f} ms; {s.problem.convergence_bound().text()}")
     if args.radius:
         plant = IlcProblem.from_reference(s.reference, dataclasses.replace(s.ilc_p, closed_loop=True))
         print(f"spectral radius of I - S F_model^T kappa F_closed-loop: {iteration_radius(s.problem, plant):.4f}")
-    print("seed att  it maxX_cm outcome  |delta| pred  action    reason")
+    print("seed att  it maxX_cm outcome  |delta| pred  lim%  action    reason")
     w0 = time.perf_counter()
     docs = [study.run_campaign(spec, quiet=args.quiet) for spec in specs]
     rows = [study.campaign_row(d) for d in docs]

@@ -44,7 +44,7 @@ from bee_common import config
 from bee_common.atomic_io import check_writable
 from bee_ilc.ilc_state import sha256_file
 from bee_experiments.live import FlightSkipped, OperatorQuit
-from bee_experiments.session import FlightGraphError, Session, SessionParams
+from bee_experiments.session import FlightGraphError, Session, SessionParams, outcome_from_record
 from bee_ilc.trajectory import load_reference
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +60,12 @@ class CampaignParams:
                                         "left at the hover amplitude, with the open-loop offsets cancelled, is below "
                                         "this in one direction (bee_control.authority; measured threshold: "
                                         "docs/robots.md)")
+    perch_min_need_share: float = param(0.75, 0.0, 1.0, "",
+                                        "refuse the perch (not the hover) after trimming when the drive gives less "
+                                        "than this share of the pitch torque the reference's approach needs (J "
+                                        "theta_ddot + the wing drag's moment) at some sample, with the trimmed "
+                                        "estimates (bee_control.authority.reference_perch_authority; 0: never; "
+                                        "measured threshold: docs/robots.md)")
     trim_flights_max: int = param(4, 0, 50, "", "closed-loop trimming flights at most (figure 16: 9)")
     trim_flights_min: int = param(2, 0, 50, "", "trimming flights at least")
     trim_flight_s: float = param(3.0, 0.5, 60.0, "s", "duration of one trimming flight")
@@ -274,6 +280,8 @@ class PerchCampaign(Experiment):
             self.say(report.table_header())
             for a in self.state.attempts:
                 self.say(report.attempt_line(a, p.wall_x_m))
+            if self.resumed_from and self.state.trim_done:
+                self._adopt_lost_answer(s)
             while True:
                 if self.state.perches_this_iteration >= p.perches_required:
                     return self._finish(True, f"perched {self.state.perches_this_iteration}x at iteration "
@@ -309,9 +317,9 @@ class PerchCampaign(Experiment):
         self.state.trim_phase_start = self.state.trim_flown
         self.state.open_loop_left = self.p.open_loop_trim_flights
 
-    def _authority(self, tau_o_hat_n_m, when: str) -> tuple[bool, str]:
-        """The stack's torque authority at hover with ``tau_o_hat_n_m`` cancelled (bee_control.authority)."""
-        from bee_control.authority import authority_verdict, stack_margins
+    def _stack_model(self):
+        """(mapper params with the run's --set, controller.yaml's tracking and node groups, T_o_hat: the open-loop
+        flights' measured one, else the initial one)."""
         from bee_control.mapper import MapperParams
         doc = yaml.safe_load((config.config_dir() / "mapper.yaml").read_text())
         mvals = dict(doc["drive_mapper"]["ros__parameters"]["mapper"])
@@ -322,9 +330,33 @@ class PerchCampaign(Experiment):
         tr, nd = c["tracking"], c["node"]
         t_o = self._measured_t_o()
         t_o = float(nd["initial_t_o_mps2"]) if not math.isfinite(t_o) else t_o
+        return mp, tr, nd, t_o
+
+    def _authority(self, tau_o_hat_n_m, when: str) -> tuple[bool, str]:
+        """The stack's torque authority at hover with ``tau_o_hat_n_m`` cancelled (bee_control.authority)."""
+        from bee_control.authority import authority_verdict, stack_margins
+        mp, tr, _, t_o = self._stack_model()
         m = stack_margins(mp, float(tr["mass_kg"]), float(tr["gravity_mps2"]), t_o,
                           tuple(float(v) for v in tau_o_hat_n_m))
         return authority_verdict(m, self.p.min_torque_margin_n_m, when)
+
+    def _perch_authority(self, when: str) -> tuple[bool, str]:
+        """Whether the drive can give the pitch torque the reference's approach needs with the trimmed estimates
+        (the last trimming flight's roll / pitch tau_o_hat, yaw as the open-loop trimming left it;
+        bee_control.authority.reference_perch_authority)."""
+        from bee_control.authority import perch_verdict, reference_perch_authority
+        if self.p.perch_min_need_share <= 0.0 or not self.trim:
+            return True, ""
+        mp, tr, nd, t_o = self._stack_model()
+        yaw = float(nd["initial_tau_o_n_m"][2])
+        for r in self.state.open_loop_results:          # the last usable open-loop flight's yaw (the closed loop
+            if r.get("usable"):                          # does not record yaw in the trim records)
+                yaw = float(r["tau_o_hat_new_n_m"][2])
+        last = self.trim[-1]
+        tau = (float(last.tau_o_x_n_m[-1]), float(last.tau_o_y_n_m[-1]), float(yaw))
+        pa = reference_perch_authority(mp, float(tr["mass_kg"]), float(tr["inertia_kgm2"][1]), t_o, tau,
+                                       self.reference)
+        return perch_verdict(pa, self.p.perch_min_need_share, when)
 
     def _initial_tau_o_n_m(self) -> list:
         c = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())["controller"]["ros__parameters"]
@@ -381,8 +413,16 @@ class PerchCampaign(Experiment):
             self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
             self._save_progress()
             return
-        self.state.trim_done = True
         self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
+        ok, msg = self._perch_authority("after trimming (trimmed estimates)")
+        if msg:
+            self.say(msg)
+        if not ok:
+            self.stop_reason = msg
+            self._new_trim_phase()                       # --resume trims again (and checks again)
+            self._save_progress()
+            return
+        self.state.trim_done = True
         self._save_progress()
 
     def _open_loop_trim(self, s: Session) -> None:
@@ -476,6 +516,43 @@ class PerchCampaign(Experiment):
             self.say(f"  {flight_id}: skipped by the operator")
             return
         self.say_loop(o)
+        # A failed attempt feeds the ILC (a new iteration when accepted); a perched one keeps the
+        # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
+        answer = None if o.perched else s.compute_feedforward(o.record_path, flown_iteration=it)
+        self._note_attempt(o, it, a_no, answer)
+
+    def _adopt_lost_answer(self, s: Session) -> None:
+        """--resume of a campaign that died after the ILC server committed the update from its last attempt and
+        before progress.json noted it: the server holds iteration N+1, progress.json N, and the record of the
+        attempt N's next one is complete in the campaign. The server is asked again for that record, flown with
+        N; it answers what it committed (ilc_state.committed_answer: nothing recomputed) and the campaign notes
+        the attempt as it would have, then flies N+1. Anything else (the server further ahead, no such record, or
+        the server never committed an answer for it) is refused before flying, naming both states."""
+        it = self.state.iteration
+        if not s.flights.starts_graph or s.held_feedforward() != it + 1:   # live: the records are not ours
+            return
+        a_no = self.state.attempt_in_iteration + 1
+        flight_id = f"iter{it:02d}/attempt{a_no:02d}"
+        path = s.out_dir / "flights" / flight_id
+        if not path.is_dir():
+            return
+        answer = s.compute_feedforward(str(path), flown_iteration=it)
+        if not (answer.accepted and answer.iteration == it + 1):
+            return        # not the answer to this record: wait_feedforward refuses with its line
+        try:
+            o = outcome_from_record(flight_id, str(path))
+        except (ValueError, OSError) as exc:      # BagError is a ValueError
+            self.say(f"  {flight_id}: the ILC server learnt from this record, which is unreadable now ({exc})")
+            return
+        self.say(f"  {flight_id}: the ILC server committed iteration {it + 1} from this attempt's record before "
+                 f"the campaign stopped; adopted (not flown or computed again)")
+        self.state.attempt_in_iteration = a_no
+        self._note_attempt(o, it, a_no, answer)
+
+    def _note_attempt(self, o, it: int, a_no: int, answer) -> None:
+        """Note attempt ``a_no`` of iteration ``it`` (outcome ``o``, the ILC server's ``answer`` or None when it
+        perched) in the campaign state and save progress.json."""
+        p = self.p
         self.state.trim_tau_next_n_m = []
         traj, start_x, duration = None, math.nan, math.nan
         try:
@@ -488,14 +565,12 @@ class PerchCampaign(Experiment):
                 duration = flight_data.usable_end_s(rec) - tm[0]
         except (ValueError, OSError) as exc:
             self.say(f"  record {o.record_path} unreadable: {exc}")
-        # A failed attempt feeds the ILC (a new iteration when accepted); a perched one keeps the
-        # estimate so that the next attempts test it again (the paper's iteration 8: 5 attempts).
         accepted, reason, delta, delta_rms, outliers = False, "", math.nan, (), None
-        if o.perched:
+        if answer is None:
             self.state.perches_this_iteration += 1
             reason = "perched: estimate kept"
         else:
-            r = s.compute_feedforward(o.record_path, flown_iteration=it)
+            r = answer
             accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
             delta_rms = tuple(r.delta_rms)
             outliers = int(r.mocap_outliers_rejected) if r.mocap_outliers_rejected >= 0 else None

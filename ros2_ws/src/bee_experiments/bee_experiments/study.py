@@ -61,6 +61,7 @@ class CampaignSpec:
     repair_after: int = -1                         # sec. 5.6 repair before this iteration (-1: never)
     repair_shrink: float = 1.0
     thrust_trim: bool = True                       # the open-loop flights' T_o_hat to the first closed-loop flight
+    perch_check: bool = True                       # the perch refusal after trimming (campaign.perch_min_need_share)
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -108,6 +109,8 @@ def setup_of(spec: CampaignSpec):
     from bee_experiments import inprocess as ip
     s = ip.Setup(dict(spec.ilc), preset_of(spec))
     s.trim_thrust = spec.thrust_trim
+    if not spec.perch_check:
+        s.campaign_p = dataclasses.replace(s.campaign_p, perch_min_need_share=0.0)
     if spec.trim_s is not None:
         s.campaign_p = dataclasses.replace(s.campaign_p, trim_flight_s=spec.trim_s)
     return s
@@ -129,9 +132,25 @@ def repaired(s, seed: int):
 def _trim_summary(ph) -> dict:
     if ph is None:
         return dict(trimmed=False, stop="not trimmed (--no-trim)", flights=[], margin_n_m=math.nan)
-    return dict(trimmed=not ph.stop, stop=ph.stop, margin_n_m=ph.margin_n_m, flights=ph.flights,
+    return dict(trimmed=not ph.stop or ph.stop.startswith("perch refused"), stop=ph.stop, margin_n_m=ph.margin_n_m,
+                flights=ph.flights, perch_share=ph.perch_share, perch_authority=ph.perch_authority,
                 tau_uNm=[v * 1e6 for v in ph.trim.tau_o_n_m], t_o_mps2=ph.trim.t_o_mps2,
                 open_loop_usable=sum(r is not None for r in ph.open_loop))
+
+
+def limited_in_perch(tr, window_steps: int | None = None) -> dict:
+    """The mapper's limits in the perching segment of a flight (windows whose controller state is 'perching'):
+    share of samples limited, share of windows with the rail / amplitude / bias / torque bit."""
+    from bee_control.mapper import LIMIT_AMPLITUDE, LIMIT_BIAS, LIMIT_RAIL, LIMIT_TORQUE
+    from bee_experiments.inprocess import WINDOW_STEPS
+    window_steps = WINDOW_STEPS if window_steps is None else window_steps
+    sel = [i for i, why in enumerate(tr.mode_reason) if why == "perching"]
+    if not sel:
+        return dict(limited=math.nan, rail=math.nan, amplitude=math.nan, bias=math.nan, torque=math.nan)
+    fl = [tr.limit_flags[i] for i in sel]
+    share = lambda bit: sum(1 for f in fl if f & bit) / len(fl)   # noqa: E731
+    return dict(limited=sum(tr.limit_hits[i] for i in sel) / (len(sel) * window_steps), rail=share(LIMIT_RAIL),
+                amplitude=share(LIMIT_AMPLITUDE), bias=share(LIMIT_BIAS), torque=share(LIMIT_TORQUE))
 
 
 def campaign(s, seed: int, max_iterations: int, attempts_per_iteration: int, attempt_s: float,
@@ -203,11 +222,12 @@ def campaign(s, seed: int, max_iterations: int, attempts_per_iteration: int, att
         row = dict(seed=seed, attempt=attempt, iteration=iteration, max_x=summ["max_x"],
                    outcome=summ["outcome"], contact=summ["contact_kind"], contact_tilt=summ["contact_tilt"],
                    contact_vn=summ["contact_vn"], delta=norm, predicted=pred, accepted=acc, action=action,
-                   reason=reason, repaired=repaired_done)
+                   reason=reason, repaired=repaired_done, mapper=limited_in_perch(tr))
         rows.append(row)
         if not quiet:
             print(f"{seed:4d} {attempt:3d} {iteration:3d} {summ['max_x'] * 100:6.2f} {summ['outcome']:8s} "
-                  f"{norm:6.2f} {pred:6.2f} {action:9s} {reason[:90]}", flush=True)
+                  f"{norm:6.2f} {pred:6.2f} {row['mapper']['limited'] * 100:5.0f} {action:9s} {reason[:80]}",
+                  flush=True)
         attempt += 1
         in_iter += 1
         if perched and repair_after >= 0 and not repaired_done:
@@ -309,6 +329,7 @@ def campaign_row(doc: dict) -> dict:
                 plus_pitch_uNm=truth["plus_pitch_uNm"], thrust_to_weight=truth["thrust_to_weight"],
                 stack_margin_uNm=(t0.get("margin_n_m") if t0.get("margin_n_m") is not None else math.nan) * 1e6,
                 trimmed=bool(t0.get("trimmed")) or not spec["trim"], refused=stop.startswith("refused"), stop=stop,
+                perch_refused=stop.startswith("perch refused"), perch_share=t0.get("perch_share", math.nan),
                 trim_flights=[[f["rms_cm"], f["outcome"]] for f in t0.get("flights", [])],
                 hover_rms_cm=hover.get("rms_cm") if hover.get("outcome") == "hovered" else None,
                 hover_outcome=hover.get("outcome"), perched_at=r["perched_at"], attempts=r["attempts"],
@@ -334,6 +355,7 @@ def group_summary(rows: list[dict], setting: str, robot: str) -> dict:
         for k, v in r["delta_per_iteration"].items():
             per_iter.setdefault(int(k), []).append(v)
     return dict(setting=setting, robot=robot, n=n, refused=sum(r["refused"] for r in rows),
+                perch_refused=sum(r.get("perch_refused", False) for r in rows),
                 trim_failed=sum(not r["trimmed"] and not r["refused"] for r in rows), trimmed=len(trimmed),
                 within8=sum(i <= 8 for i in ok), within12=sum(i <= 12 for i in ok),
                 median_iterations=_med([i if i is not None else math.inf for i in its]),
@@ -351,14 +373,14 @@ def _f(v, fmt: str = ".2f") -> str:
 
 
 def markdown(rows: list[dict], groups: list[dict]) -> str:
-    out = ["| setting | robot | campaigns | refused | trimming failed | perched within 8 | within 12 | "
+    out = ["| setting | robot | campaigns | refused | trimming failed | perch refused | perched within 8 | within 12 | "
            "median iterations to perch | median abs(delta) at iteration 0, 1, 2, ... (campaigns) |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for g in groups:
         med = "inf" if g["median_iterations"] == math.inf else _f(g["median_iterations"], "g")
         md = ", ".join(f"{v[0]:.2f} ({v[1]})" for v in g["median_delta"].values()) or "-"
         out.append(f"| {g['setting']} | {g['robot']} | {g['n']} | {g['refused']} | {g['trim_failed']} | "
-                   f"{g['within8']}/{g['trimmed']} | {g['within12']}/{g['trimmed']} | {med} | {md} |")
+                   f"{g.get('perch_refused', 0)} | {g['within8']}/{g['trimmed']} | {g['within12']}/{g['trimmed']} | {med} | {md} |")
     out += ["", "| setting | robot | seed | true offsets roll / pitch / yaw [uNm] | true margin (+pitch) [uNm] | "
             "stack margin | T/W | trimming flights RMS [cm] | hover RMS [cm] | perched at | best abs(delta) (it.) | "
             "X max [cm] | attempts ended |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -367,7 +389,8 @@ def markdown(rows: list[dict], groups: list[dict]) -> str:
         flights = " ".join(f"{rms:.1f}{'' if oc == 'hovered' else 'x'}" for rms, oc in r["trim_flights"])
         trim = flights if r["trimmed"] else ("refused" if r["refused"] else "failed: " + flights)
         hover = _f(r["hover_rms_cm"]) if r["hover_outcome"] != "crashed" else "crashed"
-        res = str(r["perched_at"]) if r["perched_at"] is not None else ("no" if r["trimmed"] else "-")
+        res = str(r["perched_at"]) if r["perched_at"] is not None else (
+            "refused" if r.get("perch_refused") else "no" if r["trimmed"] else "-")
         best = f"{r['best_delta']:.1f} ({r['best_delta_iteration']})" if math.isfinite(r["best_delta"]) else "-"
         why = ", ".join(f"{k} {v}" for k, v in sorted(r["ended"].items(), key=lambda kv: -kv[1])) or "-"
         out.append(f"| {r['setting']} | {r['robot_name']} | {r['seed']} | {o[0]:+.2f} / {o[1]:+.2f} / {o[2]:+.2f} | "
