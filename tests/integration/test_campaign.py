@@ -113,6 +113,9 @@ def _killed_mid_attempt(out, short, ros_env) -> None:
     progress, ilc = (out / "progress.json").read_bytes(), _digests(out / "ilc_state")
     env = dict(os.environ)
     env.update(ros_env)
+    # normal scheduling for this graph: under SCHED_FIFO at ~2.4x real time a loaded machine starved this test's
+    # poll past the attempt's end once, and the kill then missed the flight it is about
+    env["BEE_FIFO"] = "0"
     proc = subprocess.Popen([str(ROOT / "bee"), "perch", "--resume", str(out), *short], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     try:

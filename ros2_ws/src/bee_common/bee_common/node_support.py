@@ -14,7 +14,9 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
+import signal
 import sys
+import threading
 import time
 from typing import Any, Callable, Iterable, Sequence
 
@@ -204,6 +206,11 @@ def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Grou
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # a second Ctrl-C, or the graph runner's SIGINT/SIGTERM to the process group, must not cut the close
+        # short: a recorder hit inside its final fsync left a record without metadata.yaml. SIGKILL still works.
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):
