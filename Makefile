@@ -14,7 +14,7 @@ SRC_FILES := $(shell find ros2_ws/src -type f \( -name '*.msg' -o -name '*.srv' 
 help:
 	@echo "make perch   - simulated perching campaign through the node graph (./bee perch)"
 	@echo "make test    - the test suite"
-	@echo "make test-fast - the in-process cores only (-m \"not graph and not process\"; < 1 min on two idle cores)"
+	@echo "make test-fast - the in-process cores only (-m \"not graph and not process\")"
 	@echo "make setup   - only create .venv and build ros2_ws"
 	@echo "make bench   - print the benchmarks' figures"
 
