@@ -38,6 +38,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import perch_study as ps  # noqa: E402
 
+from bee_control.hover_gate import discard_s_tau_max  # noqa: E402
 from bee_ilc import flight_data  # noqa: E402
 from bee_ilc.ilc import DivergenceGuard, GuardState, IlcProblem, iteration_radius  # noqa: E402
 from bee_experiments.seeds import flight_seed  # noqa: E402
@@ -53,12 +54,14 @@ def repaired(s: ps.Setup, seed: int) -> ps.Setup:
     return r
 
 
-def _trim_summary(ph: ps.TrimPhase | None) -> dict:
+def _trim_summary(ph: ps.TrimPhase | None, gate=None) -> dict:
     if ph is None:
         return dict(trimmed=False, stop="not trimmed (--no-trim)", flights=[], margin_n_m=math.nan)
     return dict(trimmed=not ph.stop, stop=ph.stop, margin_n_m=ph.margin_n_m, flights=ph.flights,
                 tau_uNm=[v * 1e6 for v in ph.trim.tau_o_n_m], t_o_mps2=ph.trim.t_o_mps2,
-                open_loop_usable=sum(r is not None for r in ph.open_loop))
+                open_loop_usable=sum(r is not None for r in ph.open_loop),
+                gate_radps=gate.s_tau_gate_radps if gate else math.nan,
+                gate_derived_radps=gate.derived_radps if gate else math.nan, gate_basis=gate.basis if gate else "")
 
 
 def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration: int, attempt_s: float,
@@ -71,7 +74,10 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
     gstate = GuardState()
     u_d = np.zeros((pr.n, 2))
     ph = ps.trim_phase(s, seed, quiet=quiet) if trim else None
-    trims = [_trim_summary(ph)]
+    gate = ps.hover_gate(s, ph)                  # the hover gate's |S_tau| threshold from the trimming flights
+    trims = [_trim_summary(ph, gate)]
+    if not quiet and ph is not None and not ph.stop:
+        print(f"{seed:4d} hover gate: {gate.basis}", flush=True)
     hover = None
     if ph is not None and ph.stop:
         return dict(seed=seed, perched_at=None, attempts=0, stop=ph.stop, rows=[], trims=trims, hover=None,
@@ -91,7 +97,8 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
         if repair_now or (0 <= repair_after <= iteration and not repaired_done):
             fs = repaired(s, seed)
             ph = ps.trim_phase(fs, seed, trim, ph, quiet)      # as ./bee perch after a repair
-            trims.append(_trim_summary(ph))
+            gate = ps.hover_gate(s, ph)
+            trims.append(_trim_summary(ph, gate))
             if ph.stop:
                 stop = f"after the repair: {ph.stop}"
                 break
@@ -106,14 +113,18 @@ def campaign(s: ps.Setup, seed: int, max_iterations: int, attempts_per_iteration
         if iteration > max_iterations:
             stop = f"no perch within {max_iterations} iterations"
             break
-        tr, hover_trim = ps.fly(fs, trim, u_d if u_d.any() else None, seed, attempt, attempt_s)
+        tr, hover_trim = ps.fly(fs, trim, u_d if u_d.any() else None, seed, attempt, attempt_s,
+                                gate.s_tau_gate_radps)
         summ = ps.summarise(tr)
         rec = ps.record_from_trace(tr, f"s{seed}-a{attempt}")
         meas = flight_data.measured_2d(rec, s.ref_xz, pr.dt_s)
         norm, acc, reason, action, pred = math.nan, False, "no perching segment", "", math.nan
         perched = summ["outcome"] == "perched"
         if meas is not None and not perched:
-            start = flight_data.start_conditions(rec, s.setpoint[0])
+            start = dataclasses.replace(
+                flight_data.start_conditions(rec, s.setpoint[0]),
+                s_tau_max_radps=discard_s_tau_max(s.ilc_p.start_s_tau_max, s.modes_p.s_tau_gate_radps,
+                                                  gate.s_tau_gate_radps))
             upd = pr.update(u_d, meas.t_ref_s, meas.x, meas.xdot, start)
             norm, acc, reason, pred = upd.delta_norm, upd.accepted, upd.reason, upd.predicted_norm
             if acc:
@@ -209,6 +220,9 @@ def main() -> None:
     ap.add_argument("--repair-shrink", type=float, default=1.0, help="U_d_hat scaled by this at the repair")
     ap.add_argument("--radius", action="store_true",
                     help="print the spectral radius of the gradient iteration with this model on the closed-loop F")
+    ap.add_argument("--gate", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a hover_gate rule parameter of config/campaign.yaml, e.g. enabled=false (the "
+                    "configured threshold for every robot)")
     ap.add_argument("--label", default="")
     ap.add_argument("--json", default=None, help="write rows and summary here")
     ap.add_argument("--quiet", action="store_true")
@@ -227,6 +241,14 @@ def main() -> None:
         preset = load_preset(base)
     s = ps.Setup(overrides, preset)
     s.trim_thrust = not args.no_thrust_trim
+    gate_sets = {}
+    for item in args.gate:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--gate expects KEY=VALUE, got {item!r}")
+        gate_sets[key] = yaml.safe_load(value)
+    if gate_sets:
+        s.gate_rule = dataclasses.replace(s.gate_rule, **gate_sets)
     if args.trim_s is not None:
         s.campaign_p = dataclasses.replace(s.campaign_p, trim_flight_s=args.trim_s)
     bound = s.problem.convergence_bound()

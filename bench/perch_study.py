@@ -30,6 +30,7 @@ import yaml
 from bee_control.adaptive_tracking import AdaptiveEstimates, AdaptiveTrackingController, TrackingParams
 from bee_control.estimator import EstimatorParams, StateEstimator
 from bee_control.flight_manager import FlightManager, FlightManagerParams
+from bee_control.hover_gate import DerivedGate, HoverGateRuleParams, derive_gate, weighted_norm
 from bee_control.mapper import DriveMapper, MapperParams
 from bee_control.reference import FeedforwardTable, SampledTrajectory
 from bee_common.schema import from_mapping
@@ -81,6 +82,8 @@ class Setup:
         self.trim_thrust = True                 # ... and hands its T_o_hat to the first closed-loop flight
         self.campaign_p = from_mapping(CampaignParams, _group("campaign.yaml", "campaign", "campaign"),
                                        prefix="campaign.")
+        self.gate_rule = from_mapping(HoverGateRuleParams, _group("campaign.yaml", "campaign", "hover_gate"),
+                                      prefix="hover_gate.")
         self.ilc_p = from_mapping(IlcParams, {**_group("ilc.yaml", "ilc_server", "ilc"), **(ilc_overrides or {})})
         self.reference = load_reference(str(REF_PATH))
         self.perch_ref = SampledTrajectory.from_npz(REF_PATH, origin_m=self.origin)
@@ -166,7 +169,10 @@ def hover_flight(s: Setup, trim: AdaptiveEstimates, duration_s: float, rng_seed:
     aborted = any(kind == "aborted" for kind, _, _ in tr.events)
     outcome = "crashed" if tr.status in ("crashed", "on_floor") or aborted else "hovered"
     est = loop.manager.trim_estimates
-    return est, dict(rms_m=rms, outcome=outcome, tau_o_n_m=tuple(est.tau_o_n_m), sim_s=float(t[-1] - t[0]))
+    hovering = np.asarray(tr.mode) == "hover"
+    s_norm = weighted_norm(a["s_tau"][hovering], s.modes_p.s_tau_weights)
+    return est, dict(rms_m=rms, outcome=outcome, tau_o_n_m=tuple(est.tau_o_n_m), sim_s=float(t[-1] - t[0]),
+                     gate_series=(t[hovering], s_norm))
 
 
 def authority(s: Setup, trim: AdaptiveEstimates, when: str) -> tuple[bool, str, float]:
@@ -190,6 +196,14 @@ class TrimPhase:
     flights: list = dataclasses.field(default_factory=list)       # closed loop: outcome, rms_cm, tau_uNm, moved_n_m
     open_loop_flown: int = 0                        # flight numbers go on across phases (seeds stay distinct)
     trim_flown: int = 0
+    gate_series: list = dataclasses.field(default_factory=list)  # (t_s, weighted |S_tau|) of each flight that held
+
+
+def hover_gate(s: Setup, ph: TrimPhase | None) -> DerivedGate:
+    """The hover gate's |S_tau| threshold for the attempts after trimming phase ``ph`` (bee_control.hover_gate, the
+    campaign's rule: config/campaign.yaml group hover_gate)."""
+    return derive_gate(ph.gate_series if ph is not None else [], s.modes_p.s_tau_gate_radps, s.modes_p.hover_dwell_s,
+                       s.gate_rule)
 
 
 def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior: TrimPhase | None = None,
@@ -229,6 +243,8 @@ def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior
         say(f"  trim flight {i}: {r['outcome']}, RMS {ph.flights[-1]['rms_cm']:.2f} cm, tau_o_hat "
             f"({trim.tau_o_n_m[0] * 1e6:+.3f}, {trim.tau_o_n_m[1] * 1e6:+.3f}) uNm, moved {moved * 1e6:.3f} uNm")
         held = held or r["outcome"] == "hovered"
+        if r["outcome"] == "hovered":
+            ph.gate_series.append(r["gate_series"])
         if trimming_settled(p, i + 1, moved, r["outcome"] == "hovered"):
             break
     ph.trim = trim
@@ -239,11 +255,11 @@ def trim_phase(s: Setup, seed: int, trim: AdaptiveEstimates | None = None, prior
 
 
 def fly(s: Setup, trim: AdaptiveEstimates, u_d: np.ndarray | None, seed: int, attempt: int,
-        duration_s: float) -> tuple[Trace, AdaptiveEstimates | None]:
+        duration_s: float, s_tau_gate_radps: float | None = None) -> tuple[Trace, AdaptiveEstimates | None]:
     plant, emu, loop = _flight_parts(s, flight_seed(seed, "attempt", attempt), trim)
     ff = None if u_d is None else FeedforwardTable(float(s.problem.t_s[0]), s.problem.dt_s,
                                                   u_d[:, 0].tolist(), u_d[:, 1].tolist())
-    loop.request(ModeRequest("perch", s.setpoint, s.perch_ref, ff))
+    loop.request(ModeRequest("perch", s.setpoint, s.perch_ref, ff, s_tau_gate_radps=s_tau_gate_radps))
     keeper = _TrimKeeper(loop)
     tr = run_flight(plant, emu, keeper, DriveMapper(s.mapper_p), duration_s=duration_s,
                     window_steps=WINDOW_STEPS, wall_x_m=s.wall.x_m,

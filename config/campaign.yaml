@@ -29,6 +29,16 @@ campaign:
       track_flights: 5                     # sec. 5.3: five flights per controller
       track_hover_s: 1.0
       controllers: single_loop,cascaded
+    # ./bee perch: the hover gate's |S_tau_hat| threshold derived from the robot's own trimming flights
+    # (bee_control.hover_gate.HoverGateRuleParams; docs/robots.md "The hover gate"). Override with
+    # --set hover_gate.<key>=<value>. The threshold never goes below controller.yaml modes.s_tau_gate_radps.
+    hover_gate:
+      enabled: true                  # false: every attempt flies the configured threshold
+      flights: 2                     # the last two trimming flights that held the hover (estimates settled)
+      settle_s: 1.0                  # from 1 s after a flight's start (its transient excluded) [s]
+      open_fraction: 0.25            # the gate would have held at 25 % of their settled samples
+      max_radps: 6.0                 # never above this [rad/s]
+      min_samples: 100               # fewer dwell maxima (2-ms samples): keep the configured threshold
     # ./bee perch --live (bee_experiments.live.LiveParams): the waits and windows of a campaign against a
     # running graph. Override with --set live.<key>=<value>. Wall time: waits for the graph and the bench;
     # capture time: on the motion capture's stamps (the robot's clock).

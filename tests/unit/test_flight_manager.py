@@ -175,6 +175,21 @@ def test_hover_gate(position, s_tau, starts):
         assert all(c[1].position_m == (0.0, 0.0, 0.0) and c[2] is None for c in ctrl.calls)
 
 
+def test_gate_threshold_of_a_mode_request_applies_to_that_mode_only():
+    # S norm sqrt(0.2*36) = 2.68: above the configured 2.5, below a derived 3.0 (bee_control.hover_gate)
+    fm, ctrl, est, ref = _perch_fm((0.0, 0.0, 0.0), (0.0, 0.0, 6.0))
+    fm.set_mode("perch", 0.0, setpoint_m=(0.0, 0.0, 0.0), reference=ref, s_tau_gate_radps=3.0)
+    events = _events(_run(fm, 0.0, 0.5))
+    assert [k for k, _ in events if k in ("hover_ready", "perch_start")] == ["hover_ready", "perch_start"]
+    assert "(gate 3.00)" in dict(events)["hover_ready"]
+    fm.set_mode("idle", 0.5)
+    fm.set_mode("perch", 0.5, setpoint_m=(0.0, 0.0, 0.0), reference=ref)      # no threshold: the configured
+    assert "perch_start" not in [k for k, _ in _events(_run(fm, 0.5, 1.0))]
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="s_tau_gate_radps"):
+            fm.set_mode("perch", 1.0, setpoint_m=(0.0, 0.0, 0.0), reference=ref, s_tau_gate_radps=bad)
+
+
 def test_gate_must_hold_for_the_dwell():
     fm, ctrl, est, ref = _perch_fm((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     assert not _events(_run(fm, 0.0, 0.2))[1:]

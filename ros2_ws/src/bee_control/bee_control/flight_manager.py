@@ -361,11 +361,16 @@ class FlightManager:
 
     def set_mode(self, mode: str, t_s: float, setpoint_m: Sequence[float] | None = None,
                  reference: Reference | None = None,
-                 feedforward: FeedforwardTable | None = None) -> None:
+                 feedforward: FeedforwardTable | None = None,
+                 s_tau_gate_radps: float | None = None) -> None:
         """Request a mode at ``t_s``. Raises ValueError for an unknown mode, a missing
-        argument, arming without a valid estimate, or leaving ``abort`` other than to idle."""
+        argument, arming without a valid estimate, or leaving ``abort`` other than to idle.
+        ``s_tau_gate_radps``: the hover gate's |S_tau_hat| threshold for this mode (None: the configured
+        ``s_tau_gate_radps``; the campaign derives one from the robot's trimming flights, bee_control.hover_gate)."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if s_tau_gate_radps is not None and not (math.isfinite(s_tau_gate_radps) and s_tau_gate_radps > 0.0):
+            raise ValueError(f"s_tau_gate_radps must be a positive finite number [rad/s], got {s_tau_gate_radps!r}")
         if self._mode == "abort" and mode not in ("idle", "abort"):
             raise ValueError("mode: in abort; set 'idle' first")
         if mode == "idle":
@@ -400,6 +405,7 @@ class FlightManager:
         self._t_traj0, self._t0_prime = t_s, 0.0
         self._perch_running = False
         self._w[F_GATE_SINCE] = math.nan
+        self._w[F_GATE_S] = self.params.s_tau_gate_radps if s_tau_gate_radps is None else float(s_tau_gate_radps)
         if mode == "open_loop":
             cp = self._controller.params
             t_c = self.params.open_loop_thrust_factor * cp.gravity_mps2
@@ -557,7 +563,7 @@ class FlightManager:
         p = self.params
         x0 = est.position_m[0]
         events.append(("hover_ready", f"|X - X_sp| = {self._w[F_GATE_D0] * 1e3:.1f} mm, "
-                                      f"|S_tau| = {self._w[F_GATE_SN]:.2f} rad/s"))
+                                      f"|S_tau| = {self._w[F_GATE_SN]:.2f} rad/s (gate {self._w[F_GATE_S]:.2f})"))
         try:
             t0p = perch_start_time(self._reference, x0, p.perch_xi_per_s)
         except ValueError as exc:

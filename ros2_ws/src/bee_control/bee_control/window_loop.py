@@ -36,6 +36,7 @@ class ModeRequest:
     feedforward: Any = None
     ff_iteration: int = 0
     start_delay_s: float = 0.0   # trajectory: hover at its first point this long, then fly it
+    s_tau_gate_radps: float | None = None   # perch: the hover gate's |S_tau_hat| threshold (None: configured)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,7 +174,7 @@ class WindowLoop:
 
     def _arm(self, pm: ModeRequest, t: float, events: list) -> None:
         try:
-            self.manager.set_mode(pm.mode, t, pm.setpoint_m, pm.reference, pm.feedforward)
+            self.manager.set_mode(pm.mode, t, pm.setpoint_m, pm.reference, pm.feedforward, pm.s_tau_gate_radps)
             self.ff_iteration = pm.ff_iteration
         except ValueError as exc:
             events.append(("aborted", f"mode '{pm.mode}' refused: {exc}", t))

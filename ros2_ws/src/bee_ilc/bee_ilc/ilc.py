@@ -33,6 +33,7 @@ adjoint (backward) recursion, both O(N); :func:`dense_f` exists as a test oracle
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Union
 
 import numpy as np
@@ -118,6 +119,8 @@ class StartConditions:
     s_tau_norm: float       # weighted l2 norm of S_tau_hat (eq. 27), rad/s
     speed_mps: float        # |velocity|
     tilt_rad: float         # |angle of k from vertical|
+    s_tau_max_radps: float = float("nan")   # discard threshold of |S_tau_hat| for this attempt: the ratio of
+    # ilc.start_s_tau_max to the hover gate it flew with (bee_control.hover_gate.discard_s_tau_max); nan: start_s_tau_max
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,8 +146,9 @@ def check_start(start: StartConditions, p: IlcParams) -> tuple[bool, str]:
         return False, "start conditions not finite"
     if not p.start_x_min_m <= start.x_m <= p.start_x_max_m:
         return False, f"start X {start.x_m:+.4f} m outside [{p.start_x_min_m}, {p.start_x_max_m}] m"
-    if start.s_tau_norm > p.start_s_tau_max:
-        return False, f"start |S_tau| {start.s_tau_norm:.3g} rad/s > {p.start_s_tau_max} (attitude not settled)"
+    s_max = start.s_tau_max_radps if math.isfinite(start.s_tau_max_radps) else p.start_s_tau_max
+    if start.s_tau_norm > s_max:
+        return False, f"start |S_tau| {start.s_tau_norm:.3g} rad/s > {s_max:.3g} (attitude not settled)"
     if start.speed_mps > p.start_speed_max_mps:
         return False, f"start speed {start.speed_mps:.3g} m/s > {p.start_speed_max_mps} m/s"
     if abs(start.tilt_rad) > p.start_tilt_max_rad:
