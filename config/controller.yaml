@@ -80,6 +80,7 @@ controller:
       hover_gate_x_m: 0.01  # perch may start when |X - X_sp| <= this (sec. 5.6: 1 cm) [m]
       hover_gate_radius_m: 0.03  # ... and the 3-D distance to the setpoint <= this [m]
       s_tau_gate_radps: 2.5  # ... and the weighted norm of S_tau_hat <= this (sec. 4.4); mocap noise alone gives ~1.1 median, 1.8 p90 [rad/s]
+                             # ./bee perch raises it per robot from its trimming flights (campaign.yaml hover_gate), never lowers it
       s_tau_weights: [1.0, 1.0, 0.2]  # weights of sqrt(sum w_i S_i^2); yaw (S_3 = w_k) weighs less because yaw is only damped
       hover_dwell_s: 0.3  # the gate must hold this long [s]
       abort_stale_s: 0.1  # abort when mocap is older than this [s]

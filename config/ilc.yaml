@@ -38,6 +38,8 @@ ilc_server:
       start_s_tau_max: 3.0        # rad/s, weighted |S_tau_hat| (eq. 27) in the last hover sample before the switch
                                   # to t0' (after it the reference jump adds ~1-2 rad/s); our choice, not in the paper
                                   # weights: the controller's modes.s_tau_weights (the hover gate's, one source)
+                                  # an attempt flown with a derived gate (campaign.yaml hover_gate) is judged at this
+                                  # times gate / modes.s_tau_gate_radps (bee_control.hover_gate.discard_s_tau_max)
       start_speed_max_mps: 0.1    # our choice
       start_tilt_max_rad: 0.2     # our choice (~11 deg)
       min_duration_s: 0.1         # flights with less usable data carry no useful update (our choice)

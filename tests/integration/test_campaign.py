@@ -90,6 +90,7 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     first = _perch(["--out", str(out), "--max-iterations", "0", *short], ros_env)
     assert first.returncode == 1, first.stdout[-3000:] + first.stderr[-3000:]
     assert "no success within 0 iterations" in first.stdout
+    first_stdout = first.stdout
     progress = json.loads((out / "progress.json").read_text())
     print("iteration 0:", [(a.get("closest_x_m"), a.get("delta_norm")) for a in progress["attempts"]])
     flown = [(a["iteration"], a["outcome"]) for a in progress["attempts"]]
@@ -142,5 +143,14 @@ def test_shortened_campaign_stops_resumes_and_perches(ros_env, tmp_path):
     assert [first.state_est[f"tau_o_{a}"][0] for a in "xyz"] == ol[-1]["tau_o_hat_new_n_m"]
     assert first.state_est["t_o"][0] == ol[-1]["thrust_offset_mps2"] != 0.0
     assert all(a["delta_rms"] for a in attempts if a["ilc_accepted"])
+    # 6. the hover gate's threshold (bee_control.hover_gate) from the trimming flight reached every attempt
+    # (SetMode.hover_gate_s_tau_radps): the controller's hover_ready event names the threshold the campaign said
+    said = [ln for ln in (first_stdout + second.stdout).splitlines() if ln.startswith("hover gate: ")]
+    assert said, first_stdout[-3000:]
+    gate = float(said[-1].split()[3])
+    assert gate >= 2.5                                   # never below controller.yaml's modes.s_tau_gate_radps
+    for a in attempts:
+        ready = flight_data.read_flight(a["record_path"]).first("hover_ready")
+        assert ready is not None and f"(gate {gate:.2f})" in ready.reason, (a["record_path"], ready)
     for name in ("report.md", "perch_xz_paths.png", "perch_time_series.png", "trim_estimates.png"):
         assert (out / name).stat().st_size > 1000, name

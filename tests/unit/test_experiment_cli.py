@@ -56,6 +56,19 @@ def test_live_timing_applies_to_the_live_campaign_only(tmp_path, capsys):
     assert "--live only" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, named", [
+    (["perch", "--set", "hover_gate.open_fraction=1.5"], "'hover_gate.open_fraction'"),     # out of range
+    (["perch", "--set", "hover_gate.flights=two"], "'hover_gate.flights'"),                # wrong type
+    (["hover", "--set", "hover_gate.enabled=false"], "./bee perch only"),                   # not a perch
+])
+def test_hover_gate_rule_is_checked_at_start_up(tmp_path, capsys, argv, named):
+    from bee_experiments.experiments import main
+    assert main(argv + ["--out", str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err
+    assert named in err and err.count("\n") == 1, err
+    assert not (tmp_path / "p").exists()
+
+
 def test_every_live_timing_parameter_is_in_the_config_file_within_its_range():
     """config/campaign.yaml documents each LiveParams field (group 'live') and its values load."""
     import dataclasses

@@ -106,6 +106,17 @@ def test_discard_rule_refuses_unstable_starts(small, start, word):
     np.testing.assert_array_equal(upd.u_d_new, u0)
 
 
+def test_discard_threshold_of_the_attempt_replaces_the_configured_one():
+    # 3.5 rad/s: discarded by start_s_tau_max 3.0, kept when the attempt flew a gate that allows it
+    from bee_ilc.ilc import IlcParams, check_start
+    p = IlcParams()
+    assert p.start_s_tau_max == 3.0
+    assert not check_start(StartConditions(0.0, 3.5, 0.0, 0.0), p)[0]
+    assert check_start(StartConditions(0.0, 3.5, 0.0, 0.0, s_tau_max_radps=4.2), p) == (True, "ok")
+    ok, why = check_start(StartConditions(0.0, 4.5, 0.0, 0.0, s_tau_max_radps=4.2), p)
+    assert not ok and "> 4.2" in why
+
+
 def test_too_short_flight_is_refused(small):
     prob, _ = small
     upd = prob.update(np.zeros((prob.n, 2)), prob.t_s[:10], prob.state_ref[:10], prob.xdot_ref[:10] + 1.0,

@@ -219,13 +219,18 @@ class ControllerNode(Node):
             resp.accepted = False
             resp.reason = f"trim_t_o_mps2 must be empty or 1 finite value [m/s^2], got {list(req.trim_t_o_mps2)}"
             return resp
+        gate = float(req.hover_gate_s_tau_radps)
+        if not (math.isfinite(gate) and gate >= 0.0):
+            resp.accepted = False
+            resp.reason = f"hover_gate_s_tau_radps must be 0 (configured) or a positive threshold [rad/s], got {gate}"
+            return resp
         if len(req.trim_tau_o_n_m) == 3:
             self._trim_override["tau_o_n_m"] = tuple(float(v) for v in req.trim_tau_o_n_m)
         if len(req.trim_t_o_mps2) == 1:
             self._trim_override["t_o_mps2"] = float(req.trim_t_o_mps2[0])
         self.next_controller_type = ctype
         mreq = ModeRequest(mode, sp, reference, ff, int(req.ff_iteration) if ff is not None else 0,
-                           max(0.0, float(req.start_delay_s)))
+                           max(0.0, float(req.start_delay_s)), gate if mode == "perch" and gate > 0.0 else None)
         if self.rt is not None:
             self.rt.request(mreq)
         else:

@@ -25,6 +25,7 @@ import datetime
 import functools
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -93,6 +94,24 @@ def _load_campaign_params(sets: dict) -> CampaignParams:
     values = dict(doc["campaign"]["ros__parameters"]["campaign"])
     values.update(sets.pop("campaign", {}))
     return from_mapping(CampaignParams, values, prefix="campaign.")
+
+
+def load_gate_rule(sets: dict | None = None):
+    """The hover gate's derivation rule (config/campaign.yaml group 'hover_gate', ``--set hover_gate.*``;
+    bee_control.hover_gate.HoverGateRuleParams); ValueError naming the parameter."""
+    from bee_control.hover_gate import HoverGateRuleParams
+    doc = yaml.safe_load((config.config_dir() / "campaign.yaml").read_text())
+    values = dict(doc["campaign"]["ros__parameters"].get("hover_gate", {}))
+    values.update(sets or {})
+    return from_mapping(HoverGateRuleParams, values, prefix="hover_gate.")
+
+
+def _load_gate_rule(kind: str, sets: dict):
+    """./bee perch: the hover gate's rule, checked at start-up; --set hover_gate.* applies to perch only."""
+    gate_sets = sets.pop("hover_gate", {})
+    if gate_sets and kind != "perch":
+        raise ValueError(f"--set hover_gate.{sorted(gate_sets)[0]}: hover_gate.* applies to ./bee perch only")
+    return load_gate_rule(gate_sets) if kind == "perch" else None
 
 
 def _load_live_params(kind: str, args, sets: dict):
@@ -210,7 +229,7 @@ class Experiment:
 
 # ---------------------------------------------------------------------------------- perch
 class PerchCampaign(Experiment):
-    def __init__(self, args, params, node_sets, live_params=None):
+    def __init__(self, args, params, node_sets, live_params=None, gate_rule=None):
         super().__init__("perch", args, params, node_sets, live_params)
         self.progress_path = self.out / "progress.json"
         self.reference_path = params.reference_path
@@ -223,7 +242,10 @@ class PerchCampaign(Experiment):
         self.trim_wall_s = math.nan
         self.resumed_from = ""
         self.stop_reason = ""
-        self.s_tau_weights = flight_data.controller_s_tau_weights(node_sets.get("controller"))
+        self.modes = flight_data.controller_modes(node_sets.get("controller"))
+        self.s_tau_weights = tuple(float(v) for v in self.modes.s_tau_weights)
+        self.gate_rule = gate_rule if gate_rule is not None else load_gate_rule()
+        self._gate = None             # the hover gate of the current trimming phase (from its records)
         if args.resume:
             self._load_progress()
         if args.max_iterations is not None:
@@ -305,6 +327,7 @@ class PerchCampaign(Experiment):
 
     def _new_trim_phase(self) -> None:
         """The next trimming phase flies open loop again, then its own closed-loop flights."""
+        self._gate = None
         self.state.trim_done = False
         self.state.trim_phase_start = self.state.trim_flown
         self.state.open_loop_left = self.p.open_loop_trim_flights
@@ -384,6 +407,28 @@ class PerchCampaign(Experiment):
         self.state.trim_done = True
         self.trim_wall_s = (0.0 if math.isnan(self.trim_wall_s) else self.trim_wall_s) + time.monotonic() - t0
         self._save_progress()
+        self._hover_gate()
+
+    def _hover_gate(self):
+        """The hover gate's |S_tau_hat| threshold for the attempts (bee_control.hover_gate): derived from the
+        closed-loop trimming flights of the current phase that held the hover, read back from their records (so a
+        resumed campaign derives the same one); said once per phase."""
+        if self._gate is not None:
+            return self._gate
+        from bee_control.hover_gate import derive_gate
+        series = []
+        for path in self.state.trim_records:
+            try:
+                rec = flight_data.read_flight(path)
+            except (ValueError, OSError):
+                continue
+            m = re.search(r"flight(\d+)$", rec.flight_id)
+            if (m is not None and int(m.group(1)) < self.state.trim_phase_start) or rec.outcome != "timeout":
+                continue                      # an earlier phase (before a repair), or it did not hold the hover
+            series.append(flight_data.hover_s_tau(rec, self.s_tau_weights))
+        self._gate = derive_gate(series, self.modes.s_tau_gate_radps, self.modes.hover_dwell_s, self.gate_rule)
+        self.say(f"hover gate: {self._gate.basis}")
+        return self._gate
 
     def _open_loop_trim(self, s: Session) -> None:
         """Sec. 5.2: short open-loop flights (no feedback, tau_c = tau_o_hat), each measuring the
@@ -465,12 +510,13 @@ class PerchCampaign(Experiment):
         it = self.state.iteration
         flight_id = f"iter{it:02d}/attempt{a_no:02d}"
         seed = flight_seed(self.seed, "attempt", len(self.state.attempts))
+        gate = self._hover_gate()
         s.wait_feedforward(it)     # also at 0: an ILC state ahead of progress.json is refused before flying
         try:
             o = s.flight(flight_id, "perch", setpoint=p.hover_setpoint_m, start_m=p.hover_setpoint_m,
                          duration_s=p.attempt_timeout_s, seed=seed, scatter_m=p.start_scatter_m,
                          linger_s=p.linger_s, reference_path=p.reference_path, ff_iteration=it,
-                         **self._trim_next())
+                         hover_gate_s_tau_radps=gate.s_tau_gate_radps, **self._trim_next())
         except FlightSkipped:   # not flown: the same attempt is asked for again (or quit)
             self.state.attempt_in_iteration -= 1
             self.say(f"  {flight_id}: skipped by the operator")
@@ -495,7 +541,8 @@ class PerchCampaign(Experiment):
             self.state.perches_this_iteration += 1
             reason = "perched: estimate kept"
         else:
-            r = s.compute_feedforward(o.record_path, flown_iteration=it)
+            r = s.compute_feedforward(o.record_path, flown_iteration=it,
+                                      hover_gate_s_tau_radps=gate.s_tau_gate_radps)
             accepted, reason, delta = bool(r.accepted), r.reason, float(r.delta_norm)
             delta_rms = tuple(r.delta_rms)
             outliers = int(r.mocap_outliers_rejected) if r.mocap_outliers_rejected >= 0 else None
@@ -837,6 +884,7 @@ def main(argv: list[str] | None = None) -> int:
         sets = parse_sets(args.set)
         params = _load_campaign_params(sets)
         live_p = _load_live_params(kind, args, sets)
+        gate_rule = _load_gate_rule(kind, sets)
         if args.robot_seed is not None and not args.resume:      # a robot of the family: its preset in the run
             from bee_sim.robot_family import write_family_preset
             if not config.resolve(args.robot).is_file():
@@ -851,7 +899,8 @@ def main(argv: list[str] | None = None) -> int:
     except (GraphError, ValueError, OSError, KeyError) as exc:
         print(f"./bee {kind}: {exc}", file=sys.stderr)
         return 2
-    exp = PerchCampaign(args, params, sets, live_p) if kind == "perch" else FlightsExperiment(kind, args, params, sets)
+    exp = (PerchCampaign(args, params, sets, live_p, gate_rule) if kind == "perch"
+           else FlightsExperiment(kind, args, params, sets))
     # SIGTERM stops like Ctrl-C; the caller's handler is back on return (main may run inside another program)
     previous_sigterm = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:

@@ -268,9 +268,11 @@ class FlightClient:
     # -------------------------------------------------------------- flight steps
     def set_mode(self, mode: str, setpoint=(0.0, 0.0, 0.08), reference_path: str = "",
                  ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
-                 alive=None, timeout_s: float = 30.0, trim_tau_o_n_m=(), trim_t_o_mps2=()) -> None:
+                 alive=None, timeout_s: float = 30.0, trim_tau_o_n_m=(), trim_t_o_mps2=(),
+                 hover_gate_s_tau_radps: float = 0.0) -> None:
         req = SetMode.Request(mode=mode, reference_path=reference_path, ff_iteration=ff_iteration,
                               controller_type=controller_type, start_delay_s=start_delay_s,
+                              hover_gate_s_tau_radps=float(hover_gate_s_tau_radps),
                               trim_tau_o_n_m=[float(v) for v in trim_tau_o_n_m],
                               trim_t_o_mps2=[float(v) for v in trim_t_o_mps2])
         req.setpoint_m.x, req.setpoint_m.y, req.setpoint_m.z = (float(c) for c in setpoint)
@@ -314,9 +316,11 @@ class FlightClient:
                                f"simulator refused flight '{req.flight_id}'", timeout_s, alive=alive)
 
     def compute_feedforward(self, record_path: str, alive=None, timeout_s: float = 120.0,
-                            flown_iteration: int = -1) -> ComputeFeedforward.Response:
-        return self.call(self.cli_ilc, ComputeFeedforward.Request(record_path=record_path,
-                                                                  flown_iteration=int(flown_iteration)),
+                            flown_iteration: int = -1,
+                            hover_gate_s_tau_radps: float = 0.0) -> ComputeFeedforward.Response:
+        return self.call(self.cli_ilc, ComputeFeedforward.Request(
+                             record_path=record_path, flown_iteration=int(flown_iteration),
+                             hover_gate_s_tau_radps=float(hover_gate_s_tau_radps)),
                          timeout_s=timeout_s, alive=alive)
 
     def wait_feedforward(self, iteration: int, timeout_s: float = 30.0, alive=None) -> None:

@@ -209,7 +209,8 @@ class LiveFlights:
     # -- one flight
     def fly(self, s, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float, seed: int,
             scatter_m: float, linger_s: float, reference_path: str, ff_iteration: int, controller_type: str,
-            start_delay_s: float, record: bool, trim_tau_o_n_m, trim_t_o_mps2=()) -> FlightOutcome:
+            start_delay_s: float, record: bool, trim_tau_o_n_m, trim_t_o_mps2=(),
+            hover_gate_s_tau_radps: float = 0.0) -> FlightOutcome:
         c = s.client
         c.refuse_shared_domain()
         what = (f"{flight_id} ({mode}{', feedforward iteration %d' % ff_iteration if ff_iteration else ''}) "
@@ -226,6 +227,7 @@ class LiveFlights:
             c.publish_event("armed", flight_id, f"live flight ({mode})")
             c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
                        trim_tau_o_n_m=trim_tau_o_n_m, trim_t_o_mps2=trim_t_o_mps2,
+                       hover_gate_s_tau_radps=hover_gate_s_tau_radps,
                        timeout_s=self.p.service_timeout_s)
             armed = True
             end_reason = self._watch(c, mode, duration_s)

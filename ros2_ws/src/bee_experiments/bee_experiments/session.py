@@ -123,11 +123,13 @@ class SimulatedFlights:
 
     def fly(self, s: "Session", flight_id: str, mode: str, *, setpoint, start_m, duration_s: float, seed: int,
             scatter_m: float, linger_s: float, reference_path: str, ff_iteration: int, controller_type: str,
-            start_delay_s: float, record: bool, trim_tau_o_n_m, trim_t_o_mps2=()) -> FlightOutcome:
+            start_delay_s: float, record: bool, trim_tau_o_n_m, trim_t_o_mps2=(),
+            hover_gate_s_tau_radps: float = 0.0) -> FlightOutcome:
         c = s.client
         c.refuse_shared_domain()
         c.set_mode(mode, setpoint, reference_path, ff_iteration, controller_type, start_delay_s,
-                   alive=s.alive, trim_tau_o_n_m=trim_tau_o_n_m, trim_t_o_mps2=trim_t_o_mps2)
+                   alive=s.alive, trim_tau_o_n_m=trim_tau_o_n_m, trim_t_o_mps2=trim_t_o_mps2,
+                   hover_gate_s_tau_radps=hover_gate_s_tau_radps)
         if record and s.has_recorder:
             s.set_aside_record(flight_id)
             c.start_recording(flight_id, alive=s.alive)
@@ -250,21 +252,25 @@ class Session:
     def flight(self, flight_id: str, mode: str, *, setpoint, start_m, duration_s: float,
                seed: int, scatter_m: float = 0.0, linger_s: float = 0.3, reference_path: str = "",
                ff_iteration: int = 0, controller_type: str = "", start_delay_s: float = 0.0,
-               record: bool = True, trim_tau_o_n_m=(), trim_t_o_mps2=()) -> FlightOutcome:
+               record: bool = True, trim_tau_o_n_m=(), trim_t_o_mps2=(),
+               hover_gate_s_tau_radps: float = 0.0) -> FlightOutcome:
         """One flight; ``trim_tau_o_n_m`` (3 values) sets the controller's torque offset estimates first,
-        ``trim_t_o_mps2`` (1 value) its thrust offset estimate.
+        ``trim_t_o_mps2`` (1 value) its thrust offset estimate; ``hover_gate_s_tau_radps`` (perch, > 0) the hover
+        gate's |S_tau_hat| threshold of this flight.
         How it starts and how its outcome is known: ``self.flights`` (simulated or live)."""
         return self.flights.fly(self, flight_id, mode, setpoint=setpoint, start_m=start_m, duration_s=duration_s,
                                 seed=seed, scatter_m=scatter_m, linger_s=linger_s, reference_path=reference_path,
                                 ff_iteration=ff_iteration, controller_type=controller_type,
                                 start_delay_s=start_delay_s, record=record, trim_tau_o_n_m=trim_tau_o_n_m,
-                                trim_t_o_mps2=trim_t_o_mps2)
+                                trim_t_o_mps2=trim_t_o_mps2, hover_gate_s_tau_radps=hover_gate_s_tau_radps)
 
-    def compute_feedforward(self, record_path: str, flown_iteration: int = -1):
+    def compute_feedforward(self, record_path: str, flown_iteration: int = -1, hover_gate_s_tau_radps: float = 0.0):
         """The ILC server's update from ``record_path``, flown with estimate ``flown_iteration`` (the server
-        refuses when it holds another; -1: not stated)."""
+        refuses when it holds another; -1: not stated) and the hover gate ``hover_gate_s_tau_radps`` (0: the
+        configured one)."""
         return self.client.compute_feedforward(record_path, alive=self.alive, timeout_s=self.flights.ilc_timeout_s,
-                                               flown_iteration=flown_iteration)
+                                               flown_iteration=flown_iteration,
+                                               hover_gate_s_tau_radps=hover_gate_s_tau_radps)
 
     def wait_feedforward(self, iteration: int) -> None:
         self.client.wait_feedforward(iteration, alive=self.alive, timeout_s=self.flights.feedforward_timeout_s)

@@ -155,6 +155,16 @@ def read_flight(bag_dir: str | Path) -> FlightRecord:
 
 
 PERCH_MODE = 4
+HOVER_MODE = 1     # bee_msgs ControllerState.MODE_HOVER
+
+
+def hover_s_tau(rec: FlightRecord, s_tau_weights) -> tuple[np.ndarray, np.ndarray]:
+    """(state stamps, weighted |S_tau_hat|) of the controller states in hover mode: what the hover gate would have
+    judged (bee_control.hover_gate derives the gate's threshold from a robot's trimming flights with it)."""
+    from bee_control.hover_gate import weighted_norm
+    sel = rec.state_mode == HOVER_MODE
+    return rec.state_t_s[sel], weighted_norm(rec.state_s_tau[sel], s_tau_weights)
+
 # The controller's flight-state limit (bee_control.flight_manager's safety check: "tilt 115 deg beyond 115 deg"):
 # the robot itself left its envelope, an outcome of the attempt like a crash (learnt from up to there). Every
 # other abort is the chain failing (mocap stale, estimate invalid, drive watchdog, malformed commands, operator).
@@ -408,6 +418,19 @@ def measured_2d(rec: FlightRecord, reference_state2d_at, grid_dt_s: float,
     return Measured2D(t_ref, state, deriv, origin, int(outlier.sum()))
 
 
+def controller_modes(controller_sets: dict | None = None):
+    """The controller's ``modes`` parameters (bee_control.flight_manager.FlightManagerParams) from
+    ``config/controller.yaml`` with ``controller_sets`` (``--set controller.modes.*``, keys ``modes.<name>``) on top."""
+    import yaml
+    from bee_common import config
+    from bee_common.schema import from_mapping
+    from bee_control.flight_manager import FlightManagerParams
+    doc = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())
+    modes = dict(doc["controller"]["ros__parameters"].get("modes", {}))
+    modes.update({k.split(".", 1)[1]: v for k, v in (controller_sets or {}).items() if k.startswith("modes.")})
+    return from_mapping(FlightManagerParams, modes, prefix="controller.modes.")
+
+
 def controller_s_tau_weights(controller_sets: dict | None = None) -> tuple[float, float, float]:
     """The hover gate's weights of |S_tau_hat|: the controller's ``modes.s_tau_weights``.
 
@@ -417,14 +440,7 @@ def controller_s_tau_weights(controller_sets: dict | None = None) -> tuple[float
     The section 4.4 discard rule judges the same hover sample the gate judged, so it must weigh it
     the same way (it only allows a larger norm, ``ilc.start_s_tau_max``, see :func:`start_conditions`).
     """
-    import yaml
-    from bee_common import config
-    from bee_common.schema import from_mapping
-    from bee_control.flight_manager import FlightManagerParams
-    doc = yaml.safe_load((config.config_dir() / "controller.yaml").read_text())
-    modes = dict(doc["controller"]["ros__parameters"].get("modes", {}))
-    modes.update({k.split(".", 1)[1]: v for k, v in (controller_sets or {}).items() if k.startswith("modes.")})
-    w = from_mapping(FlightManagerParams, modes, prefix="controller.modes.").s_tau_weights
+    w = controller_modes(controller_sets).s_tau_weights
     return tuple(float(v) for v in w)
 
 

@@ -119,8 +119,9 @@ class StartConditions:
     s_tau_norm: float       # weighted l2 norm of S_tau_hat (eq. 27), rad/s
     speed_mps: float        # |velocity|
     tilt_rad: float         # |angle of k from vertical|
-    s_tau_max_radps: float = float("nan")   # discard threshold of |S_tau_hat| for this attempt: the ratio of
-    # ilc.start_s_tau_max to the hover gate it flew with (bee_control.hover_gate.discard_s_tau_max); nan: start_s_tau_max
+    # discard threshold of |S_tau_hat| for this attempt: ilc.start_s_tau_max in its ratio to the hover gate the
+    # attempt flew with (bee_control.hover_gate.discard_s_tau_max); nan: start_s_tau_max itself
+    s_tau_max_radps: float = float("nan")
 
 
 @dataclasses.dataclass(frozen=True)

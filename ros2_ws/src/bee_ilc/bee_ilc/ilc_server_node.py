@@ -30,6 +30,7 @@ from bee_common.schema import param
 from bee_msgs.msg import Feedforward
 from bee_msgs.srv import ComputeFeedforward
 
+from bee_control.hover_gate import discard_s_tau_max
 from bee_ilc import flight_data
 from bee_record.bag_read import BagError
 from bee_ilc.ilc import DivergenceGuard, GuardState, IlcParams, IlcProblem
@@ -85,7 +86,9 @@ class IlcServerNode(Node):
         self.ref_sha = sha256_file(ref_path)
         self.problem = IlcProblem.from_reference(self.reference, self.ilc_params)
         try:   # the discard rule weighs S_tau_hat as the controller's hover gate does (one source)
-            self.s_tau_weights = flight_data.controller_s_tau_weights()
+            modes = flight_data.controller_modes()
+            self.s_tau_weights = tuple(float(v) for v in modes.s_tau_weights)
+            self.configured_gate_radps = float(modes.s_tau_gate_radps)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ParameterError(f"{self.get_name()}: the controller's modes.s_tau_weights "
                                  f"(config/controller.yaml) unusable: {exc}") from None
@@ -153,7 +156,14 @@ class IlcServerNode(Node):
         if meas is None:
             return self._refuse(resp, "record has no perching segment (no PERCH mode in the controller states)")
         resp.mocap_outliers_rejected = int(meas.mocap_outliers)
+        gate = float(req.hover_gate_s_tau_radps)
+        if not (math.isfinite(gate) and gate >= 0.0):
+            return self._refuse(resp, f"request refused: hover_gate_s_tau_radps {gate} is not 0 (configured) or a "
+                                      f"positive threshold [rad/s]")
         start = flight_data.start_conditions(rec, self.p.hover_setpoint_x_m, self.s_tau_weights)
+        # sec. 4.4's discard rule keeps its ratio to the gate the record was flown with (bee_control.hover_gate)
+        start = dataclasses.replace(start, s_tau_max_radps=discard_s_tau_max(
+            self.ilc_params.start_s_tau_max, self.configured_gate_radps, gate if gate > 0.0 else math.nan))
         try:
             upd = self.problem.update(self.u_d, meas.t_ref_s, meas.x, meas.xdot, start)
         except ValueError as exc:
