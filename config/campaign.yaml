@@ -36,7 +36,9 @@ campaign:
       enabled: true                  # false: every attempt flies the configured threshold
       flights: 2                     # the last two trimming flights that held the hover (estimates settled)
       settle_s: 1.0                  # from 1 s after a flight's start (its transient excluded) [s]
-      open_fraction: 0.25            # the gate would have held at 25 % of their settled samples
+      keep_fraction: 0.1             # keep the configured threshold while it would have held at >= 10 % of their
+                                     # settled samples (it opens; a looser gate starts from a less settled hover)
+      open_fraction: 0.25            # else the threshold at which it would have held at 25 % of them
       max_radps: 6.0                 # never above this [rad/s]
       min_samples: 100               # fewer dwell maxima (2-ms samples): keep the configured threshold
     # ./bee perch --live (bee_experiments.live.LiveParams): the waits and windows of a campaign against a

@@ -68,15 +68,29 @@ def test_a_noisier_robot_gets_a_gate_that_opens_as_often_as_the_quiet_one_does()
     gq = derive_gate(quiet, CONFIGURED, DWELL_S, p)
     gn = derive_gate(noisy, CONFIGURED, DWELL_S, p)
     assert gq.s_tau_gate_radps == CONFIGURED and not gq.changed      # quiet: the configured gate already opens
-    assert gq.derived_radps < CONFIGURED
+    assert "would have held at" in gq.basis
     assert gn.changed and gn.s_tau_gate_radps == gn.derived_radps > CONFIGURED
-    # the same noise shape scaled by 1.8: the derived threshold scales with it (within the sampling spread)
-    assert gn.derived_radps / gq.derived_radps == pytest.approx(1.8, rel=0.15)
+    # the same noise shape scaled by 1.8: the quantile scales with it (within the sampling spread)
+    always = HoverGateRuleParams(keep_fraction=1.0)                 # derive whatever the configured gate does
+    q_quiet = derive_gate(quiet, 0.1, DWELL_S, always).derived_radps
+    assert q_quiet < CONFIGURED
+    assert gn.derived_radps / q_quiet == pytest.approx(1.8, rel=0.15)
     # on a fresh hover of the noisy robot, the configured gate almost never holds for the dwell; the derived
     # gate holds at about open_fraction of the settled samples (the rule's meaning)
     t, s = _hover(1.8, 9, duration_s=20.0)
     assert _gate_holds(t, s, CONFIGURED).mean() < 0.03
     assert _gate_holds(t, s, gn.s_tau_gate_radps).mean() == pytest.approx(p.open_fraction, abs=0.1)
+
+
+def test_the_configured_gate_is_kept_while_it_opens_often_enough():
+    flights = [_hover(1.0, k) for k in (5, 6)]
+    held = np.mean(np.concatenate([dwell_max(t[t >= t[0] + 1.0], s[t >= t[0] + 1.0], DWELL_S) for t, s in flights])
+                   <= CONFIGURED)
+    assert 0.02 < held < 0.25               # the configured gate holds, but at less than open_fraction
+    kept = derive_gate(flights, CONFIGURED, DWELL_S, HoverGateRuleParams(keep_fraction=held - 0.01))
+    assert kept.s_tau_gate_radps == CONFIGURED and not kept.changed
+    raised = derive_gate(flights, CONFIGURED, DWELL_S, HoverGateRuleParams(keep_fraction=held + 0.01))
+    assert raised.s_tau_gate_radps == raised.derived_radps > CONFIGURED
 
 
 def test_the_transient_before_settle_s_does_not_count():

@@ -8,11 +8,12 @@ robot's noise) never holds for a full dwell on a noisier build: its settled hove
 Rule (:func:`derive_gate`): from closed-loop hover flights of the robot itself (its trimming flights), take the
 weighted |S_tau_hat| samples from ``settle_s`` after the start of each flight, and for every sample the largest
 value over the dwell before it (``dwell_max``: the gate holds at that sample exactly when this is below the
-threshold). The derived threshold is the ``open_fraction`` quantile of these dwell maxima: the level under which
-the robot's own settled hover stayed for a full dwell at that fraction of its samples, i.e. "as settled as the
-calmest part of its own hover". It is never below the configured threshold (the gate stays as strict as on the
-robot it was set on, whose derived value is below it) and never above ``max_radps`` (beyond that the hover is not
-settled by any measure; the campaign then flies with ``max_radps`` and says so).
+threshold). The derived threshold stays the configured one while that would have held at ``keep_fraction`` of these samples or more (the
+gate opens on this robot: loosening it only lets the perch start from a less settled hover); otherwise it is the
+``open_fraction`` quantile of the dwell maxima: the level under which the robot's own settled hover stayed for a
+full dwell at that fraction of its samples, i.e. "as settled as the calmest part of its own hover". It is never
+below the configured threshold and never above ``max_radps`` (beyond that the hover is not settled by any measure;
+the campaign then flies with ``max_radps`` and says so).
 
 The discard rule of sec. 4.4 (``ilc.start_s_tau_max``, judged on the last hover sample the gate judged) keeps
 its ratio to the gate in force (:func:`discard_s_tau_max`), so an attempt that passed a derived gate is not
@@ -39,8 +40,10 @@ class HoverGateRuleParams:
     flights: int = param(2, 1, 50, "", "the last this many trimming flights of the phase that held the hover")
     settle_s: float = param(1.0, 0.0, 60.0, "s", "use samples from this long after the flight's first sample "
                             "(the trimming flight's transient excluded)")
-    open_fraction: float = param(0.25, 0.01, 0.99, "", "quantile of the dwell maxima: the gate would have held at "
-                                 "this fraction of the settled hover's samples")
+    keep_fraction: float = param(0.1, 0.0, 1.0, "", "keep the configured threshold while it would have held at this "
+                                 "fraction of the settled hover's samples or more (it opens: do not loosen it)")
+    open_fraction: float = param(0.25, 0.01, 0.99, "", "else the quantile of the dwell maxima: the gate would have "
+                                 "held at this fraction of the settled hover's samples")
     max_radps: float = param(6.0, 0.0, 100.0, "rad/s", "never above this (a hover this unsettled is not settled)")
     min_samples: int = param(100, 1, 1_000_000, "", "fewer dwell maxima than this: keep the configured threshold")
 
@@ -114,9 +117,16 @@ def derive_gate(flights: Sequence[tuple[np.ndarray, np.ndarray]], configured_rad
         return DerivedGate(configured_radps, math.nan, configured_radps, int(m.size), med,
                            f"configured {configured_radps:.2f} rad/s ({m.size} dwell maxima from {len(flights)} "
                            f"hover flight(s), fewer than {p.min_samples})")
+    held = float(np.mean(m <= configured_radps))
+    if held >= p.keep_fraction:
+        return DerivedGate(configured_radps, math.nan, configured_radps, int(m.size), med,
+                           f"configured {configured_radps:.2f} rad/s: it would have held at {held:.0%} of the settled "
+                           f"hover in {len(maxima)} trimming flight(s) (keep at >= {p.keep_fraction:.0%}; median "
+                           f"sample {med:.2f})")
     derived = float(np.quantile(m, p.open_fraction))
     gate = min(max(derived, configured_radps), max(p.max_radps, configured_radps))
-    how = (f"the {p.open_fraction:.0%} quantile of the {dwell_s:g}-s maxima of weighted |S_tau| in {len(maxima)} "
+    how = (f"the configured {configured_radps:.2f} would have held at {held:.0%} of the settled hover; the "
+           f"{p.open_fraction:.0%} quantile of the {dwell_s:g}-s maxima of weighted |S_tau| in {len(maxima)} "
            f"trimming flight(s) is {derived:.2f} rad/s (median sample {med:.2f})")
     if gate == derived:
         basis = f"derived {gate:.2f} rad/s: {how}"
