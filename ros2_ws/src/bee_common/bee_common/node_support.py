@@ -205,6 +205,11 @@ def run_node(factory: Callable[[], Any], description: str, groups: Sequence[Grou
         code = EXIT_PARAMETER_ERROR
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # a take interrupted by the shutdown (rclpy: "Unable to convert call argument '0' to Python object",
+        # seen at the end of real-time runs): not an error once Ctrl-C has shut the context down
+        if rclpy.ok():
+            raise
     finally:
         # a second Ctrl-C, or the graph runner's SIGINT/SIGTERM to the process group, must not cut the close
         # short: a recorder hit inside its final fsync left a record without metadata.yaml. SIGKILL still works.
