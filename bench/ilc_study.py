@@ -55,6 +55,9 @@ def main() -> None:
     ap.add_argument("--hover-s", type=float, default=0.0, help="a hover of this length after trimming, its RMS "
                     "reported (figure 8; 0: none)")
     ap.add_argument("--ilc", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--gate", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a hover_gate rule parameter of config/campaign.yaml, e.g. enabled=false (the "
+                    "configured threshold for every robot)")
     ap.add_argument("--robot", default="default", help="robot preset: config/robots/NAME.yaml or a file "
                     "(default: default), e.g. config/robots/paper.yaml")
     ap.add_argument("--robot-seed", type=int, default=None,
@@ -73,13 +76,20 @@ def main() -> None:
         if not sep:
             ap.error(f"--ilc expects KEY=VALUE, got {item!r}")
         overrides[key] = yaml.safe_load(value)
+    gate_sets = {}
+    for item in args.gate:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--gate expects KEY=VALUE, got {item!r}")
+        gate_sets[key] = yaml.safe_load(value)
     label = args.label or "_".join(args.ilc) or "ours"
     specs = [study.CampaignSpec(setting=label, ilc=tuple(sorted(overrides.items())), robot=args.robot,
                                 robot_seed=args.robot_seed, seed=seed, max_iterations=args.max_iterations,
                                 attempts_per_iteration=args.attempts_per_iteration, attempt_s=args.attempt_s,
                                 trim=not args.no_trim, trim_s=args.trim_s, hover_s=args.hover_s,
                                 repair_after=args.repair_after, repair_shrink=args.repair_shrink,
-                                thrust_trim=not args.no_thrust_trim, perch_check=not args.no_perch_check)
+                                thrust_trim=not args.no_thrust_trim, perch_check=not args.no_perch_check,
+                                gate=tuple(sorted(gate_sets.items())))
              for seed in args.seeds]
     s = study.setup_of(specs[0])
     print(f"ILC grid {s.problem.n} x {s.problem.dt_s * 1e3:.1f} ms; {s.problem.convergence_bound().text()}")

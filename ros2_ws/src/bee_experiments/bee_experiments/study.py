@@ -62,16 +62,21 @@ class CampaignSpec:
     repair_shrink: float = 1.0
     thrust_trim: bool = True                       # the open-loop flights' T_o_hat to the first closed-loop flight
     perch_check: bool = True                       # the perch refusal after trimming (campaign.perch_min_need_share)
+    gate: tuple = ()                               # (key, value) overrides of campaign.yaml's hover_gate rule
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["ilc"] = {k: v for k, v in self.ilc}
+        d["gate"] = {k: v for k, v in self.gate}
+        if not d["gate"]:
+            del d["gate"]          # the key of a spec without gate overrides is what it was before the field
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "CampaignSpec":
         d = dict(d)
         d["ilc"] = tuple(sorted(d.get("ilc", {}).items()))
+        d["gate"] = tuple(sorted(d.get("gate", {}).items()))
         return cls(**d)
 
     @property
@@ -113,6 +118,11 @@ def setup_of(spec: CampaignSpec):
         s.campaign_p = dataclasses.replace(s.campaign_p, perch_min_need_share=0.0)
     if spec.trim_s is not None:
         s.campaign_p = dataclasses.replace(s.campaign_p, trim_flight_s=spec.trim_s)
+    if spec.gate:
+        from bee_common.schema import from_mapping
+        from bee_control.hover_gate import HoverGateRuleParams
+        s.gate_rule = from_mapping(HoverGateRuleParams, {**dataclasses.asdict(s.gate_rule), **dict(spec.gate)},
+                                   prefix="hover_gate.")
     return s
 
 
@@ -129,13 +139,15 @@ def repaired(s, seed: int):
     return r
 
 
-def _trim_summary(ph) -> dict:
+def _trim_summary(ph, gate=None) -> dict:
     if ph is None:
         return dict(trimmed=False, stop="not trimmed (--no-trim)", flights=[], margin_n_m=math.nan)
+    g = dict(gate_radps=gate.s_tau_gate_radps if gate else math.nan,
+             gate_derived_radps=gate.derived_radps if gate else math.nan, gate_basis=gate.basis if gate else "")
     return dict(trimmed=not ph.stop or ph.stop.startswith("perch refused"), stop=ph.stop, margin_n_m=ph.margin_n_m,
                 flights=ph.flights, perch_share=ph.perch_share, perch_authority=ph.perch_authority,
                 tau_uNm=[v * 1e6 for v in ph.trim.tau_o_n_m], t_o_mps2=ph.trim.t_o_mps2,
-                open_loop_usable=sum(r is not None for r in ph.open_loop))
+                open_loop_usable=sum(r is not None for r in ph.open_loop), **g)
 
 
 def limited_in_perch(tr, window_steps: int | None = None) -> dict:
@@ -158,6 +170,7 @@ def campaign(s, seed: int, max_iterations: int, attempts_per_iteration: int, att
              hover_s: float = 0.0) -> dict:
     """Trimming as ./bee perch (inprocess.trim_phase), then attempts and ILC updates; with ``hover_s`` a hover
     of that length after the trimming (RMS from campaign.rms_from_s, figure 8). ``s``: an inprocess.Setup."""
+    from bee_control.hover_gate import discard_s_tau_max
     from bee_experiments import inprocess as ip
     from bee_experiments.seeds import flight_seed
     from bee_ilc import flight_data
@@ -167,7 +180,10 @@ def campaign(s, seed: int, max_iterations: int, attempts_per_iteration: int, att
     gstate = GuardState()
     u_d = np.zeros((pr.n, 2))
     ph = ip.trim_phase(s, seed, quiet=quiet) if trim else None
-    trims = [_trim_summary(ph)]
+    gate = ip.hover_gate(s, ph)                  # the hover gate's |S_tau| threshold from the trimming flights
+    trims = [_trim_summary(ph, gate)]
+    if not quiet and ph is not None and not ph.stop:
+        print(f"{seed:4d} hover gate: {gate.basis}", flush=True)
     hover = None
     if ph is not None and ph.stop:
         return dict(seed=seed, perched_at=None, attempts=0, stop=ph.stop, rows=[], trims=trims, hover=None,
@@ -187,7 +203,8 @@ def campaign(s, seed: int, max_iterations: int, attempts_per_iteration: int, att
         if repair_now or (0 <= repair_after <= iteration and not repaired_done):
             fs = repaired(s, seed)
             ph = ip.trim_phase(fs, seed, trim, ph, quiet)      # as ./bee perch after a repair
-            trims.append(_trim_summary(ph))
+            gate = ip.hover_gate(s, ph)
+            trims.append(_trim_summary(ph, gate))
             if ph.stop:
                 stop = f"after the repair: {ph.stop}"
                 break
@@ -202,14 +219,18 @@ def campaign(s, seed: int, max_iterations: int, attempts_per_iteration: int, att
         if iteration > max_iterations:
             stop = f"no perch within {max_iterations} iterations"
             break
-        tr, hover_trim = ip.fly(fs, trim, u_d if u_d.any() else None, seed, attempt, attempt_s)
+        tr, hover_trim = ip.fly(fs, trim, u_d if u_d.any() else None, seed, attempt, attempt_s,
+                                gate.s_tau_gate_radps)
         summ = ip.summarise(tr)
         rec = ip.record_from_trace(tr, f"s{seed}-a{attempt}")
         meas = flight_data.measured_2d(rec, s.ref_xz, pr.dt_s)
         norm, acc, reason, action, pred = math.nan, False, "no perching segment", "", math.nan
         perched = summ["outcome"] == "perched"
         if meas is not None and not perched:
-            start = flight_data.start_conditions(rec, s.setpoint[0])
+            start = dataclasses.replace(
+                flight_data.start_conditions(rec, s.setpoint[0]),
+                s_tau_max_radps=discard_s_tau_max(s.ilc_p.start_s_tau_max, s.modes_p.s_tau_gate_radps,
+                                                  gate.s_tau_gate_radps))
             upd = pr.update(u_d, meas.t_ref_s, meas.x, meas.xdot, start)
             norm, acc, reason, pred = upd.delta_norm, upd.accepted, upd.reason, upd.predicted_norm
             if acc:
