@@ -218,10 +218,12 @@ def test_controller_killed_the_mapper_watchdog_zeroes_the_drive(launch, rclpy_no
     # the watchdog takes the drive over where the commands left it: a flapping drive is ramped down,
     # not cut (the robot in this real-time graph may already have aborted - tilt - just before the
     # kill; then the last command was the zero level and there is nothing to ramp)
+    # (an aborted controller's own blocks ramp the drive down too: only the LAST command block tells where the
+    # watchdog takes over; the 20 before it may still flap while it ended at the zero level, seen on a slow host)
     flapping = lambda bs: any(abs(v - mid) > 1.0 for b in bs for v in b[1] + b[2])  # noqa: E731
-    if flapping(blocks[max(0, i_cmd - 19):i_cmd + 1]):
+    if flapping(blocks[i_cmd:i_cmd + 1]):
         assert flapping(ramp[:20]), ramp[:20]
-    print(f"last command {'flapping' if flapping(blocks[max(0, i_cmd - 19):i_cmd + 1]) else 'at the zero level'}")
+    print(f"last command {'flapping' if flapping(blocks[i_cmd:i_cmd + 1]) else 'at the zero level'}")
     ramp_s = max(mp["max_amplitude_v"], mp["max_bias_v"]) / mp["ramp_down_rate_vps"]
     print(f"controller killed {(t_kill - t_cmd) * 1e-6:.1f} ms after its last command got through; "
           f"watchdog ramp starts {(t_ramp - t_cmd) * 1e-6:.1f} ms after that command (timeout "
@@ -284,11 +286,12 @@ def test_hover_10s_at_10khz_stays_up_unless_the_drive_output_reports_it_was_star
           f"{c['flight_pipeline_latency_p50_us']} p99 {c['flight_pipeline_latency_p99_us']} us; skipped samples "
           f"{c['flight_skipped_samples']}; controller aborts {aborted}")
     assert all(p.proc.poll() is None for p in procs.values()), {n: p.proc.poll() for n, p in procs.items()}
-    # the drive output's sample clock covered every 100 us step of the 10 s (linger = duration: the flight
-    # ends at its duration even if the robot came down); a starved integrator skips ahead (counted)
+    # the drive output's sample clock covered every 100 us step of the 10 s after the robot left its stand
+    # (sim.hold_until_drive: the duration runs from there; linger = duration: the flight ends at its duration
+    # even if the robot came down) and of its time on the stand; a starved integrator skips ahead (counted)
     steps, slipped = g["rt_steps"], g["rt_slipped_steps"]
-    n_steps = round(duration_s / 1e-4)
-    assert n_steps <= steps + slipped <= n_steps + 20        # the end is checked after each 2 ms chunk
+    n_steps = round(duration_s / 1e-4) + round(g["flight_stand_s"] / 1e-4)
+    assert n_steps - 1 <= steps + slipped <= n_steps + 20    # the end is checked after each 2 ms chunk
     assert g["rt_applied"] + g["rt_held_steps"] == steps      # each step: a fresh sample or the held one
     # underruns are counted per block on arrival and reported as a share of the blocks of the flight
     assert 0 <= g["rt_underruns"] <= g["rt_blocks_in"] > 0

@@ -114,6 +114,7 @@ class _Flight:
     closest_x_m: float = -math.inf
     events: int = 0
     held: bool = False   # on the stand until the drive is on (sim.hold_until_drive)
+    stand_ns: int = 0    # how long it was held there
 
 
 def _fmt(values) -> str:
@@ -151,6 +152,7 @@ class PlantSimulatorNode(Node):
         self._rtf_wall0 = time.perf_counter()
         self._rtf_sim0 = 0
         self.rtf = 0.0
+        self.stand_s_last_flight = 0.0       # sim.hold_until_drive: time on the stand of the last flight
         # at most one window ahead of the cap, no catching up after a stall of more than one window
         self._pacer = Pacer(self.p.max_real_time_factor, self.p.window_steps * self.p.dt_s)
         self._clock_period_ns = msg_util.s_to_ns(self.p.clock_period_s)
@@ -191,6 +193,11 @@ class PlantSimulatorNode(Node):
         # lockstep: the ticks must reach the mocap emulator, not only the recorder
         if self.rt is None and (missing := consumer_missing(self, "/bee/sim/tick", "/bee/sim/mocap_sync")):
             pending.append(missing)
+        # real time: the controller arms on this flight's ARMED event, so it must be a matched reader of the
+        # events (a reliable volatile writer drops what it publishes before that: the robot then sat on its
+        # stand for the whole flight, seen once on a slow host)
+        if self.rt is not None and (missing := consumer_missing(self, "/bee/flight/event", "/bee/control/wrench")):
+            pending.append(missing)
         # a recorder in the graph (its progress writer matched here) must be a matched tick reader too: a
         # reliable volatile writer drops what it publishes before that, and the record would start late
         # (discovery_pending only sees readers this node has discovered)
@@ -224,6 +231,7 @@ class PlantSimulatorNode(Node):
                               linger_ns=msg_util.s_to_ns(max(0.0, req.linger_s)),
                               held=self.p.hold_until_drive and not req.on_floor)
         self.stats["flights_total"] += 1
+        self.stand_s_last_flight = 0.0
         self._held_since = None
         self._event(FlightEvent.ARMED, f"flight started at ({x:.4f}, {y:.4f}, {z:.4f}) m{change}")
         self._last_progress = time.monotonic()
@@ -301,7 +309,9 @@ class PlantSimulatorNode(Node):
         mid, lim = self.robot.v_mid_v, self.p.hold_drive_v
         if f.held and any(abs(v - mid) > lim for v in (*v_left_v, *v_right_v)):
             f.held = False
-            f.end_ns += self.t_ns - f.t0_ns      # duration_s from leaving the stand
+            f.stand_ns = self.t_ns - f.t0_ns
+            f.end_ns += f.stand_ns               # duration_s from leaving the stand
+            self.stand_s_last_flight = f.stand_ns * 1e-9
             dev = max(abs(v - mid) for v in (*v_left_v, *v_right_v))
             self.get_logger().info(f"flight '{f.flight_id}': drive on, the robot leaves its stand at "
                                    f"{(self.t_ns - f.t0_ns) * 1e-9:.3f} s (up to {dev:.1f} V from mid-rail "
@@ -483,6 +493,7 @@ class PlantSimulatorNode(Node):
     def _diag_values(self) -> dict:
         d = dict(self.stats)
         d.update(sim_time_s=self.t_ns * 1e-9, real_time_factor_last_flight=self.rtf,
+                 flight_stand_s=self.stand_s_last_flight,
                  flight=self.flight.flight_id if self.flight else "")
         if self.rt is not None:
             d.update(self.rt.diag())
