@@ -70,18 +70,16 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write the campaigns here (bench/study_table.py reads it)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args()
-    overrides = {}
-    for item in args.ilc:
-        key, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--ilc expects KEY=VALUE, got {item!r}")
-        overrides[key] = yaml.safe_load(value)
-    gate_sets = {}
-    for item in args.gate:
-        key, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--gate expects KEY=VALUE, got {item!r}")
-        gate_sets[key] = yaml.safe_load(value)
+    def key_values(items: list[str], option: str) -> dict:
+        out = {}
+        for item in items:
+            key, sep, value = item.partition("=")
+            if not sep:
+                ap.error(f"{option} expects KEY=VALUE, got {item!r}")
+            out[key] = yaml.safe_load(value)
+        return out
+    overrides = key_values(args.ilc, "--ilc")
+    gate_sets = key_values(args.gate, "--gate")
     label = args.label or "_".join(args.ilc) or "ours"
     specs = [study.CampaignSpec(setting=label, ilc=tuple(sorted(overrides.items())), robot=args.robot,
                                 robot_seed=args.robot_seed, seed=seed, max_iterations=args.max_iterations,
