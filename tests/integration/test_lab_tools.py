@@ -79,7 +79,8 @@ def test_topic_list_echo_hz_and_service_call_against_running_nodes(launch, ros_e
             "{record_path: no/such/record}", "--timeout-s", "30")
     assert r.returncode == 0, r.stderr
     answer = yaml.safe_load(r.stdout)
-    assert answer["request"] == {"record_path": "no/such/record", "flown_iteration": -1}   # the field's default
+    assert answer["request"] == {"record_path": "no/such/record", "flown_iteration": -1,   # the fields' defaults
+                                 "hover_gate_s_tau_radps": 0.0}
     assert answer["response"]["accepted"] is False and "no/such/record" in answer["response"]["reason"]
     assert "not available" in one_line_error(
         bee(ros_env, "service", "call", "/bee/nothing", "std_srvs/srv/Trigger", "--timeout-s", "1"), code=1)
