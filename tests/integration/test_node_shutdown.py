@@ -10,7 +10,7 @@ import pytest
 from conftest import ROOT
 
 NODE = r'''
-import os, signal, sys, time
+import os, signal, sys
 from rclpy.node import Node
 from bee_common.node_support import run_node
 
@@ -20,9 +20,8 @@ class Closing(Node):
         self.create_timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT))   # Ctrl-C while spinning
 
     def close(self):
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):   # more signals while closing
-            os.kill(os.getpid(), sig)
-            time.sleep(0.05)
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):   # more signals while closing (a signal to
+            os.kill(os.getpid(), sig)                                  # itself is handled before the next line)
         open(sys.argv[1], "w").write("closed")
 
 sys.exit(run_node(Closing, "a node that takes its time to close", [], args=["closing"]))

@@ -153,6 +153,7 @@ class PlantSimulatorNode(Node):
         self._rtf_sim0 = 0
         self.rtf = 0.0
         self.stand_s_last_flight = 0.0       # sim.hold_until_drive: time on the stand of the last flight
+        self._hold_timeout_ns = msg_util.s_to_ns(self.p.hold_timeout_s)
         # at most one window ahead of the cap, no catching up after a stall of more than one window
         self._pacer = Pacer(self.p.max_real_time_factor, self.p.window_steps * self.p.dt_s)
         self._clock_period_ns = msg_util.s_to_ns(self.p.clock_period_s)
@@ -377,7 +378,7 @@ class PlantSimulatorNode(Node):
                 outcome = f"fell after perching ({st.status})"
             self._end_flight(outcome)
             return False
-        if f.held and self.t_ns - f.t0_ns >= msg_util.s_to_ns(self.p.hold_timeout_s):
+        if f.held and self.t_ns - f.t0_ns >= self._hold_timeout_ns:
             self._end_flight("timeout: never driven off its stand")
             return False
         if not f.held and self.t_ns >= f.end_ns:
